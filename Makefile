@@ -1,0 +1,30 @@
+# skillmatch: the two commands are `make demo` and `make test` (see README.md).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test lint typecheck bench clean
+
+$(STAMP): pyproject.toml $(wildcard clients/python/pyproject.toml)
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	test ! -f clients/python/pyproject.toml || $(BIN)/pip install -q -e clients/python
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: install
+	bash scripts/demo.sh
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/mypy service trainer $(wildcard clients/python/skillmatch_client)
+
+test: install lint
+	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
+	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 $(PYTEST_ARGS)
+
+clean:
+	rm -rf $(VENV) .skillmatch .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,68 @@
+"""Zero-shot evaluation of planar libraries on goal sets: one JSON line per library + a summary.
+
+    python bench/planar_eval.py --goals dev runs/step-s0 runs/step-s1 ...
+    python bench/planar_eval.py --goals eval trainer/assets/libraries/planar-cic-*
+
+``dev`` goals are for design decisions (pair mode, sampling); ``eval`` goals (the 4 corners and
+the 4 edge midpoints at ±100) are the acceptance set and are never used to choose anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+
+import torch
+
+from trainer.evaluate import DEFAULT_METHODS, evaluate_task
+from trainer.library import load_library
+from trainer.spec import compile_task, parse_task
+
+GOALS = {
+    "eval": [(100, 100), (100, -100), (-100, 100), (-100, -100), (100, 0), (-100, 0), (0, 100), (0, -100)],
+    "dev": [(60, 25), (-75, 45), (25, -85), (-45, -55), (115, -35), (-115, 75), (85, 115), (-20, 120)],
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("libraries", nargs="+")
+    ap.add_argument("--goals", choices=sorted(GOALS), default="dev")
+    ap.add_argument("--methods", default=",".join(DEFAULT_METHODS))
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--sampling", default=None, help="JSON overrides of the library's sampling")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    torch.set_num_threads(args.threads)
+    methods = args.methods.split(",")
+    sampling = json.loads(args.sampling) if args.sampling else None
+    table: dict[str, list[float]] = {m: [] for m in methods}
+    spear: list[float] = []
+    gaps: list[float] = []
+    for path in args.libraries:
+        lib = load_library(path)
+        for gx, gy in GOALS[args.goals]:
+            task = compile_task(parse_task({"goal": {"feature": "pos", "target": [gx, gy]}}),
+                                lib.env.matching_schema)
+            res = evaluate_task(lib, task, methods, seeds=args.seeds, sampling=sampling)
+            for m in methods:
+                table[m].append(res["methods"][m]["normalized"])
+            spear.append(res["spearman"])
+            gaps.append(res["gap"])
+            print(json.dumps({"library": path, "goal": [gx, gy], "gap": round(res["gap"], 1),
+                              "spearman": round(res["spearman"], 3),
+                              **{m: round(res["methods"][m]["normalized"], 1) for m in methods}}),
+                  flush=True)
+    summary = {"bench": "planar_eval", "goals": args.goals, "libraries": args.libraries,
+               "sampling": sampling, "seeds": args.seeds,
+               "normalized_mean": {m: round(statistics.mean(v), 1) for m, v in table.items()},
+               "spearman_mean": round(statistics.mean(spear), 3),
+               "gap_median": round(statistics.median(gaps), 1)}
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from trainer.evaluate import EvalBudget, evaluate_task, spearman
+from trainer.library import SkillLibrary
+from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
+from trainer.spec import compile_task, parse_task
+
+SMALL = EvalBudget(oracle_skills=200, spearman_skills=100, env_cem_iterations=2,
+                   env_cem_samples=20, env_cem_elites=5, gd_steps=30)
+GOAL = {"goal": {"feature": "pos", "target": [60, -40]}}
+
+
+def test_spearman_matches_scipy() -> None:
+    from scipy.stats import spearmanr
+
+    gen = torch.Generator().manual_seed(0)
+    a = torch.rand(300, generator=gen)
+    b = a + 0.5 * torch.rand(300, generator=gen)
+    b[:10] = b[0]  # ties
+    assert spearman(a, b) == pytest.approx(spearmanr(a.numpy(), b.numpy()).statistic, abs=1e-9)
+
+
+def test_returns_sum_the_task_reward_over_the_episode(tiny_library: SkillLibrary) -> None:
+    task = compile_task(parse_task(GOAL), tiny_library.env.matching_schema)
+    z = torch.rand(3, tiny_library.skill_dim)
+    states = rollout_skills(tiny_library.actor, tiny_library.env, z)
+    assert states.shape == (3, tiny_library.env.horizon + 1, 2)
+    got = episode_returns(states, [task.segments[0].reward], [tiny_library.env.horizon])
+    want = -(states[:, 1:] - torch.tensor([60.0, -40.0])).norm(dim=-1).sum(dim=1)
+    torch.testing.assert_close(got, want)
+
+
+def test_sequence_rollout_switches_skills_at_segment_boundaries(tiny_library: SkillLibrary) -> None:
+    z = torch.rand(2, 2, tiny_library.skill_dim)
+    seq = rollout_sequence(tiny_library.actor, tiny_library.env, z, [7, 5])
+    first = rollout_skills(tiny_library.actor, tiny_library.env, z[:, 0], steps=7)
+    torch.testing.assert_close(seq[:, :8], first)
+    assert seq.shape[1] == 13
+
+
+def test_harness_reports_every_method_with_env_steps(tiny_library: SkillLibrary) -> None:
+    task = compile_task(parse_task(GOAL), tiny_library.env.matching_schema)
+    methods = ["irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random", "l1", "l2"]
+    res = evaluate_task(tiny_library, task, methods, seeds=2,
+                        sampling={"n_pearson": 128, "n_canonical": 64}, budget=SMALL)
+    assert set(res["methods"]) == set(methods)
+    h = tiny_library.env.horizon
+    for m in ("irm_cem", "irm_random", "irm_gd", "l1", "l2", "random"):
+        assert res["methods"][m]["env_steps"] == 0
+    assert res["methods"]["grid"]["env_steps"] == 10 * h
+    assert res["methods"]["env_rollout"]["env_steps"] == 10 * h
+    assert res["methods"]["env_cem"]["env_steps"] == 40 * h
+    for m, r in res["methods"].items():
+        assert len(r["returns"]) == 2
+        assert r["return_mean"] <= res["oracle"]["return"] + 1e-3 or m.startswith("env_cem")
+        if res["gap"] > 0:
+            want = [100 * (x - res["random_return"]) / res["gap"] for x in r["returns"]]
+            assert r["normalized"] == pytest.approx(sum(want) / 2)
+    assert -1.0 <= res["spearman"] <= 1.0
+
+
+def test_selection_is_deterministic_and_in_support(tiny_library: SkillLibrary) -> None:
+    task = compile_task(parse_task(GOAL), tiny_library.env.matching_schema)
+    cfg = sampling_config(tiny_library, {"n_pearson": 128, "n_canonical": 64}, seed=5)
+    m = Matching.build(tiny_library, cfg)
+    a = select_for_task(m, task, "cem", seed=1).to_dict()
+    b = select_for_task(Matching.build(tiny_library, cfg), task, "cem", seed=1).to_dict()
+    assert a["skill"] == b["skill"] and a["epic_loss"] == b["epic_loss"]
+    assert all(0.0 <= x <= 1.0 for x in a["skill"])
+    assert a["env_samples"] == 0 and a["candidates_scored"] == 5000
+
+
+def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:
+    wp = {"waypoints": [{"goal": {"feature": "pos", "target": [50, 50]}, "steps": 20},
+                        {"goal": {"feature": "pos", "target": [-50, 50]}, "steps": 20},
+                        {"goal": {"feature": "pos", "target": [-50, -50]}, "steps": 20}]}
+    task = compile_task(parse_task(wp), tiny_library.env.matching_schema)
+    m = Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 32}))
+    off = select_for_task(m, task, "random", n_candidates=200).to_dict()
+    assert [s["steps"] for s in off["skills"]] == [20, 20, 20] and off["env_samples"] == 0
+    roll = select_for_task(m, task, "random", variant="rollout", n_candidates=200).to_dict()
+    assert roll["env_samples"] == 20 + 40  # segment 1 rolls out 1 segment, segment 2 two
+
+
+def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "select", "--library", str(tiny_library_path),
+         "--task", json.dumps(GOAL), "--method", "random", "--seed", "0", "--json",
+         "--sampling", json.dumps({"n_pearson": 128, "n_canonical": 64})],
+        capture_output=True, text=True, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    for key in ("skill", "epic_loss", "method", "candidates_scored", "env_samples", "elapsed_ms"):
+        assert key in res
+    assert res["env_samples"] == 0 and res["method"] == "random"
+
+
+def test_cli_select_reports_spec_errors(tiny_library_path: Path) -> None:
+    bad = {"reward": "-dist(pso, [1, 2])"}
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "select", "--library", str(tiny_library_path),
+         "--task", json.dumps(bad), "--json"], capture_output=True, text=True)
+    assert out.returncode != 0 and "pos" in out.stderr

@@ -1,0 +1,30 @@
+"""Small building blocks shared by the agents."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or activate_last:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class BoxNormalizer(nn.Module):
+    """Maps a box [low, high] to [-1, 1]; the bounds are buffers, so they travel with the weights."""
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("low", low.clone().float())
+        self.register_buffer("high", high.clone().float())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 2.0 * (x - self.low) / (self.high - self.low) - 1.0

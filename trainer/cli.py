@@ -1,0 +1,157 @@
+"""The science commands of the ``skillmatch`` CLI: pretrain, select, evaluate.
+
+``service.cli`` adds serve / worker / migrate on top; this module never imports service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("skillmatch")
+
+
+def read_task_arg(value: str) -> Any:
+    """A task given inline as JSON, or as @path to a JSON file."""
+    text = Path(value[1:]).read_text() if value.startswith("@") else value
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--task is not valid JSON: {e}") from None
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from trainer.pretrain_cic import CICConfig
+    from trainer.train_library import train_library
+
+    if args.algo != "cic":
+        raise SystemExit(f"--algo {args.algo}: only 'cic' is implemented")
+    cfg = CICConfig(env=args.env, skill_dim=args.skill_dim, steps=args.steps, seed=args.seed,
+                    pair_mode=args.pair_mode, threads=args.threads)
+    bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
+
+    def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
+        bar.update(step - bar.n)
+        bar.set_postfix(disc_acc=f"{metrics.get('disc_acc', 0):.3f}")
+        return True
+
+    path, result = train_library(cfg, args.out, progress)
+    bar.close()
+    log.info("wrote %s (%d env steps, %d updates, %.0f s)", path, result.env_steps,
+             result.updates, result.wall_s)
+    return 0
+
+
+def _load_task(library_env_schema: dict[str, int], raw: Any) -> Any:
+    from trainer.spec import SpecError, compile_task, parse_task
+
+    try:
+        return compile_task(parse_task(raw), library_env_schema)
+    except SpecError as e:
+        where = f" at {e.location}" if e.location else ""
+        span = f" (chars {e.span[0]}-{e.span[1]})" if e.span else ""
+        raise SystemExit(f"task error [{e.code}]{where}{span}: {e.message}") from None
+
+
+def cmd_select(args: argparse.Namespace) -> int:
+    from trainer.library import load_library
+    from trainer.matching import Matching, sampling_config, select_for_task
+
+    lib = load_library(args.library)
+    task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
+    sampling = json.loads(args.sampling) if args.sampling else None
+    matching = Matching.build(lib, sampling_config(lib, sampling, seed=args.seed))
+    result = select_for_task(matching, task, args.method, seed=args.seed, variant=args.variant)
+    out = result.to_dict()
+    out.update(library=str(args.library), library_digest=lib.digest, spec_hash=task.spec_hash,
+               sampling=matching.sampling.to_dict(), context_ms=round(matching.build_ms, 1))
+    _emit(out, args.json)
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from trainer.evaluate import DEFAULT_METHODS, evaluate_task
+    from trainer.library import load_library
+
+    lib = load_library(args.library)
+    task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
+    methods = args.methods.split(",") if args.methods else list(DEFAULT_METHODS)
+    sampling = json.loads(args.sampling) if args.sampling else None
+    from tqdm import tqdm
+
+    with tqdm(total=len(methods), unit="method", disable=args.no_progress) as bar:
+        res = evaluate_task(lib, task, methods, seeds=args.seeds, sampling=sampling,
+                            progress=lambda m: bar.update(1))
+    _emit(res, args.json)
+    return 0
+
+
+def _emit(obj: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(obj) + "\n")
+    else:
+        sys.stdout.write(json.dumps(obj, indent=2) + "\n")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
+    p.add_argument("--env", default="planar")
+    p.add_argument("--algo", default="cic", choices=["cic"])
+    p.add_argument("--skill-dim", type=int, default=4)
+    p.add_argument("--steps", type=int, default=600_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pair-mode", choices=["step", "start"], default="step")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_pretrain)
+
+    p = sub.add_parser("select", help="pick the skill whose intrinsic reward best matches a task")
+    p.add_argument("--library", required=True, type=Path)
+    p.add_argument("--task", required=True, help="task JSON, or @file.json")
+    p.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
+    p.add_argument("--variant", default="offline", choices=["offline", "rollout"],
+                   help="sequencing variant for waypoint tasks")
+    p.add_argument("--sampling", default=None, help="JSON overrides of the library's EPIC sampling")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="one JSON line")
+    p.set_defaults(func=cmd_select)
+
+    p = sub.add_parser("evaluate", help="zero-shot comparison of selection methods on a task")
+    p.add_argument("--library", required=True, type=Path)
+    p.add_argument("--task", required=True, help="task JSON, or @file.json")
+    p.add_argument("--methods", default=None, help="comma-separated, default: all main methods")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--sampling", default=None)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="skillmatch", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_commands(sub)
+    return parser
+
+
+def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    return int(args.func(args))
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

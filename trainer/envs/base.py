@@ -1,0 +1,80 @@
+"""What every environment declares: named features, workspace bounds, horizon."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+
+@dataclass(frozen=True)
+class Feature:
+    """A named slice of the flat observation, with the box it lives in."""
+
+    name: str
+    start: int
+    dim: int
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    @property
+    def stop(self) -> int:
+        return self.start + self.dim
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Static facts about one environment that the matching core relies on.
+
+    ``disc_features`` are the features the skill discriminator sees; EPIC samples
+    states in that reduced space, so tasks are compiled against ``matching_schema``.
+    """
+
+    name: str
+    gym_id: str
+    features: tuple[Feature, ...]
+    disc_features: tuple[str, ...]
+    horizon: int
+    action_dim: int
+    skill_steps: int = 50  # pretraining resamples z this often
+    notes: str = ""
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def feature(self, name: str) -> Feature:
+        for f in self.features:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    @property
+    def obs_dim(self) -> int:
+        return max(f.stop for f in self.features)
+
+    @property
+    def schema(self) -> dict[str, int]:
+        """Feature schema of the full observation (name -> dimension), in layout order."""
+        return {f.name: f.dim for f in sorted(self.features, key=lambda f: f.start)}
+
+    @property
+    def matching_schema(self) -> dict[str, int]:
+        """Schema of the discriminator's input, the space EPIC samples in."""
+        return {n: self.feature(n).dim for n in self.disc_features}
+
+    @property
+    def disc_dim(self) -> int:
+        return sum(self.feature(n).dim for n in self.disc_features)
+
+    def disc_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Workspace box (low, high) of the discriminator input."""
+        low: list[float] = []
+        high: list[float] = []
+        for n in self.disc_features:
+            f = self.feature(n)
+            low.extend(f.low)
+            high.extend(f.high)
+        return torch.tensor(low), torch.tensor(high)
+
+    def disc_state(self, obs: torch.Tensor) -> torch.Tensor:
+        """Project flat observations (..., obs_dim) to discriminator input (..., disc_dim)."""
+        parts = [obs[..., self.feature(n).start : self.feature(n).stop] for n in self.disc_features]
+        return torch.cat(parts, dim=-1)

@@ -1,0 +1,187 @@
+"""Zero-shot evaluation harness: which skill does each method pick, and what does it return?
+
+For one library and one single-reward task, every method picks a skill (IRM methods with no
+environment samples; the env baselines by rolling skills out), the picked skill is rolled out
+with the deterministic policy, and its episode return is recorded. Over ``seeds`` selection
+seeds we report mean ± standard error, the env steps each method used, the oracle (best return
+of a dense sweep) and the normalised score 100 (R - R_random) / (R_oracle - R_random), where
+R_random is the mean return of a uniformly random skill (estimated on the same sweep). The gap
+R_oracle - R_random is reported beside the scores: a small gap means collapsed skills and makes
+normalised scores meaningless.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from trainer.library import SkillLibrary
+from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.rollout import episode_returns, rollout_skills
+from trainer.select import select_cem
+
+if TYPE_CHECKING:
+    from trainer.spec import CompiledTask
+
+log = logging.getLogger(__name__)
+
+IRM = {"irm_cem": "cem", "irm_random": "random", "irm_gd": "gd", "irm_grid": "grid"}
+ABLATIONS = {"l1": "l1", "l2": "l2", "l1_scale": "l1_scale", "l2_scale": "l2_scale"}
+ENV_METHODS = ("grid", "env_rollout", "env_cem", "random")
+ALL_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
+               "l1", "l2", "l1_scale", "l2_scale", "irm_grid")
+DEFAULT_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
+                   "l1", "l2")
+
+
+@dataclass(frozen=True)
+class EvalBudget:
+    oracle_skills: int = 2000  # dense sweep for the oracle and R_random
+    spearman_skills: int = 500
+    env_rollout_skills: int = 10
+    env_cem_iterations: int = 3
+    env_cem_samples: int = 50
+    env_cem_elites: int = 10
+    gd_steps: int = 500
+
+
+def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
+    n = len(xs)
+    mean = sum(xs) / n
+    if n < 2:
+        return mean, 0.0
+    var = sum((x - mean) ** 2 for x in xs) / (n - 1)
+    return mean, math.sqrt(var / n)
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman rank correlation (average ranks for ties)."""
+    def rank(x: torch.Tensor) -> torch.Tensor:
+        x = x.double()
+        order = torch.argsort(x)
+        r = torch.empty_like(x)
+        r[order] = torch.arange(len(x), dtype=torch.float64)
+        # average ties
+        uniq, inv = torch.unique(x, return_inverse=True)
+        if len(uniq) < len(x):
+            sums = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, r)
+            counts = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, torch.ones_like(r))
+            r = (sums / counts)[inv]
+        return r
+
+    ra, rb = rank(a), rank(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denom = float(ra.norm() * rb.norm())
+    return float((ra * rb).sum()) / denom if denom > 0 else 0.0
+
+
+class ReturnOracle:
+    """Episode returns of skills held for the whole horizon, batched."""
+
+    def __init__(self, library: SkillLibrary, task: CompiledTask) -> None:
+        if task.is_sequence:
+            raise ValueError("the zero-shot harness evaluates single-reward tasks")
+        self.library = library
+        self.reward = task.segments[0].reward
+        self.horizon = library.env.horizon
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        states = rollout_skills(self.library.actor, self.library.env, z, self.horizon)
+        return episode_returns(states, [self.reward], [self.horizon])
+
+
+def evaluate_task(
+    library: SkillLibrary,
+    task: CompiledTask,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    seeds: int = 3,
+    sampling: dict[str, Any] | None = None,
+    budget: EvalBudget = EvalBudget(),
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    unknown = [m for m in methods if m not in ALL_METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; valid: {', '.join(ALL_METHODS)}")
+    t0 = time.perf_counter()
+    d = library.skill_dim
+    low, high = library.support
+    returns_of = ReturnOracle(library, task)
+    horizon = library.env.horizon
+    gen = torch.Generator().manual_seed(12345)  # the sweep is the same for every method
+    sweep = low + (high - low) * torch.rand(budget.oracle_skills, d, generator=gen)
+    sweep_returns = returns_of(sweep)
+    r_oracle = float(sweep_returns.max())
+    r_random = float(sweep_returns.mean())
+
+    per_method: dict[str, dict[str, Any]] = {}
+    matchings = [Matching.build(library, sampling_config(library, sampling, seed=s)) for s in range(seeds)]
+    for m in methods:
+        rets: list[float] = []
+        skills: list[list[float]] = []
+        env_steps = 0
+        for s, matching in enumerate(matchings):
+            if m in IRM or m in ABLATIONS:
+                method = IRM.get(m, "cem")
+                metric = ABLATIONS.get(m, "epic")
+                extra = {"steps": budget.gd_steps} if method == "gd" else {}
+                z = torch.tensor([select_for_task(matching, task, method, seed=s, metric=metric,
+                                                  **extra).segments[0].skill])
+                steps = 0
+            elif m == "grid":
+                cands = torch.linspace(0, 1, 10)[:, None] * (high - low) + low
+                z, steps = cands[int(returns_of(cands).argmax())][None], 10 * horizon
+            elif m == "env_rollout":
+                g = torch.Generator().manual_seed(1000 + s)
+                cands = low + (high - low) * torch.rand(budget.env_rollout_skills, d, generator=g)
+                z = cands[int(returns_of(cands).argmax())][None]
+                steps = budget.env_rollout_skills * horizon
+            elif m == "env_cem":
+                res = select_cem(lambda zz: -returns_of(zz), d, low, high, seed=2000 + s,
+                                 iterations=budget.env_cem_iterations, samples=budget.env_cem_samples,
+                                 elites=budget.env_cem_elites)
+                z, steps = torch.tensor([res.skill]), res.candidates_scored * horizon
+            elif m == "random":
+                g = torch.Generator().manual_seed(3000 + s)
+                z, steps = low + (high - low) * torch.rand(1, d, generator=g), 0
+            else:  # pragma: no cover - guarded above
+                raise AssertionError(m)
+            rets.append(float(returns_of(z)[0]))
+            skills.append([round(float(x), 5) for x in z[0]])
+            env_steps = max(env_steps, steps)
+        mean, se = _mean_se(rets)
+        per_method[m] = {"return_mean": mean, "return_se": se, "env_steps": env_steps,
+                         "returns": rets, "skills": skills}
+        if progress:
+            progress(m)
+        log.info("%s: return %.1f ± %.1f", m, mean, se)
+
+    # The oracle is the best return seen anywhere: the dense sweep or any method's pick.
+    r_oracle = max([r_oracle] + [r for v in per_method.values() for r in v["returns"]])
+    gap = r_oracle - r_random
+    for v in per_method.values():
+        norm = [100.0 * (r - r_random) / gap if gap > 0 else float("nan") for r in v["returns"]]
+        v["normalized"], v["normalized_se"] = _mean_se(norm)
+
+    # Rank agreement between EPIC loss and return over random skills (seed-0 context).
+    g = torch.Generator().manual_seed(4242)
+    probe = low + (high - low) * torch.rand(budget.spearman_skills, d, generator=g)
+    with torch.no_grad():
+        losses = matchings[0].loss_fn(task.segments[0].reward)(probe)
+    rho_s = spearman(losses, returns_of(probe))
+    return {
+        "methods": per_method,
+        "oracle": {"return": r_oracle, "skills_swept": budget.oracle_skills},
+        "random_return": r_random,
+        "gap": gap,
+        "spearman": rho_s,
+        "seeds": seeds,
+        "sampling": matchings[0].sampling.to_dict(),
+        "library": library.digest,
+        "elapsed_s": round(time.perf_counter() - t0, 2),
+    }

@@ -1,0 +1,200 @@
+"""The skill-library artifact: manifest.json + safetensors, checksummed, written atomically.
+
+A version is a directory. ``manifest.json`` lists every other file with its sha256;
+loading verifies them all. No pickle anywhere: tensors are safetensors, the rest JSON.
+The version's identity is the sha256 of its manifest bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from trainer.agents.actor_critic import SkillActor
+from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
+from trainer.envs import EnvSpec, get_env_spec
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+POLICY = "policy.safetensors"
+DISCRIMINATOR = "discriminator.safetensors"
+
+
+class LibraryError(Exception):
+    """A library directory that cannot be used (missing, malformed, or corrupted)."""
+
+
+class LibraryIntegrityError(LibraryError):
+    """A file's bytes do not match the checksum recorded in the manifest."""
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    import numpy
+    import safetensors
+
+    from trainer import __version__
+
+    return {"skillmatch": __version__, "torch": torch.__version__, "numpy": numpy.__version__,
+            "safetensors": safetensors.__version__, "python": platform.python_version()}
+
+
+@dataclass
+class SkillLibrary:
+    path: Path
+    manifest: dict[str, Any]
+    actor: SkillActor
+    discriminator: CICDiscriminator
+    env: EnvSpec
+    digest: str  # sha256 of manifest.json
+
+    @property
+    def skill_dim(self) -> int:
+        return int(self.manifest["skill_dim"])
+
+    @property
+    def support(self) -> tuple[torch.Tensor, torch.Tensor]:
+        s = self.manifest["skill_support"]
+        return torch.tensor(s["low"], dtype=torch.float32), torch.tensor(s["high"], dtype=torch.float32)
+
+    @property
+    def matching(self) -> dict[str, Any]:
+        """The sampling the library recommends for EPIC (see docs/decisions.md)."""
+        return dict(self.manifest.get("matching", {}))
+
+
+def write_library(
+    out_dir: str | os.PathLike[str],
+    *,
+    env: EnvSpec,
+    actor: SkillActor,
+    discriminator: CICDiscriminator,
+    algo: str,
+    hyperparameters: dict[str, Any],
+    matching: dict[str, Any],
+    seed: int,
+    training: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a library version to ``out_dir`` atomically (temp dir in the same parent, then rename).
+
+    Refuses to overwrite an existing directory: versions are immutable.
+    """
+    out = Path(out_dir)
+    if out.exists():
+        raise LibraryError(f"{out} already exists; library versions are immutable")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        save_file({k: v.contiguous() for k, v in actor.state_dict().items()}, str(tmp / POLICY))
+        save_file({k: v.contiguous() for k, v in discriminator.state_dict().items()},
+                  str(tmp / DISCRIMINATOR))
+        low, high = torch.zeros(discriminator.skill_dim), torch.ones(discriminator.skill_dim)
+        shape = discriminator.shape
+        manifest: dict[str, Any] = {
+            "format_version": FORMAT_VERSION,
+            "env": env.name,
+            "algo": algo,
+            "skill_dim": discriminator.skill_dim,
+            "skill_support": {"low": low.tolist(), "high": high.tolist()},
+            "disc_features": list(env.disc_features),
+            "networks": {
+                "policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
+                           "action_dim": actor.action_dim, "hidden": actor.hidden},
+                "discriminator": {"state_dim": shape.state_dim, "skill_dim": shape.skill_dim,
+                                  "hidden": shape.hidden, "embed": shape.embed,
+                                  "temperature": shape.temperature},
+            },
+            "hyperparameters": hyperparameters,
+            "matching": matching,
+            "seed": seed,
+            "training": training or {},
+            "package_versions": package_versions(),
+            "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "files": {name: sha256_file(tmp / name) for name in (POLICY, DISCRIMINATOR)},
+        }
+        if extra:
+            manifest.update(extra)
+        with (tmp / MANIFEST).open("w") as f:
+            json.dump(manifest, f, indent=2, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
+    p = Path(path) / MANIFEST
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise LibraryError(f"{path}: no {MANIFEST}; not a skill library") from None
+    try:
+        manifest = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise LibraryError(f"{p}: manifest is not valid JSON ({e})") from None
+    if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
+        raise LibraryError(f"{p}: unsupported manifest format {manifest.get('format_version')!r}"
+                           if isinstance(manifest, dict) else f"{p}: manifest is not an object")
+    return manifest, hashlib.sha256(raw).hexdigest()
+
+
+def verify_library(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
+    """Check every checksum in the manifest; returns (manifest, digest)."""
+    manifest, digest = read_manifest(path)
+    files = manifest.get("files")
+    if not isinstance(files, dict) or not files:
+        raise LibraryError(f"{path}: manifest lists no files")
+    for name, expected in files.items():
+        if "/" in name or name.startswith(".") or name == MANIFEST:
+            raise LibraryError(f"{path}: manifest names an invalid file {name!r}")
+        f = Path(path) / name
+        if not f.is_file():
+            raise LibraryIntegrityError(f"{path}: {name} is missing")
+        actual = sha256_file(f)
+        if actual != expected:
+            raise LibraryIntegrityError(
+                f"{path}: {name} is corrupted (sha256 {actual[:12]}…, manifest says {expected[:12]}…)")
+    return manifest, digest
+
+
+def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
+    """Load and verify a library directory. Never unpickles: safetensors + JSON only."""
+    manifest, digest = verify_library(path)
+    env = get_env_spec(manifest["env"])
+    low, high = env.disc_bounds()
+    try:
+        p = manifest["networks"]["policy"]
+        actor = SkillActor(p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"], low, high)
+        actor.load_state_dict(load_file(str(Path(path) / POLICY)))
+        ds = DiscriminatorShape(**manifest["networks"]["discriminator"])
+        disc = CICDiscriminator(ds, low, high)
+        disc.load_state_dict(load_file(str(Path(path) / DISCRIMINATOR)))
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise LibraryError(f"{path}: cannot build the networks from the manifest ({e})") from None
+    actor.eval()
+    disc.eval()
+    for m in (actor, disc):
+        m.requires_grad_(False)
+    return SkillLibrary(Path(path), manifest, actor, disc, env, digest)

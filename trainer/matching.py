@@ -1,0 +1,157 @@
+"""Intrinsic reward matching for one library: sampling choice, cached context, task selection.
+
+This is the one entry point the CLI, the evaluation harness and the service use to turn a
+(library, compiled task, method) into skills. Everything here is free of environment samples
+except the "rollout" sequencing variant, which says how many it used.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Literal
+
+import torch
+
+from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
+from trainer.library import SkillLibrary
+from trainer.rollout import rollout_sequence
+from trainer.select import LossFn, SelectionResult, select, select_sequence, select_sequence_rollout
+
+if TYPE_CHECKING:
+    from trainer.spec import CompiledTask
+
+log = logging.getLogger(__name__)
+
+IRM_METHODS = ("cem", "random", "gd", "grid")
+METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale")
+SequenceVariant = Literal["offline", "rollout"]
+
+
+def sampling_config(library: SkillLibrary, overrides: Mapping[str, Any] | None = None,
+                    seed: int | None = None) -> SamplingConfig:
+    """The library's recommended sampling, with request overrides and an explicit seed on top."""
+    merged: dict[str, Any] = dict(library.matching)
+    merged.update(overrides or {})
+    if seed is not None:
+        merged["seed"] = seed
+    return SamplingConfig.from_dict(merged)
+
+
+@dataclass
+class Matching:
+    """A library with one sampling config and its precomputed CIC context."""
+
+    library: SkillLibrary
+    sampling: SamplingConfig
+    context: CICMatchingContext
+    build_ms: float = 0.0
+
+    @classmethod
+    def build(cls, library: SkillLibrary, sampling: SamplingConfig,
+              pearson_states: torch.Tensor | None = None) -> Matching:
+        t0 = time.perf_counter()
+        low, high = library.env.disc_bounds()
+        samples = make_samples(low, high, sampling, pearson_states=pearson_states)
+        with torch.no_grad():
+            ctx = CICMatchingContext.build(library.discriminator, samples)
+        ms = 1e3 * (time.perf_counter() - t0)
+        log.info("matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms)
+        return cls(library, sampling, ctx, ms)
+
+    def loss_fn(self, reward: Any, metric: str = "epic") -> LossFn:
+        if metric == "epic":
+            return self.context.task_for_reward(reward).loss
+        if metric in METRICS:
+            return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
+        raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
+
+
+@dataclass
+class TaskSelection:
+    method: str
+    metric: str
+    segments: list[SelectionResult]
+    steps: list[int | None]
+    is_sequence: bool
+    elapsed_ms: float
+    variant: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def env_samples(self) -> int:
+        return sum(r.env_samples for r in self.segments)
+
+    @property
+    def candidates_scored(self) -> int:
+        return sum(r.candidates_scored for r in self.segments)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "method": self.method,
+            "metric": self.metric,
+            "candidates_scored": self.candidates_scored,
+            "env_samples": self.env_samples,
+            "elapsed_ms": round(self.elapsed_ms, 3),
+        }
+        if self.is_sequence:
+            out["skills"] = [
+                {"skill": r.skill, "epic_loss": r.loss, "steps": n}
+                for r, n in zip(self.segments, self.steps, strict=True)
+            ]
+            out["epic_loss"] = sum(r.loss for r in self.segments) / len(self.segments)
+            out["variant"] = self.variant
+        else:
+            out["skill"] = self.segments[0].skill
+            out["epic_loss"] = self.segments[0].loss
+        out.update(self.extra)
+        return out
+
+
+def select_for_task(
+    matching: Matching,
+    task: CompiledTask,
+    method: str = "cem",
+    seed: int = 0,
+    metric: str = "epic",
+    variant: SequenceVariant = "offline",
+    **budget: Any,
+) -> TaskSelection:
+    """Pick z* (or one z per waypoint segment) for a compiled task."""
+    if method not in IRM_METHODS:
+        raise ValueError(f"unknown method {method!r}; valid: {', '.join(IRM_METHODS)}")
+    t0 = time.perf_counter()
+    lib = matching.library
+    low, high = lib.support
+    d = lib.skill_dim
+    rewards = [seg.reward for seg in task.segments]
+    steps = [seg.steps for seg in task.segments]
+    if not task.is_sequence:
+        results = [select(method, matching.loss_fn(rewards[0], metric), d, low, high, seed, **budget)]
+    elif variant == "offline":
+        fns = [matching.loss_fn(r, metric) for r in rewards]
+        results = select_sequence(fns, method, d, low, high, seed, **budget)
+    elif variant == "rollout":
+        def make_loss(k: int, pearson: torch.Tensor | None) -> LossFn:
+            if pearson is None:
+                return matching.loss_fn(rewards[k], metric)
+            m = Matching.build(lib, matching.sampling, pearson_states=lib.env.disc_state(pearson))
+            return m.loss_fn(rewards[k], metric)
+
+        def rollout(skills: list[list[float]], seg_steps: list[int]) -> torch.Tensor:
+            z = torch.tensor(skills, dtype=torch.float32)[None]
+            states = rollout_sequence(lib.actor, lib.env, z, seg_steps)[0]
+            return states[-seg_steps[-1]:]
+
+        results = select_sequence_rollout(make_loss, rollout, [int(s or 0) for s in steps], method,
+                                          d, low=low, high=high, seed=seed, **budget)
+    else:
+        raise ValueError(f"unknown sequencing variant {variant!r}; valid: offline, rollout")
+    return TaskSelection(method, metric, results, steps, task.is_sequence,
+                         1e3 * (time.perf_counter() - t0), variant if task.is_sequence else None)
+
+
+def with_seed(cfg: SamplingConfig, seed: int) -> SamplingConfig:
+    return replace(cfg, seed=seed)

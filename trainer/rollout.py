@@ -1,0 +1,61 @@
+"""Batched zero-shot rollouts of skills: K skills (or K skill sequences) stepped together."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+
+from trainer.agents.actor_critic import SkillActor
+from trainer.envs import EnvSpec
+from trainer.envs.planar import BatchedPlanar
+
+TaskReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def make_batched_env(spec: EnvSpec, n: int) -> BatchedPlanar:
+    if spec.name == "planar":
+        return BatchedPlanar(n)
+    raise ValueError(f"no batched implementation of env {spec.name!r}")
+
+
+@torch.no_grad()
+def rollout_sequence(
+    actor: SkillActor, spec: EnvSpec, skills: torch.Tensor, steps: Sequence[int]
+) -> torch.Tensor:
+    """Roll out K skill sequences from the env's start state with the deterministic policy.
+
+    ``skills`` is (K, S, d): segment k runs skill skills[:, k] for steps[k] steps.
+    Returns the visited states (K, sum(steps) + 1, obs_dim), the start state first.
+    """
+    if skills.dim() != 3 or skills.shape[1] != len(steps):
+        raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
+    env = make_batched_env(spec, skills.shape[0])
+    obs = env.reset()
+    states = [obs]
+    for k, n in enumerate(steps):
+        z = skills[:, k]
+        for _ in range(n):
+            obs = env.step(actor(obs, z))
+            states.append(obs)
+    return torch.stack(states, dim=1)
+
+
+def rollout_skills(actor: SkillActor, spec: EnvSpec, skills: torch.Tensor, steps: int | None = None) -> torch.Tensor:
+    """One skill held for the whole episode (default: the env's horizon). (K, T + 1, obs_dim)."""
+    return rollout_sequence(actor, spec, skills[:, None, :], [steps or spec.horizon])
+
+
+def episode_returns(
+    states: torch.Tensor, rewards: Sequence[TaskReward], steps: Sequence[int]
+) -> torch.Tensor:
+    """Sum of each segment's reward over its own transitions: (K,)."""
+    total = torch.zeros(states.shape[0])
+    t = 0
+    for reward, n in zip(rewards, steps, strict=True):
+        s, s_next = states[:, t : t + n], states[:, t + 1 : t + n + 1]
+        k = states.shape[0]
+        r = reward(s.reshape(k * n, -1), s_next.reshape(k * n, -1)).reshape(k, n)
+        total += r.sum(dim=1)
+        t += n
+    return total
