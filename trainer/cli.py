@@ -99,7 +99,7 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
         sys.stdout.write(json.dumps(obj, indent=2) + "\n")
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
     p.add_argument("--env", default="planar")
     p.add_argument("--algo", default="cic", choices=["cic"])

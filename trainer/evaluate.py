@@ -129,7 +129,7 @@ def evaluate_task(
             if m in IRM or m in ABLATIONS:
                 method = IRM.get(m, "cem")
                 metric = ABLATIONS.get(m, "epic")
-                extra = {"steps": budget.gd_steps} if method == "gd" else {}
+                extra: dict[str, Any] = {"steps": budget.gd_steps} if method == "gd" else {}
                 z = torch.tensor([select_for_task(matching, task, method, seed=s, metric=metric,
                                                   **extra).segments[0].skill])
                 steps = 0

@@ -137,6 +137,10 @@ def write_library(
             json.dump(manifest, f, indent=2, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
+        # mkdtemp makes 0700; a version is read by other users and processes (server, worker).
+        os.chmod(tmp, 0o755)
+        for written in tmp.iterdir():
+            os.chmod(written, 0o644)
         os.rename(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -92,4 +92,4 @@ class BatchedPlanar:
 
 def register() -> None:
     if PLANAR.gym_id not in gym.registry:
-        gym.register(id=PLANAR.gym_id, entry_point=PlanarEnv, max_episode_steps=None)
+        gym.register(id=PLANAR.gym_id, entry_point="trainer.envs.planar:PlanarEnv")

@@ -1,0 +1,128 @@
+"""Batched EPIC + CEM against the reference's per-candidate loop (PAPER.md bug 1).
+
+Prints one JSON line:
+  context_ms                 build CICMatchingContext (2 N M pred_net evaluations)
+  task_ms                    canonicalise the task reward over N (2M + 1) pairs and build its matcher
+  batched_cem_ms             median of one CEM selection (5 x 1000) with a warm context
+  per_candidate_ms           mean time to score one candidate the reference's way: full critic on
+                             all N (2M + 1) pairs, canonicalise, Pearson
+  extrapolated_loop_cem_ms   per_candidate_ms * 5000
+  ratio                      extrapolated_loop_cem_ms / batched_cem_ms
+  ratio_cold                 extrapolated_loop_cem_ms / (context_ms + task_ms + batched_cem_ms)
+
+Usage: python bench/epic.py [--skill-dim 8] [--n 1024] [--m 1024] [--loop-candidates 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import statistics
+import time
+
+import torch
+
+from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
+from trainer.epic import (
+    CICMatchingContext,
+    SamplingConfig,
+    canonicalize,
+    make_samples,
+    pearson_distance,
+)
+from trainer.select import select_cem
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--skill-dim", type=int, default=8)
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--embed", type=int, default=64)
+    p.add_argument("--n", type=int, default=1024, help="Pearson pairs")
+    p.add_argument("--m", type=int, default=1024, help="canonical samples")
+    p.add_argument("--kind", default="workspace", choices=["workspace", "local", "gaussian"])
+    p.add_argument("--cem-repeats", type=int, default=7)
+    p.add_argument("--loop-candidates", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    low, high = torch.full((2,), -128.0), torch.full((2,), 128.0)
+    disc = CICDiscriminator(
+        DiscriminatorShape(2, args.skill_dim, hidden=args.hidden, embed=args.embed), low, high
+    ).eval()
+    goal = torch.tensor([64.0, -32.0])
+
+    def task_reward(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        return -(s_next - goal).norm(dim=-1)
+
+    def critic(s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return disc.reward(s, s_next, z)
+
+    cfg = SamplingConfig(kind=args.kind, n_pearson=args.n, n_canonical=args.m, seed=args.seed)
+    samples = make_samples(low, high, cfg)
+
+    t0 = time.perf_counter()
+    ctx = CICMatchingContext.build(disc, samples)
+    context_ms = 1e3 * (time.perf_counter() - t0)
+
+    t0 = time.perf_counter()
+    matcher = ctx.task_for_reward(task_reward)
+    task_ms = 1e3 * (time.perf_counter() - t0)
+
+    select_cem(matcher.loss, args.skill_dim, seed=0)  # warm-up
+    cem_ms, cem_loss = [], 0.0
+    for rep in range(args.cem_repeats):
+        t0 = time.perf_counter()
+        res = select_cem(matcher.loss, args.skill_dim, seed=rep)
+        cem_ms.append(1e3 * (time.perf_counter() - t0))
+        cem_loss = res.loss
+    batched_cem_ms = statistics.median(cem_ms)
+
+    # The reference's approach: every candidate re-evaluates the whole critic on every pair.
+    gen = torch.Generator().manual_seed(args.seed)
+    candidates = torch.rand(args.loop_candidates, args.skill_dim, generator=gen)
+    with torch.no_grad():
+        c_ext = canonicalize(task_reward, samples)
+        loop_losses, loop_ms = [], []
+        for z in candidates:
+            t0 = time.perf_counter()
+            c_int = canonicalize(functools.partial(critic, z=z), samples)
+            loop_losses.append(pearson_distance(c_int, c_ext))
+            loop_ms.append(1e3 * (time.perf_counter() - t0))
+        fast = matcher.loss(candidates)
+    per_candidate_ms = statistics.mean(loop_ms)
+    extrapolated = per_candidate_ms * 5000
+    max_err = max(abs(a - float(b)) for a, b in zip(loop_losses, fast, strict=True))
+
+    print(
+        json.dumps(
+            {
+                "bench": "epic",
+                "kind": args.kind,
+                "skill_dim": args.skill_dim,
+                "hidden": args.hidden,
+                "embed": args.embed,
+                "n_pearson": args.n,
+                "n_canonical": args.m,
+                "threads": torch.get_num_threads(),
+                "context_ms": round(context_ms, 1),
+                "task_ms": round(task_ms, 1),
+                "batched_cem_ms": round(batched_cem_ms, 2),
+                "batched_cem_ms_runs": [round(x, 2) for x in cem_ms],
+                "per_candidate_ms": round(per_candidate_ms, 1),
+                "loop_candidates": args.loop_candidates,
+                "extrapolated_loop_cem_ms": round(extrapolated, 0),
+                "ratio": round(extrapolated / batched_cem_ms, 0),
+                "ratio_cold": round(extrapolated / (context_ms + task_ms + batched_cem_ms), 1),
+                "cem_loss": round(cem_loss, 5),
+                "fast_vs_loop_max_abs_err": max_err,
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
