@@ -46,11 +46,13 @@ SkillRewardFn = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 SamplingKind = Literal["workspace", "local", "gaussian"]
 SAMPLING_KINDS: tuple[str, ...] = ("workspace", "local", "gaussian")
+Anchor = Literal["each", "first"]
+ANCHORS: tuple[str, ...] = ("each", "first")
 AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
 ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
 
 # Bump when the sampling algorithm changes, so cached contexts keyed by SamplingConfig.key() expire.
-SAMPLING_VERSION = 1
+SAMPLING_VERSION = 2
 # Pairs per chunk: bounds memory at N * M = 1M pairs; 16k was the fastest size measured on CPU.
 DEFAULT_MAX_PAIRS = 1 << 14
 _EPS64 = float(torch.finfo(torch.float64).eps)
@@ -82,8 +84,14 @@ class SamplingConfig:
     local_scale: float = 10.0
     gaussian_sigma: float = 1.0
     seed: int = 0
+    # Where the canonical states of the s' term are centred for "local"/"gaussian": "each"
+    # (around s'_i itself) or "first" (around s_i, like the s term), which keeps potential
+    # shaping removed up to a (gamma^2 - gamma) residual (see the module docstring).
+    anchor: Anchor = "each"
 
     def __post_init__(self) -> None:
+        if self.anchor not in ANCHORS:
+            raise ValueError(f"unknown anchor {self.anchor!r}; valid: {', '.join(ANCHORS)}")
         if self.kind not in SAMPLING_KINDS:
             raise ValueError(
                 f"unknown sampling kind {self.kind!r}; valid: {', '.join(SAMPLING_KINDS)}"
@@ -135,6 +143,7 @@ class EpicSamples:
     gamma: float
     clip_low: Tensor | None = None
     clip_high: Tensor | None = None
+    anchor: Anchor = "each"
 
     def __post_init__(self) -> None:
         if self.s.ndim != 2 or self.s.shape != self.s_next.shape:
@@ -166,6 +175,10 @@ class EpicSamples:
     def dtype(self) -> torch.dtype:
         return self.s.dtype
 
+    def next_anchor(self, s: Tensor, s_next: Tensor) -> Tensor:
+        """States around which the canonical samples of the s' term are drawn."""
+        return s if self.anchor == "first" else s_next
+
     def canonical_for(self, x: Tensor) -> Tensor:
         """Canonical next-states (n, M, d) for the first states x (n, d)."""
         if self.mode == "shared":
@@ -187,6 +200,7 @@ class EpicSamples:
             self.gamma,
             cast_opt(self.clip_low),
             cast_opt(self.clip_high),
+            self.anchor,
         )
 
     def to_tensors(self, prefix: str = "") -> dict[str, Tensor]:
@@ -196,6 +210,7 @@ class EpicSamples:
             f"{prefix}canonical": self.canonical,
             f"{prefix}offset_mode": torch.tensor(int(self.mode == "offset")),
             f"{prefix}gamma": torch.tensor(self.gamma, dtype=torch.float64),
+            f"{prefix}anchor_first": torch.tensor(int(self.anchor == "first")),
         }
         if self.clip_low is not None and self.clip_high is not None:
             out[f"{prefix}clip_low"] = self.clip_low
@@ -213,6 +228,7 @@ class EpicSamples:
             gamma=float(tensors[f"{prefix}gamma"]),
             clip_low=tensors.get(f"{prefix}clip_low"),
             clip_high=tensors.get(f"{prefix}clip_high"),
+            anchor="first" if int(tensors.get(f"{prefix}anchor_first", torch.tensor(0))) else "each",
         )
 
 
@@ -264,7 +280,8 @@ def make_samples(
         canonical = cfg.gaussian_sigma * torch.randn(m, d, generator=gen, dtype=torch.float64)
         mode = "offset"
     return EpicSamples(
-        s.to(dtype), s_next.to(dtype), canonical.to(dtype), mode, cfg.gamma, clip_low, clip_high
+        s.to(dtype), s_next.to(dtype), canonical.to(dtype), mode, cfg.gamma, clip_low, clip_high,
+        cfg.anchor,
     )
 
 
@@ -280,9 +297,11 @@ def _eval_reward(reward_fn: RewardFn, s: Tensor, s_next: Tensor) -> Tensor:
     return r
 
 
-def _mean_over_canonical(reward_fn: RewardFn, x: Tensor, samples: EpicSamples) -> Tensor:
-    """mean_j r(x_i, X_j(x_i)) for a chunk of first states x (n, d) -> (n,)."""
-    canon = samples.canonical_for(x)
+def _mean_over_canonical(
+    reward_fn: RewardFn, x: Tensor, samples: EpicSamples, anchor: Tensor | None = None
+) -> Tensor:
+    """mean_j r(x_i, X_j(a_i)) for a chunk of first states x (n, d) -> (n,); a = anchor or x."""
+    canon = samples.canonical_for(x if anchor is None else anchor)
     first = x.unsqueeze(1).expand_as(canon)
     n, m, d = canon.shape
     r = _eval_reward(reward_fn, first.reshape(n * m, d), canon.reshape(n * m, d))
@@ -302,7 +321,9 @@ def canonicalize(
         s = samples.s[start : start + rows]
         s_next = samples.s_next[start : start + rows]
         direct = _eval_reward(reward_fn, s, s_next)
-        from_next = _mean_over_canonical(reward_fn, s_next, samples)
+        from_next = _mean_over_canonical(
+            reward_fn, s_next, samples, samples.next_anchor(s, s_next)
+        )
         from_s = _mean_over_canonical(reward_fn, s, samples)
         out.append(direct + samples.gamma * from_next - from_s)
     return torch.cat(out)
@@ -404,7 +425,7 @@ class TaskMatcher:
         """Clipped Pearson correlation per candidate, (K,) float64."""
         h = _embed(self.disc, z)
         if self.c_norm == 0.0:  # constant external reward: rho = 0 by definition
-            return torch.zeros(h.shape[0], dtype=torch.float64)
+            return (h * 0.0).sum(dim=-1)  # zeros that keep the graph, so GD sees a zero gradient
         q = ((h @ self.sigma) * h).sum(dim=-1)  # |centred C(r_int)|^2 * T^2
         ok = q > self.q_tol
         denom = torch.sqrt(q.clamp_min(max(self.q_tol, torch.finfo(q.dtype).tiny))) * self.c_norm
@@ -530,7 +551,9 @@ class CICMatchingContext:
             parts = []
             for a in range(0, samples.n, rows):
                 b = a + rows
-                from_next = mean_g(enc_sn_first[a:b], samples.s_next[a:b])
+                from_next = mean_g(
+                    enc_sn_first[a:b], samples.next_anchor(samples.s[a:b], samples.s_next[a:b])
+                )
                 from_s = mean_g(enc_s[a:b], samples.s[a:b])
                 parts.append(g_pairs[a:b] + gamma * from_next - from_s)
             phi = torch.cat(parts).to(torch.float64)
@@ -671,7 +694,7 @@ def canonicalize_reference(reward_fn: RewardFn, samples: EpicSamples) -> np.ndar
         for i in range(samples.n):
             s_i, sn_i = samples.s[i], samples.s_next[i]
             direct = float(reward_fn(s_i[None], sn_i[None])[0])
-            x_next = _canonical_states_literal(samples, sn_i)
+            x_next = _canonical_states_literal(samples, s_i if samples.anchor == "first" else sn_i)
             x_s = _canonical_states_literal(samples, s_i)
             mean_next = float(reward_fn(sn_i.repeat(m, 1), x_next).double().sum()) / m
             mean_s = float(reward_fn(s_i.repeat(m, 1), x_s).double().sum()) / m

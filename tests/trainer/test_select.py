@@ -216,3 +216,17 @@ def test_cem_on_cic_fast_path() -> None:
         assert res.loss == pytest.approx(again, abs=1e-6)
     cem = select("cem", matcher.loss, 4)
     assert cem.loss <= select("grid", matcher.loss, 4).loss + 0.05
+
+
+def test_gd_on_a_constant_task_reward_returns_without_error() -> None:
+    """A reward that ignores the state has rho = 0 for every skill; GD must not crash on it."""
+    from trainer.select import select_gd
+
+    torch.manual_seed(0)
+    low, high = torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0])
+    disc = CICDiscriminator(DiscriminatorShape(2, 3, 16, 8), low, high)
+    samples = make_samples(low, high, SamplingConfig(n_pearson=32, n_canonical=8))
+    ctx = CICMatchingContext.build(disc, samples)
+    matcher = ctx.task_for_reward(lambda s, sn: torch.ones(s.shape[0]))
+    res = select_gd(matcher.loss, 3, steps=5)
+    assert res.loss == pytest.approx(2 ** -0.5)
