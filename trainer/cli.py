@@ -32,8 +32,10 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     if args.algo != "cic":
         raise SystemExit(f"--algo {args.algo}: only 'cic' is implemented")
-    cfg = CICConfig(env=args.env, skill_dim=args.skill_dim, steps=args.steps, seed=args.seed,
+    cfg = CICConfig(env=args.env, skill_dim=args.skill_dim, seed=args.seed,
                     pair_mode=args.pair_mode, threads=args.threads)
+    if args.steps is not None:
+        cfg.steps = args.steps
     bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
 
     def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
@@ -104,7 +106,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--env", default="planar")
     p.add_argument("--algo", default="cic", choices=["cic"])
     p.add_argument("--skill-dim", type=int, default=4)
-    p.add_argument("--steps", type=int, default=600_000)
+    p.add_argument("--steps", type=int, default=None, help="env steps (default: CICConfig's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pair-mode", choices=["step", "start"], default="step")
     p.add_argument("--threads", type=int, default=1)

@@ -39,13 +39,13 @@ ProgressFn = Callable[[int, int, dict[str, float]], bool]
 class CICConfig:
     env: str = "planar"
     skill_dim: int = 4
-    steps: int = 600_000  # env steps, summed over the parallel envs
+    steps: int = 1_000_000  # env steps, summed over the parallel envs
     seed: int = 0
     n_envs: int = 32
     batch_size: int = 512
     buffer_size: int = 300_000
     learning_starts: int = 8_192
-    hidden: int = 256
+    hidden: int = 128  # 256 halves the updates per second on this CPU
     disc_hidden: int = 64
     embed: int = 64
     temperature: float = 0.5
@@ -55,7 +55,7 @@ class CICConfig:
     tau: float = 0.01
     expl_std_start: float = 1.0
     expl_std_end: float = 0.1
-    expl_decay_steps: int = 300_000
+    expl_decay_steps: int = 150_000  # skills separate only once the noise is low
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
     knn_k: int = 16

@@ -13,8 +13,9 @@ from trainer.pretrain_cic import CICConfig, PretrainResult, ProgressFn, pretrain
 def recommended_matching(cfg: CICConfig) -> dict[str, Any]:
     """EPIC sampling that matches the pairs the discriminator was trained on (docs/decisions.md)."""
     if cfg.pair_mode == "step":
-        # One action moves at most 10 per axis: local pairs on that scale.
-        return {"kind": "local", "local_scale": 10.0}
+        # One action moves at most 10 per axis: local pairs on that scale, canonical samples of
+        # both terms centred on the first state (near shaping-invariant; docs/decisions.md).
+        return {"kind": "local", "local_scale": 10.0, "anchor": "first"}
     return {"kind": "workspace"}
 
 

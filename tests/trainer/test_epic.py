@@ -37,9 +37,12 @@ GOAL = torch.tensor([40.0, -20.0], dtype=torch.float64)
 KINDS = ["workspace", "local", "gaussian"]
 
 
-def small_cfg(kind: str = "workspace", seed: int = 0, n: int = 64, m: int = 48) -> SamplingConfig:
+def small_cfg(
+    kind: str = "workspace", seed: int = 0, n: int = 64, m: int = 48, anchor: str = "each"
+) -> SamplingConfig:
     return SamplingConfig(
         kind=kind,  # type: ignore[arg-type]
+        anchor=anchor,  # type: ignore[arg-type]
         n_pearson=n,
         n_canonical=m,
         local_scale=20.0,
@@ -261,6 +264,21 @@ def test_shaping_residual_with_per_state_canonical_sets(kind: str) -> None:
     assert epic_distance(r_other, shaped(r_other, g), smp) > 0.05
 
 
+@pytest.mark.parametrize("kind", ["local", "gaussian"])
+def test_first_state_anchor_leaves_only_a_gamma_squared_minus_gamma_residual(kind: str) -> None:
+    # Both canonical terms of row i centred on s_i: C(F)_i = (g^2 - g) Pbar(s_i), about 1% of Pbar.
+    smp = make_samples(LOW, HIGH, small_cfg(kind, anchor="first"), dtype=torch.float64)
+    g = smp.gamma
+    diff = canonicalize(shaped(r_other, g), smp) - canonicalize(r_other, smp)
+    canon = smp.canonical_for(smp.s)
+    pbar = potential(canon.reshape(-1, 2)).reshape(canon.shape[:2]).mean(dim=1)
+    np.testing.assert_allclose(diff.numpy(), ((g * g - g) * pbar).numpy(), atol=1e-10)
+    each = make_samples(LOW, HIGH, small_cfg(kind, anchor="each"), dtype=torch.float64)
+    assert epic_distance(r_other, shaped(r_other, g), smp) < 0.2 * epic_distance(
+        r_other, shaped(r_other, g), each
+    )
+
+
 def test_sampling_error_between_seeds_is_small() -> None:
     def r_goal2(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
         return -(s_next - torch.tensor([-60.0, 30.0], dtype=s.dtype)).norm(dim=-1)
@@ -275,10 +293,13 @@ def test_sampling_error_between_seeds_is_small() -> None:
 # ------------------------------------------------------------------------------ CIC fast path
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_fast_cic_loss_matches_reference(kind: str) -> None:
+@pytest.mark.parametrize(
+    ("kind", "anchor"),
+    [(k, "each") for k in KINDS] + [("local", "first"), ("gaussian", "first")],
+)
+def test_fast_cic_loss_matches_reference(kind: str, anchor: str) -> None:
     disc = make_disc(seed=1)
-    smp = make_samples(LOW, HIGH, small_cfg(kind, seed=4), dtype=torch.float64)
+    smp = make_samples(LOW, HIGH, small_cfg(kind, seed=4, anchor=anchor), dtype=torch.float64)
     ctx = CICMatchingContext.build(disc, smp, max_pairs=500)  # exercise chunking
     matcher = ctx.task_for_reward(r_goal)
     z = torch.rand(3, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from trainer.agents.nets import BoxNormalizer, mlp
+from trainer.agents.nets import BoxNormalizer, center_skill, mlp
 
 
 class SkillActor(nn.Module):
@@ -21,7 +21,7 @@ class SkillActor(nn.Module):
         self.net = mlp([obs_dim + skill_dim, hidden, hidden, action_dim])
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(torch.cat([self.normalize_obs(obs), z], dim=-1)))
+        return torch.tanh(self.net(torch.cat([self.normalize_obs(obs), center_skill(z)], dim=-1)))
 
 
 class TwinCritic(nn.Module):
@@ -36,7 +36,7 @@ class TwinCritic(nn.Module):
         self.q2 = mlp([in_dim, hidden, hidden, 1])
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.cat([self.normalize_obs(obs), z, action], dim=-1)
+        x = torch.cat([self.normalize_obs(obs), center_skill(z), action], dim=-1)
         return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
 
 

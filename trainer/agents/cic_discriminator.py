@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trainer.agents.nets import BoxNormalizer, mlp
+from trainer.agents.nets import BoxNormalizer, center_skill, mlp
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class CICDiscriminator(nn.Module):
         return self.combine(self.encode_state(s), self.encode_next(s_next))
 
     def embed_skills(self, z: torch.Tensor) -> torch.Tensor:
-        return F.normalize(self.skill_net(z), dim=-1)
+        return F.normalize(self.skill_net(center_skill(z)), dim=-1)
 
     def reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """r_int(s, s', z), batched over the leading dims (z broadcasts)."""

@@ -28,3 +28,12 @@ class BoxNormalizer(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
+
+
+def center_skill(z: torch.Tensor) -> torch.Tensor:
+    """Skills live in [0, 1]^d; networks see them in [-1, 1]^d.
+
+    Inputs that are all positive make a freshly initialised skill_net map every z to nearly the
+    same embedding, so all skills start rewarded for the same behaviour and can collapse.
+    """
+    return 2.0 * z - 1.0

@@ -1,0 +1,188 @@
+"""Chaos test of the job queue: kill -9 the worker in the middle of a pretrain job, N times.
+
+    python bench/chaos_worker.py                        # 20 rounds, temporary SQLite
+    python bench/chaos_worker.py --database-url postgresql+psycopg://postgres@127.0.0.1/db
+
+One server (no in-process worker) and a chain of ``skillmatch worker`` processes. Each round
+submits a small pretrain job, lets the current worker run it to a random point, kill -9's the
+worker, starts the next one and waits for the job to end. Most kill points are a random
+fraction of the training (by the progress the API shows); every fourth round waits for 90 %
+and then a random 0-1.5 s more, so the kill lands at the end of training, in the registration
+window, or after the job already finished. A job is lost if it does not end succeeded, or its
+library version is missing or registered twice. Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_HP = {"n_envs": 32, "batch_size": 128, "learning_starts": 1024, "buffer_size": 20000,
+           "hidden": 64, "log_every": 20}
+LIBRARY = "chaos"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str, str]:
+    env = {**os.environ, "SKILLMATCH_DATA_DIR": str(workdir), "SKILLMATCH_WORKER": "false",
+           "SKILLMATCH_REGISTER_DEFAULT": "false", "SKILLMATCH_LEASE_SECONDS": str(lease),
+           "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    env.pop("SKILLMATCH_ARTIFACT_DIR", None)
+    env.pop("SKILLMATCH_TOKENS", None)
+    if database_url:
+        env["SKILLMATCH_DATABASE_URL"] = database_url
+    else:
+        env.pop("SKILLMATCH_DATABASE_URL", None)
+    return env
+
+
+def start_server(env: dict[str, str], workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+    port = free_port()
+    with (workdir / "server.log").open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory", "--host",
+             "127.0.0.1", "--port", str(port), "--log-level", "warning", "--no-access-log"],
+            env={**env, "SKILLMATCH_AUTO_MIGRATE": "true"}, stdout=log,
+            stderr=subprocess.STDOUT, cwd=ROOT)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"server exited: {(workdir / 'server.log').read_text()[-2000:]}")
+        try:
+            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
+                return proc, url
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    proc.kill()
+    raise SystemExit("server did not come up")
+
+
+def start_worker(env: dict[str, str], workdir: Path, name: str) -> subprocess.Popen[bytes]:
+    with (workdir / f"worker-{name}.log").open("wb") as log:
+        return subprocess.Popen([sys.executable, "-m", "service.cli", "worker",
+                                 "--poll-interval", "0.2", "--worker-id", name],
+                                env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+
+
+def kill9(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+
+
+def job(c: httpx.Client, job_id: str) -> dict[str, Any]:
+    return c.get(f"/jobs/{job_id}").json()  # type: ignore[no-any-return]
+
+
+def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) -> dict[str, Any]:
+    rng = random.Random(args.seed)
+    c = httpx.Client(base_url=url, timeout=60)
+    rounds: list[dict[str, Any]] = []
+    n_worker = 0
+    worker = start_worker(env, workdir, f"w{n_worker}")
+    t_start = time.monotonic()
+    try:
+        for i in range(args.rounds):
+            late = i % 4 == 3
+            frac = 0.9 if late else rng.uniform(0.05, 0.95)
+            body = {"kind": "pretrain", "params": {
+                "env": "planar", "steps": args.steps, "seed": i, "library": LIBRARY,
+                "hyperparameters": TINY_HP}}
+            job_id = c.post("/jobs", json=body).json()["id"]
+            t0 = time.monotonic()
+            killed_at = None
+            while time.monotonic() - t0 < args.timeout:
+                j = job(c, job_id)
+                p = j["progress"] or {}
+                if j["status"] in ("succeeded", "failed", "canceled"):
+                    break
+                if j["status"] == "running" and p.get("total") and \
+                        p.get("step", 0) >= frac * p["total"] and p.get("step", 0) > 0:
+                    killed_at = p["step"] / p["total"]
+                    if late:  # somewhere in the end of training, registration, or after
+                        time.sleep(rng.uniform(0.0, 1.5))
+                    break
+                time.sleep(0.02)
+            kill9(worker)
+            n_worker += 1
+            worker = start_worker(env, workdir, f"w{n_worker}")
+            while time.monotonic() - t0 < args.timeout:
+                j = job(c, job_id)
+                if j["status"] in ("succeeded", "failed", "canceled"):
+                    break
+                time.sleep(0.1)
+            versions = [v for v in c.get(f"/libraries/{LIBRARY}/versions",
+                                         params={"limit": 200}).json().get("items", [])
+                        if (v.get("lineage") or {}).get("job_id") == job_id]
+            ok = j["status"] == "succeeded" and len(versions) == 1 and \
+                j["result"]["version"] == versions[0]["version"]
+            rounds.append({"job": job_id, "status": j["status"], "attempt": j["attempt"],
+                           "killed_at": killed_at, "late": late, "versions": len(versions),
+                           "ok": ok, "wall_s": round(time.monotonic() - t0, 2)})
+            print(json.dumps(rounds[-1]), file=sys.stderr)
+    finally:
+        kill9(worker)
+    lost = sum(not r["ok"] for r in rounds)
+    killed = [r for r in rounds if r["killed_at"] is not None and r["attempt"] >= 2]
+    return {
+        "bench": "chaos_worker", "backend": "postgresql" if args.database_url else "sqlite",
+        "rounds": len(rounds), "jobs_lost": lost,
+        "duplicate_registrations": sum(r["versions"] > 1 for r in rounds),
+        "killed_mid_run": len(killed),
+        "finished_before_kill": sum(r["attempt"] == 1 for r in rounds),
+        "attempts": {str(a): sum(r["attempt"] == a for r in rounds)
+                     for a in sorted({r["attempt"] for r in rounds})},
+        "recovery_s_median": round(statistics.median([r["wall_s"] for r in rounds]), 2)
+        if rounds else None,
+        "lease_s": args.lease, "steps_per_job": args.steps,
+        "wall_s": round(time.monotonic() - t_start, 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=12_800, help="env steps per pretrain job")
+    ap.add_argument("--lease", type=float, default=3.0, help="SKILLMATCH_LEASE_SECONDS")
+    ap.add_argument("--database-url", default=None, help="default: a temporary SQLite file "
+                    "(a PostgreSQL URL must name an empty, existing database)")
+    ap.add_argument("--timeout", type=float, default=180.0, help="per round")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    # SIGTERM: unwind through the finally blocks, so the server and workers are stopped too.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    with tempfile.TemporaryDirectory(prefix="chaos-") as tmp:
+        workdir = Path(tmp)
+        env = base_env(workdir, args.database_url, args.lease)
+        server, url = start_server(env, workdir)
+        try:
+            out = run(args, url, env, workdir)
+        finally:
+            server.send_signal(signal.SIGTERM)
+            server.wait(timeout=30)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

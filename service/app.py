@@ -1,0 +1,80 @@
+"""The app factory: ``create_app(settings)`` -> FastAPI. Uvicorn runs ``service.app:create_app``
+with ``--factory``; settings come from the environment (``SKILLMATCH_*``)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+
+import anyio
+import torch
+from fastapi import FastAPI
+
+from service.api.routes import health, jobs, libraries, selections, ui
+from service.bootstrap import register_default_library
+from service.config import Settings
+from service.db import migrate
+from service.errors import install_handlers
+from service.jobs.worker import start_in_process_worker
+from service.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.state import ServiceState
+from trainer import __version__
+
+log = logging.getLogger(__name__)
+
+# Hook for the job worker (a later issue): called with the state after start-up when
+# SKILLMATCH_WORKER is on; returns a stop function. None: no in-process worker yet.
+WorkerStarter = Callable[[ServiceState], Callable[[], None]]
+worker_starter: WorkerStarter | None = start_in_process_worker
+
+
+def prepare(state: ServiceState) -> None:
+    """Start-up work that needs the DB: migration check, store clean-up, default library."""
+    if state.settings.auto_migrate:
+        migrate.upgrade(state.engine)
+    migrate.require_current(state.engine)
+    state.store.cleanup()
+    if state.settings.register_default:
+        register_default_library(state)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    torch.set_num_threads(settings.torch_threads)
+    state = ServiceState.create(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        state.cpu_limiter = anyio.CapacityLimiter(settings.resolved_select_concurrency)
+        try:
+            prepare(state)
+        except migrate.DatabaseNotMigrated as e:
+            log.error("%s", e)
+            raise
+        stop: Callable[[], None] | None = None
+        if settings.worker and worker_starter is not None:
+            stop = worker_starter(state)
+        log.info("skillmatch %s ready (db %s, artifacts %s, auth %s)", __version__,
+                 state.engine.url.render_as_string(hide_password=True), state.store.root,
+                 "on" if settings.auth_enabled else "off")
+        try:
+            yield
+        finally:
+            if stop is not None:
+                stop()
+            state.close()
+
+    app = FastAPI(
+        title="skillmatch",
+        version=__version__,
+        summary="Skill selection by intrinsic reward matching (IRM) over a library registry.",
+        lifespan=lifespan,
+    )
+    app.state.service = state
+    install_handlers(app)
+    for r in (selections.router, libraries.router, health.router, ui.router, jobs.router):
+        app.include_router(r)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=state.metrics)
+    return app

@@ -1,0 +1,51 @@
+"""First start: register the shipped default planar library as ``planar-default``."""
+
+from __future__ import annotations
+
+import logging
+
+from sqlalchemy import select
+
+from service import registry
+from service.db.models import Alias, Library
+from service.errors import ServiceError
+from service.state import ServiceState
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ALIAS = "stable"
+
+
+def register_default_library(state: ServiceState) -> registry.RegisteredVersion | None:
+    """Register the shipped library unless its content is already there (idempotent).
+
+    The alias ``stable`` is created when the library has none (on first start it points at
+    version 1); it is never moved afterwards. A missing default library is logged, not fatal.
+    """
+    settings = state.settings
+    path = settings.resolved_default_library_path()
+    if path is None or not (path / "manifest.json").is_file():
+        log.warning("no default library at %s: %s is not registered", path,
+                    settings.default_library_name)
+        return None
+    name = settings.default_library_name
+    with state.sessions() as session:
+        try:
+            reg = registry.register_version(
+                session, name, path, {"source": "shipped default library", "path": str(path)},
+                store=state.store, description="")
+        except ServiceError as e:
+            log.error("cannot register the default library from %s: %s", path, e.message)
+            return None
+        lib = session.scalar(select(Library).where(Library.name == name))
+        assert lib is not None
+        has_alias = session.scalar(select(Alias.id).where(Alias.library_id == lib.id,
+                                                          Alias.name == DEFAULT_ALIAS))
+        if has_alias is None:
+            registry.set_alias(session, name, DEFAULT_ALIAS, reg.version)
+        if reg.created and not lib.description:
+            lib.description = "The default planar skill library shipped with skillmatch."
+            session.commit()
+        if reg.created:
+            log.info("registered the default library as %s@%d", name, reg.version)
+        return reg

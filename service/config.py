@@ -1,0 +1,81 @@
+"""Service configuration: environment variables ``SKILLMATCH_*`` (pydantic-settings)."""
+
+from __future__ import annotations
+
+import os
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from its environment.
+
+    ``data_dir`` holds the SQLite file and the artifact store unless ``database_url`` /
+    ``artifact_dir`` say otherwise.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="SKILLMATCH_", extra="ignore")
+
+    data_dir: Path = Path(".skillmatch")
+    database_url: str | None = None
+    artifact_dir: Path | None = None
+    # Bearer tokens for write endpoints (comma-separated in the env). Empty: auth is off.
+    tokens: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    # /select stores a record but is a query: open unless this is set (then it needs a token).
+    protect_select: bool = False
+    max_body_bytes: int = Field(default=1 << 20, ge=1)
+    worker: bool = True
+    auto_migrate: bool = False
+    register_default: bool = True
+    # The library registered as ``planar-default`` at start; default: the one shipped in trainer/.
+    default_library_path: Path | None = None
+    default_library_name: str = "planar-default"
+    matching_cache_size: int = Field(default=16, ge=1)
+    library_cache_size: int = Field(default=8, ge=1)
+    torch_threads: int = Field(default=1, ge=1)
+    # Selections / landscapes computed at once (CPU-bound); others wait their turn.
+    # Default: the number of CPUs.
+    select_concurrency: int | None = Field(default=None, ge=1)
+    log_level: str = "INFO"
+    # A running job whose worker has not heartbeated for this long is re-queued (or failed
+    # when no attempts are left). Workers heartbeat six times per lease.
+    lease_seconds: float = Field(default=30.0, gt=0.0, le=3600.0)
+
+    @field_validator("tokens", mode="before")
+    @classmethod
+    def _split_tokens(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [t.strip() for t in value.split(",") if t.strip()]
+        return value
+
+    @cached_property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'skillmatch.db').resolve()}"
+
+    @cached_property
+    def resolved_artifact_dir(self) -> Path:
+        return (self.artifact_dir or self.data_dir / "artifacts").resolve()
+
+    @property
+    def resolved_select_concurrency(self) -> int:
+        return self.select_concurrency or max(1, os.cpu_count() or 1)
+
+    @property
+    def auth_enabled(self) -> bool:
+        return bool(self.tokens)
+
+    def resolved_default_library_path(self) -> Path | None:
+        if self.default_library_path is not None:
+            return self.default_library_path
+        try:
+            from trainer.assets import default_library_path
+
+            return default_library_path("planar")
+        except ValueError:
+            return None

@@ -1,0 +1,244 @@
+"""The job bodies: pretrain, finetune, evaluate.
+
+Delivery is at-least-once, so every body is safe to run again:
+
+- ``pretrain`` registers its library version exactly once. The version's lineage names the
+  job; a retry first looks for a version with that lineage (registered by an attempt that died
+  before it could record success) and returns it; else it registers a finished artifact an
+  earlier attempt left in the job's scratch dir (its last checkpoint: the trained library); else
+  it trains from scratch (CIC pretraining has no mid-run checkpoints). The registration itself
+  runs in a transaction opened by a fenced write on the job row, so a worker that lost its
+  lease cannot register.
+- ``finetune`` selects (or takes) z, trains, and stores the finetuned policy in the
+  content-addressed artifact store (idempotent by digest); a finished artifact of an earlier
+  attempt is reused.
+- ``evaluate`` is a pure function of its params; a retry recomputes it.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service import registry
+from service.db.models import Library, LibraryVersion
+from service.jobs.runner import JobBody, JobContext, JobFailed
+from service.jsonsafe import json_safe
+from service.registry import RegisteredVersion
+from trainer.evaluate import EvalBudget, evaluate_task
+from trainer.finetune import FinetuneConfig, finetune, write_finetuned
+from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
+from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.pretrain_cic import CICConfig
+from trainer.spec import CompiledTask, compile_task
+from trainer.train_library import train_library
+
+log = logging.getLogger(__name__)
+
+JOB_LOG_EVERY = 50  # CIC updates between progress points (cancel and metrics granularity)
+CURVE_POINTS = 20  # default finetune eval points
+
+
+def version_of_job(session: Session, job_id: str) -> tuple[str, LibraryVersion] | None:
+    """The library version registered by job ``job_id`` (lineage.job_id), if any."""
+    row = session.execute(
+        select(Library.name, LibraryVersion)
+        .join(Library, Library.id == LibraryVersion.library_id)
+        .where(LibraryVersion.lineage["job_id"].as_string() == job_id)
+        .order_by(LibraryVersion.id).limit(1)).first()
+    return (row[0], row[1]) if row is not None else None
+
+
+def finished_artifact(workdir: Path, name: str) -> Path | None:
+    """A complete artifact ``attempt-*/<name>`` an earlier attempt wrote (checksums OK)."""
+    for p in sorted(workdir.glob(f"attempt-*/{name}")):
+        try:
+            verify_library(p)
+        except LibraryError:
+            continue
+        return p
+    return None
+
+
+def fresh_output(ctx: JobContext, name: str) -> Path:
+    out = ctx.workdir / f"attempt-{ctx.attempt}" / name
+    if out.exists():
+        shutil.rmtree(out)
+    return out
+
+
+def register_fenced(ctx: JobContext, name: str, artifact: Path,
+                    lineage: dict[str, Any], description: str) -> RegisteredVersion:
+    """Register ``artifact`` as the next version of ``name``, exactly once per job."""
+    with ctx.state.sessions() as session:
+        ctx.fence(session)  # holds the job row (PG) / the write lock (SQLite) to the commit
+        found = version_of_job(session, ctx.job_id)
+        if found is not None:
+            session.commit()
+            lib_name, row = found
+            return RegisteredVersion(lib_name, row.version, row.digest, False, row.id)
+        return registry.register_version(session, name, artifact, lineage,
+                                         store=ctx.state.store, description=description)
+
+
+def _version_result(name: str, version: int, digest: str, created: bool,
+                    manifest: dict[str, Any]) -> dict[str, Any]:
+    training = manifest.get("training", {})
+    return {"library": name, "version": version, "ref": f"{name}@{version}", "digest": digest,
+            "created": created, "env": manifest.get("env"), "skill_dim": manifest.get("skill_dim"),
+            "env_steps": training.get("env_steps"), "updates": training.get("updates"),
+            "wall_s": training.get("wall_s"), "final_metrics": training.get("final_metrics")}
+
+
+def run_pretrain(ctx: JobContext) -> dict[str, Any]:
+    p = ctx.params
+    name = p["library"]
+    with ctx.state.sessions() as session:
+        found = version_of_job(session, ctx.job_id)
+        if found is not None:
+            lib_name, row = found
+            ctx.log(f"{lib_name}@{row.version} was already registered by this job; "
+                    "not training again")
+            return _version_result(lib_name, row.version, row.digest, False, row.manifest)
+    artifact = finished_artifact(ctx.workdir, "library")
+    if artifact is not None:
+        ctx.log(f"resuming from the trained library an earlier attempt left ({artifact.parent.name})")
+    else:
+        hp = dict(p.get("hyperparameters", {}))
+        hp.setdefault("log_every", JOB_LOG_EVERY)
+        cfg = CICConfig(env=p["env"], skill_dim=p["skill_dim"], steps=p["steps"], seed=p["seed"],
+                        threads=ctx.state.settings.torch_threads, **hp)
+
+        def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
+            ctx.progress(step, total)
+            ctx.metric(step, metrics)
+            return not ctx.should_stop()
+
+        ctx.progress(0, cfg.steps)
+        ctx.log(f"pretraining CIC on {cfg.env} (skill_dim {cfg.skill_dim}, {cfg.steps} env "
+                f"steps, seed {cfg.seed})")
+        try:
+            artifact, res = train_library(
+                cfg, fresh_output(ctx, "library"), progress,
+                extra={"training_job": {"id": ctx.job_id, "attempt": ctx.attempt}})
+        except InterruptedError:
+            ctx.check_stop()
+            raise
+        ctx.log(f"trained: {res.env_steps} env steps, {res.updates} updates in "
+                f"{res.wall_s:.1f} s")
+    ctx.check_stop()
+    manifest, _ = read_manifest(artifact)
+    lineage = {"job_id": ctx.job_id, "kind": "pretrain", "attempt": ctx.attempt,
+               "params": p, "training": manifest.get("training", {})}
+    reg = register_fenced(ctx, name, artifact, lineage, p.get("description", ""))
+    ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
+    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    return _version_result(reg.library, reg.version, reg.digest, reg.created, manifest)
+
+
+def _library(ctx: JobContext) -> SkillLibrary:
+    pinned = ctx.params["library_version"]
+    return ctx.state.libraries.get(pinned["digest"])
+
+
+def _task(ctx: JobContext, lib: SkillLibrary) -> CompiledTask:
+    compiled = compile_task(ctx.params["task"], lib.env.matching_schema)
+    if compiled.is_sequence:
+        raise JobFailed("invalid_task", "a single-reward task is needed")
+    return compiled
+
+
+def run_finetune(ctx: JobContext) -> dict[str, Any]:
+    p = ctx.params
+    lib = _library(ctx)
+    compiled = _task(ctx, lib)
+    reward = compiled.segments[0].reward
+    seed = int(p.get("seed", 0))
+    if p.get("skill") is not None:
+        skill = [float(x) for x in p["skill"]]
+        selection: dict[str, Any] = {"method": "explicit", "skill": skill}
+    else:
+        method = p.get("method", "cem")
+        matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
+        sel = select_for_task(matching, compiled, method, seed=seed)
+        skill = [float(x) for x in sel.segments[0].skill]
+        selection = json_safe(sel.to_dict())
+    ctx.log(f"skill z = {[round(x, 4) for x in skill]} ({selection['method']}"
+            + (f", EPIC loss {selection['epic_loss']:.4f})" if selection.get("epic_loss")
+               is not None else ")"), skill=skill)
+    ctx.check_stop()
+
+    artifact = finished_artifact(ctx.workdir, "policy")
+    if artifact is not None:
+        ctx.log(f"resuming from the finetuned policy an earlier attempt left "
+                f"({artifact.parent.name})")
+    else:
+        hp = dict(p.get("hyperparameters", {}))
+        steps = int(p["steps"])
+        hp.setdefault("eval_every", max(1, steps // CURVE_POINTS))
+        cfg = FinetuneConfig(steps=steps, seed=seed, threads=ctx.state.settings.torch_threads,
+                             **hp)
+
+        def progress(step: int, total: int, point: dict[str, float]) -> bool:
+            ctx.progress(step, total)
+            ctx.metric(step, point)
+            if step == 0:
+                ctx.log(f"zero-shot return {point['eval_return']:.2f}")
+            return not ctx.should_stop()
+
+        ctx.progress(0, steps)
+        res = finetune(lib, reward, skill, cfg, progress, should_stop=ctx.should_stop)
+        ctx.check_stop()
+        if not res.completed:
+            raise InterruptedError("finetuning stopped early")
+        ctx.log(f"finetuned: return {res.zero_shot_return:.2f} -> {res.final_return:.2f} "
+                f"after {res.env_steps} env steps ({res.wall_s:.1f} s)")
+        artifact = write_finetuned(
+            fresh_output(ctx, "policy"), res, lib, task=p["task"],
+            extra={"job": {"id": ctx.job_id, "attempt": ctx.attempt}, "selection": selection})
+    stored = ctx.state.store.put(artifact)
+    m = stored.manifest
+    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    curve = [{"step": int(pt["step"]), "eval_return": pt["eval_return"]} for pt in m["curve"]]
+    return {
+        "library": p["library_version"], "skill": skill, "selection": selection,
+        "zero_shot_return": m["zero_shot_return"], "final_return": m["final_return"],
+        "improvement": m["final_return"] - m["zero_shot_return"], "curve": curve,
+        "env_steps": m["training"]["env_steps"], "updates": m["training"]["updates"],
+        "wall_s": m["training"]["wall_s"],
+        "artifact": {"digest": stored.digest, "path": str(stored.path),
+                     "size_bytes": stored.size_bytes, "kind": m.get("kind")},
+    }
+
+
+def run_evaluate(ctx: JobContext) -> dict[str, Any]:
+    p = ctx.params
+    lib = _library(ctx)
+    compiled = _task(ctx, lib)
+    methods = list(p["methods"])
+    budget = EvalBudget(**p.get("budget", {}))
+    done = [0]
+    ctx.progress(0, len(methods))
+
+    def progress(method: str) -> None:
+        done[0] += 1
+        ctx.progress(done[0], len(methods))
+        ctx.log(f"{method} done ({done[0]}/{len(methods)})")
+        ctx.check_stop()  # raises JobStopped out of the harness
+
+    res = evaluate_task(lib, compiled, methods, seeds=int(p["seeds"]),
+                        sampling=p.get("sampling"), budget=budget, progress=progress)
+    for i, (m, v) in enumerate(res["methods"].items()):
+        ctx.metric(i + 1, {"method": m, "return_mean": v["return_mean"],
+                           "return_se": v["return_se"], "normalized": v["normalized"],
+                           "env_steps": v["env_steps"]})
+    return {"library": p["library_version"], "task": p["task"], **json_safe(res)}
+
+
+BODIES: dict[str, JobBody] = {"pretrain": run_pretrain, "finetune": run_finetune,
+                              "evaluate": run_evaluate}

@@ -1,0 +1,301 @@
+"""Request bodies of ``POST /jobs`` (one per kind, with limits) and the job read models.
+
+Limits keep one request from asking for unbounded work: pretraining at most
+``MAX_PRETRAIN_STEPS`` env steps, finetuning at most ``MAX_FINETUNE_STEPS``, evaluation at most
+``MAX_EVAL_SEEDS`` seeds with bounded baseline budgets, networks at most ``MAX_HIDDEN`` wide.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Any, Literal, cast
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from service.jobs.models import KEY_LEN
+from service.schemas import MAX_INT, LibraryName, SamplingOverrides
+from trainer.envs import ENV_SPECS
+from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
+
+MAX_PRETRAIN_STEPS = 5_000_000
+MAX_FINETUNE_STEPS = 1_000_000
+MAX_HIDDEN = 1024
+MAX_SKILL_DIM = 64
+MAX_EVAL_SEEDS = 10
+MAX_ATTEMPTS = 10
+
+JobKind = Literal["pretrain", "finetune", "evaluate"]
+JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
+SelectMethod = Literal["cem", "random", "gd", "grid"]
+EvalMethod = Literal["irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem",
+                     "random", "l1", "l2", "l1_scale", "l2_scale", "irm_grid"]
+Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
+LibraryRefStr = Annotated[str, Field(min_length=1, max_length=200,
+                                     description="'name' (latest), 'name@3' or 'name:alias'; "
+                                                 "resolved to one version when submitted.",
+                                     examples=["planar-default:stable"])]
+TaskBody = Annotated[dict[str, Any], Field(
+    description="A single-reward task in the spec language: {'reward': expr} | {'goal': {...}}.",
+    examples=[{"goal": {"feature": "pos", "target": [60, 60]}}])]
+
+assert set(ALL_METHODS) == set(EvalMethod.__args__)  # type: ignore[attr-defined]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- pretrain ------------------------------------------------------------------------------
+
+
+class CICHyperparameters(_In):
+    """Overrides of ``trainer.pretrain_cic.CICConfig`` (defaults: the CICConfig defaults,
+    except ``log_every`` = 50 updates, so progress, metrics and cancel are seen often)."""
+
+    n_envs: int | None = Field(default=None, ge=1, le=1024)
+    batch_size: int | None = Field(default=None, ge=2, le=4096)
+    buffer_size: int | None = Field(default=None, ge=64, le=2_000_000)
+    learning_starts: int | None = Field(default=None, ge=1, le=2_000_000)
+    hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN)
+    disc_hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN)
+    embed: int | None = Field(default=None, ge=2, le=512)
+    temperature: float | None = Field(default=None, gt=0.0, le=100.0)
+    lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    disc_lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    gamma: float | None = Field(default=None, ge=0.0, le=1.0)
+    tau: float | None = Field(default=None, gt=0.0, le=1.0)
+    expl_std_start: float | None = Field(default=None, ge=0.0, le=10.0)
+    expl_std_end: float | None = Field(default=None, ge=0.0, le=10.0)
+    expl_decay_steps: int | None = Field(default=None, ge=1, le=MAX_INT)
+    target_noise: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise_clip: float | None = Field(default=None, ge=0.0, le=10.0)
+    knn_k: int | None = Field(default=None, ge=1, le=256)
+    apt_weight: float | None = Field(default=None, ge=0.0, le=1e3)
+    logit_weight: float | None = Field(default=None, ge=0.0, le=1e3)
+    pair_mode: Literal["step", "start"] | None = None
+    log_every: int | None = Field(
+        default=None, ge=1, le=200,
+        description="updates between progress points; also bounds how long a cancel takes")
+
+
+class PretrainParams(_In):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"env": "planar", "skill_dim": 4, "steps": 200_000, "seed": 0, "library": "my-planar"}]})
+
+    env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
+    algo: Literal["cic"] = "cic"
+    skill_dim: int = Field(default=4, ge=1, le=MAX_SKILL_DIM)
+    steps: int = Field(default=600_000, ge=1, le=MAX_PRETRAIN_STEPS,
+                       description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}).")
+    seed: Seed = 0
+    hyperparameters: CICHyperparameters = Field(default_factory=CICHyperparameters)
+    library: LibraryName | None = Field(
+        default=None, description="Register the result as a new version of this library "
+                                  "(default '<env>-<algo>').")
+    description: str = Field(default="", max_length=10_000)
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, v: str) -> str:
+        if v not in ENV_SPECS:
+            raise ValueError(f"unknown env {v!r}; known: {', '.join(sorted(ENV_SPECS))}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PretrainParams:
+        hp = self.hyperparameters
+        batch = hp.batch_size or 512
+        if hp.knn_k is not None and hp.knn_k >= batch:
+            raise ValueError(f"hyperparameters.knn_k ({hp.knn_k}) must be below batch_size "
+                             f"({batch})")
+        starts = hp.learning_starts if hp.learning_starts is not None else 8_192
+        buf = hp.buffer_size if hp.buffer_size is not None else 300_000
+        if starts > buf:
+            raise ValueError(f"hyperparameters.learning_starts ({starts}) must not exceed "
+                             f"buffer_size ({buf})")
+        if self.steps < (hp.n_envs or 32):
+            raise ValueError("steps must be at least n_envs (one step of every env)")
+        return self
+
+    @property
+    def library_name(self) -> str:
+        return self.library or f"{self.env}-{self.algo}"
+
+
+# --- finetune ------------------------------------------------------------------------------
+
+
+class FinetuneHyperparameters(_In):
+    """Overrides of ``trainer.finetune.FinetuneConfig``."""
+
+    n_envs: int | None = Field(default=None, ge=1, le=1024)
+    batch_size: int | None = Field(default=None, ge=2, le=4096)
+    lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    critic_lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    gamma: float | None = Field(default=None, ge=0.0, le=1.0)
+    tau: float | None = Field(default=None, gt=0.0, le=1.0)
+    expl_std: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise_clip: float | None = Field(default=None, ge=0.0, le=10.0)
+    policy_delay: int | None = Field(default=None, ge=1, le=100)
+    critic_warmup: int | None = Field(default=None, ge=0, le=MAX_FINETUNE_STEPS,
+                                      description="critic-only updates before the actor moves")
+    eval_every: int | None = Field(default=None, ge=1, le=MAX_FINETUNE_STEPS,
+                                   description="env steps between learning-curve points")
+    hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN, description="critic width")
+    learning_starts: int | None = Field(default=None, ge=1, le=MAX_FINETUNE_STEPS)
+    buffer_size: int | None = Field(default=None, ge=64, le=2_000_000)
+    reward_scale: float | None = Field(default=None, gt=0.0, le=1e9)
+    bc_weight: float | None = Field(default=None, ge=0.0, le=100.0,
+                                    description="pull toward the starting skill (TD3+BC)")
+
+
+class FinetuneParams(_In):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"library": "planar-default:stable", "task": {"goal": {"feature": "pos",
+                                                               "target": [60, 60]}},
+         "method": "cem", "steps": 20_000, "seed": 0}]})
+
+    library: LibraryRefStr
+    task: TaskBody
+    method: SelectMethod | None = Field(
+        default=None, description="Selection method for z* (default 'cem' unless skill is "
+                                  "given).")
+    skill: list[float] | None = Field(default=None, min_length=1, max_length=MAX_SKILL_DIM,
+                                      description="An explicit z instead of a selection.")
+    steps: int = Field(default=50_000, ge=1, le=MAX_FINETUNE_STEPS,
+                       description=f"Env steps (at most {MAX_FINETUNE_STEPS:,}).")
+    seed: Seed = 0
+    hyperparameters: FinetuneHyperparameters = Field(default_factory=FinetuneHyperparameters)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> FinetuneParams:
+        if self.skill is not None and self.method is not None:
+            raise ValueError("give either method (select z*) or skill (explicit z), not both")
+        return self
+
+    @field_validator("skill")
+    @classmethod
+    def _finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and any(x != x or x in (float("inf"), float("-inf")) for x in v):
+            raise ValueError("skill values must be finite")
+        return v
+
+
+# --- evaluate ------------------------------------------------------------------------------
+
+
+class EvalBudgetBody(_In):
+    """Overrides of ``trainer.evaluate.EvalBudget`` (bounded)."""
+
+    oracle_skills: int | None = Field(default=None, ge=10, le=20_000)
+    spearman_skills: int | None = Field(default=None, ge=10, le=5_000)
+    env_rollout_skills: int | None = Field(default=None, ge=1, le=1_000)
+    env_cem_iterations: int | None = Field(default=None, ge=1, le=10)
+    env_cem_samples: int | None = Field(default=None, ge=2, le=1_000)
+    env_cem_elites: int | None = Field(default=None, ge=1, le=1_000)
+    gd_steps: int | None = Field(default=None, ge=1, le=5_000)
+
+    @model_validator(mode="after")
+    def _elites(self) -> EvalBudgetBody:
+        if (self.env_cem_elites or 10) > (self.env_cem_samples or 50):
+            raise ValueError("env_cem_elites must not exceed env_cem_samples")
+        return self
+
+
+class EvaluateParams(_In):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"library": "planar-default", "task": {"reward": "-dist(pos, [50, -30])"},
+         "methods": ["irm_cem", "irm_random", "grid", "random"], "seeds": 3}]})
+
+    library: LibraryRefStr
+    task: TaskBody
+    methods: list[EvalMethod] = Field(default_factory=lambda: cast(list[EvalMethod],
+                                                                   list(DEFAULT_METHODS)),
+                                      min_length=1, max_length=len(ALL_METHODS))
+    seeds: int = Field(default=3, ge=1, le=MAX_EVAL_SEEDS)
+    sampling: SamplingOverrides | None = None
+    budget: EvalBudgetBody = Field(default_factory=EvalBudgetBody)
+
+    @field_validator("methods")
+    @classmethod
+    def _unique(cls, v: list[str]) -> list[str]:
+        return list(dict.fromkeys(v))
+
+
+# --- bodies --------------------------------------------------------------------------------
+
+Attempts = Annotated[int, Field(ge=1, le=MAX_ATTEMPTS,
+                                description="Attempts before the job fails for good.")]
+
+
+class PretrainJobCreate(_In):
+    kind: Literal["pretrain"]
+    params: PretrainParams = Field(default_factory=PretrainParams)
+    max_attempts: Attempts = 3
+
+
+class FinetuneJobCreate(_In):
+    kind: Literal["finetune"]
+    params: FinetuneParams
+    max_attempts: Attempts = 3
+
+
+class EvaluateJobCreate(_In):
+    kind: Literal["evaluate"]
+    params: EvaluateParams
+    max_attempts: Attempts = 3
+
+
+JobCreate = Annotated[PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate,
+                      Field(discriminator="kind")]
+IdempotencyKey = Annotated[str, Field(min_length=1, max_length=KEY_LEN)]
+
+
+# --- reads ---------------------------------------------------------------------------------
+
+
+class JobProgress(BaseModel):
+    step: int
+    total: int | None
+
+
+class JobError(BaseModel):
+    code: str
+    message: str
+
+
+class JobRead(BaseModel):
+    id: str
+    kind: JobKind
+    status: JobStatus
+    params: dict[str, Any] = Field(description="The validated parameters; the library "
+                                               "reference is pinned in library_version.")
+    attempt: int = Field(description="Attempts started so far (1 on the first run).")
+    max_attempts: int
+    progress: JobProgress | None
+    result: dict[str, Any] | None
+    error: JobError | None
+    cancel_requested: bool
+    worker: str | None = Field(description="The worker running (or last running) the job.")
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    heartbeat_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    events_url: str
+
+
+class JobEventRead(BaseModel):
+    id: int
+    attempt: int
+    type: Literal["log", "metric"]
+    message: str | None
+    data: dict[str, Any] | None
+    created_at: dt.datetime
+
+
+class JobEventPage(BaseModel):
+    items: list[JobEventRead]
+    next_after: int | None = Field(description="Pass as ?after= to get only newer events "
+                                                "(the last id seen; null if there is none).")
+    has_more: bool = Field(description="More events than the limit are already there.")

@@ -1,0 +1,125 @@
+"""``POST /jobs``: check a job body against the registry and the spec language, pin its
+library reference to one version, and queue it (idempotently)."""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from service import registry
+from service.db.models import LibraryVersion
+from service.errors import Invalid
+from service.jobs import queue
+from service.jobs.schemas import (
+    EvaluateJobCreate,
+    FinetuneJobCreate,
+    JobRead,
+    PretrainJobCreate,
+)
+from service.selection import MAX_CONTEXT_PAIRS
+from trainer.envs import EnvSpec, get_env_spec
+from trainer.epic import SamplingConfig
+from trainer.rollout import make_batched_env
+from trainer.spec import CompiledTask, SpecError, compile_task
+
+AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
+ANONYMOUS = "anonymous"
+
+
+def idempotency_scope(authorization: str | None) -> str:
+    """Keys are scoped per bearer token (its sha256, never the token itself)."""
+    if authorization and authorization.lower().startswith("bearer "):
+        token = authorization[7:].strip()
+        if token:
+            return hashlib.sha256(token.encode()).hexdigest()[:32]
+    return ANONYMOUS
+
+
+def _env(name: str) -> EnvSpec:
+    try:
+        return get_env_spec(name)
+    except ValueError as e:
+        raise Invalid(str(e), code="unknown_env") from None
+
+
+def _compile(task: dict[str, Any], env: EnvSpec, kind: str) -> CompiledTask:
+    try:
+        compiled = compile_task(task, env.matching_schema)
+    except SpecError as e:
+        raise Invalid(e.message, code="spec_error", detail=e.to_dict()) from None
+    if compiled.is_sequence:
+        raise Invalid(f"a {kind} job takes a single-reward task ({{'reward': ...}} or "
+                      "{'goal': ...}), not waypoints", code="invalid_task")
+    return compiled
+
+
+def _pin(row: LibraryVersion) -> dict[str, Any]:
+    name = row.library.name
+    return {"name": name, "version": row.version, "digest": row.digest,
+            "ref": f"{name}@{row.version}"}
+
+
+def _check_skill(skill: list[float], row: LibraryVersion) -> None:
+    if len(skill) != row.skill_dim:
+        raise Invalid(f"skill has {len(skill)} dims; the library's skills have {row.skill_dim}",
+                      code="invalid_skill")
+    support = row.manifest.get("skill_support", {})
+    low = support.get("low", [0.0] * row.skill_dim)
+    high = support.get("high", [1.0] * row.skill_dim)
+    bad = [i for i, (x, lo, hi) in enumerate(zip(skill, low, high, strict=True))
+           if not lo <= x <= hi]
+    if bad:
+        raise Invalid(f"skill is outside the library's skill support at dims {bad}",
+                      code="invalid_skill", detail={"low": low, "high": high})
+
+
+def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
+    """The params stored with the job: validated, library pinned. Raises 404 / 422."""
+    params = body.params.model_dump(mode="json", exclude_none=True)
+    if isinstance(body, PretrainJobCreate):
+        p = body.params
+        try:
+            make_batched_env(_env(p.env), 1)
+        except ValueError:
+            raise Invalid(f"pretraining on env {p.env!r} is not implemented",
+                          code="unknown_env") from None
+        registry.check_name(p.library_name)
+        params["library"] = p.library_name
+        return params
+    row = registry.resolve(session, body.params.library)
+    env = _env(row.env)
+    _compile(body.params.task, env, body.kind)
+    params["library_version"] = _pin(row)
+    if isinstance(body, FinetuneJobCreate):
+        if body.params.skill is not None:
+            _check_skill(body.params.skill, row)
+        else:
+            params["method"] = body.params.method or "cem"
+    else:
+        overrides = body.params.sampling.model_dump(exclude_none=True) \
+            if body.params.sampling else {}
+        try:
+            cfg = SamplingConfig.from_dict({**row.manifest.get("matching", {}), **overrides})
+        except (ValueError, TypeError) as e:
+            raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
+        if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
+            raise Invalid(f"sampling.n_pearson * sampling.n_canonical must be at most "
+                          f"{MAX_CONTEXT_PAIRS}", code="invalid_sampling")
+    return params
+
+
+def submit_job(session: Session, body: AnyJobCreate, key: str | None,
+               scope: str) -> tuple[JobRead, bool]:
+    digest = queue.request_hash(body.model_dump(mode="json"))
+    if key is not None:  # a replay must not depend on the registry's current state
+        found = queue.find_by_key(session, scope, key)
+        if found is not None:
+            return queue.job_read(queue.same_request(found, digest)), False
+    params = prepare_params(session, body)
+    session.commit()  # end the read transaction before the write
+    job, created = queue.submit(session, kind=body.kind, params=params,
+                                max_attempts=body.max_attempts, body_hash=digest,
+                                scope=scope, key=key)
+    return queue.job_read(job), created

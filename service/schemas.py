@@ -1,0 +1,230 @@
+"""Request (Create/Update) and response (Read) models of the HTTP API."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+T = TypeVar("T")
+
+MAX_INT = 2**31 - 1
+NAME_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
+ALIAS_PATTERN = r"^[a-z][a-z0-9._-]{0,31}$"
+TAG_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:=-]{0,63}$"
+
+LibraryName = Annotated[str, Field(pattern=NAME_PATTERN, examples=["planar-default"])]
+AliasName = Annotated[str, Field(pattern=ALIAS_PATTERN, examples=["stable"])]
+Tag = Annotated[str, Field(pattern=TAG_PATTERN, examples=["baseline"])]
+VersionNumber = Annotated[int, Field(ge=1, le=MAX_INT)]
+Description = Annotated[str, Field(max_length=10_000)]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- errors and lists ----------------------------------------------------------------------
+
+
+class ErrorInfo(BaseModel):
+    code: str = Field(examples=["not_found"])
+    message: str
+    detail: Any = None
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorInfo
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    next_cursor: str | None = Field(
+        default=None, description="Pass as ?cursor= for the next page; null on the last page.")
+
+
+# --- libraries -----------------------------------------------------------------------------
+
+
+class LibraryRead(BaseModel):
+    name: str
+    description: str
+    latest_version: int | None
+    version_count: int
+    aliases: dict[str, int] = Field(description="alias -> version")
+    created_at: dt.datetime
+    updated_at: dt.datetime
+
+
+class LibraryUpdate(_In):
+    description: Description
+
+
+class VersionRead(BaseModel):
+    library: str
+    version: int
+    ref: str = Field(description="Pinned reference, e.g. 'planar-default@1'.")
+    digest: str = Field(description="sha256 of manifest.json: the content address.")
+    env: str
+    algo: str
+    skill_dim: int
+    size_bytes: int
+    tags: list[str]
+    description: str
+    aliases: list[str]
+    lineage: dict[str, Any] | None
+    manifest: dict[str, Any]
+    created_at: dt.datetime
+
+
+class VersionCreate(_In):
+    artifact_path: str = Field(min_length=1, max_length=4096,
+                               description="A library directory readable by the server.")
+    lineage: dict[str, Any] | None = None
+    tags: list[Tag] = Field(default_factory=list, max_length=32)
+    description: Description = ""
+    alias: AliasName | None = Field(default=None, description="Point this alias at the version.")
+
+
+class VersionCreated(VersionRead):
+    created: bool = Field(description="False when identical content was already registered.")
+
+
+class VersionUpdate(_In):
+    tags: list[Tag] | None = Field(default=None, max_length=32, description="Replace all tags.")
+    add_tags: list[Tag] = Field(default_factory=list, max_length=32)
+    remove_tags: list[Tag] = Field(default_factory=list, max_length=32)
+    description: Description | None = None
+
+
+class VerifyRead(BaseModel):
+    ok: bool
+    digest: str
+    files: int
+
+
+class AliasRead(BaseModel):
+    library: str
+    alias: str
+    version: int
+    ref: str
+    updated_at: dt.datetime
+
+
+class AliasUpdate(_In):
+    version: VersionNumber
+
+
+class AliasEventRead(BaseModel):
+    alias: str
+    from_version: int | None
+    to_version: int
+    created_at: dt.datetime
+
+
+# --- selection -----------------------------------------------------------------------------
+
+
+class SamplingOverrides(_In):
+    """Overrides of the library's recommended EPIC sampling (trainer.epic.SamplingConfig)."""
+
+    kind: Literal["workspace", "local", "gaussian"] | None = None
+    n_pearson: int | None = Field(default=None, ge=2, le=4096)
+    n_canonical: int | None = Field(default=None, ge=1, le=4096)
+    gamma: float | None = Field(default=None, ge=0.0, le=1.0)
+    local_scale: float | None = Field(default=None, gt=0.0, le=1e6)
+    gaussian_sigma: float | None = Field(default=None, gt=0.0, le=1e6)
+    seed: int | None = Field(default=None, ge=0, le=MAX_INT)
+
+
+class Budget(_In):
+    """Search budget; only the fields of the chosen method may be given."""
+
+    n_candidates: int | None = Field(default=None, ge=1, le=100_000, description="random")
+    iterations: int | None = Field(default=None, ge=1, le=50, description="cem")
+    samples: int | None = Field(default=None, ge=2, le=20_000, description="cem")
+    elites: int | None = Field(default=None, ge=1, le=20_000, description="cem (<= samples)")
+    steps: int | None = Field(default=None, ge=1, le=5_000, description="gd")
+    lr: float | None = Field(default=None, gt=0.0, le=1.0, description="gd")
+    restarts: int | None = Field(default=None, ge=1, le=64, description="gd")
+    n_points: int | None = Field(default=None, ge=2, le=10_000, description="grid")
+
+
+Method = Literal["cem", "random", "gd", "grid"]
+Metric = Literal["epic", "l1", "l2", "l1_scale", "l2_scale"]
+
+
+class SelectRequest(_In):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"library": "planar-default:stable", "task": {"reward": "-dist(pos, [50, -30])"}},
+        {"library": "planar-default", "method": "random", "seed": 3,
+         "task": {"goal": {"feature": "pos", "target": [20, 40]}}},
+        {"library": "planar-default@1", "method": "cem",
+         "task": {"waypoints": [{"reward": "-dist(pos, [50, 0])", "steps": 100},
+                                {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 100}]}},
+    ]})
+
+    library: str = Field(min_length=1, max_length=200,
+                         description="'name' (latest), 'name@3' (pinned) or 'name:alias'.",
+                         examples=["planar-default:stable"])
+    task: dict[str, Any] = Field(
+        description="A task in the spec language: {'reward': expr} | {'goal': {...}} | "
+                    "{'waypoints': [{'reward'|'goal': ..., 'steps': n}, ...]}.",
+        examples=[{"reward": "-dist(pos, [50, -30])"}])
+    method: Method = "cem"
+    metric: Metric = "epic"
+    sampling: SamplingOverrides | None = None
+    budget: Budget | None = None
+    seed: int = Field(default=0, ge=0, le=MAX_INT, description="Seed of the search method.")
+    variant: Literal["offline", "rollout"] = Field(
+        default="offline", description="Sequencing variant for waypoint tasks.")
+
+
+class LibraryRef(BaseModel):
+    name: str
+    version: int
+    digest: str
+    ref: str
+
+
+class SegmentSkill(BaseModel):
+    skill: list[float]
+    epic_loss: float | None
+    steps: int | None
+
+
+class SelectionRead(BaseModel):
+    id: str
+    created_at: dt.datetime
+    library: LibraryRef
+    task: dict[str, Any]
+    spec_hash: str
+    method: str
+    metric: str
+    variant: str | None
+    seed: int
+    sampling: dict[str, Any] = Field(description="The effective sampling configuration.")
+    budget: dict[str, Any]
+    skill: list[float] | None = Field(description="z* of a single task (null for waypoints).")
+    skills: list[SegmentSkill] | None = Field(description="One skill per waypoint segment.")
+    epic_loss: float | None = Field(description="EPIC loss of z* (mean over segments).")
+    candidates_scored: int
+    env_samples: int
+    elapsed_ms: float = Field(description="Server-side time of the matching (selection) itself.")
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+    cache: dict[str, bool] = Field(default_factory=dict, description="Which caches were hit.")
+    landscape_url: str
+
+
+# --- health --------------------------------------------------------------------------------
+
+
+class HealthRead(BaseModel):
+    status: Literal["ok"]
+    version: str
+
+
+class ReadyRead(BaseModel):
+    status: Literal["ready", "not_ready"]
+    checks: dict[str, str]

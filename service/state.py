@@ -1,0 +1,85 @@
+"""Everything one running app holds: settings, DB, artifact store, caches, metrics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.artifacts import ArtifactStore, LibraryLoader
+from service.cache import LRUCache
+from service.config import Settings
+from service.db.engine import make_engine, make_sessionmaker
+from service.metrics import Metrics
+from trainer.matching import Matching
+
+TASK_CACHE_SIZE = 256
+LANDSCAPE_CACHE_SIZE = 64
+
+
+@dataclass
+class CachedMatching(Matching):
+    """A matching context that also memoises per-reward loss functions.
+
+    Canonicalising a task reward costs N(2M+1) reward evaluations (tens of ms); the loss it
+    yields depends only on (context, reward, metric), so repeated tasks reuse it. Keyed by the
+    compiled reward's spec hash.
+    """
+
+    losses: LRUCache[tuple[str, str], Any] = field(
+        default_factory=lambda: LRUCache(TASK_CACHE_SIZE))
+
+    @classmethod
+    def wrap(cls, m: Matching, metrics: Metrics | None = None) -> CachedMatching:
+        hooks: dict[str, Any] = {}
+        if metrics is not None:
+            hooks = {"on_hit": lambda: metrics.hit("task"), "on_miss": lambda: metrics.miss("task")}
+        return cls(m.library, m.sampling, m.context, m.build_ms,
+                   losses=LRUCache(TASK_CACHE_SIZE, **hooks))
+
+    def loss_fn(self, reward: Any, metric: str = "epic") -> Any:
+        key = getattr(reward, "spec_hash", None)
+        if not isinstance(key, str):
+            return Matching.loss_fn(self, reward, metric)
+        fn, _ = self.losses.get_or_create((metric, key),
+                                          lambda: Matching.loss_fn(self, reward, metric))
+        return fn
+
+
+@dataclass
+class ServiceState:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    store: ArtifactStore
+    libraries: LibraryLoader
+    matchings: LRUCache[tuple[str, str], CachedMatching]
+    landscapes: LRUCache[tuple[str, int, int], bytes]
+    metrics: Metrics
+    # Bounds concurrent CPU-bound work (set in the app's lifespan: it needs the event loop).
+    cpu_limiter: Any = None
+
+    @classmethod
+    def create(cls, settings: Settings) -> ServiceState:
+        metrics = Metrics()
+        engine = make_engine(settings.resolved_database_url)
+        store = ArtifactStore(settings.resolved_artifact_dir)
+        return cls(
+            settings=settings,
+            engine=engine,
+            sessions=make_sessionmaker(engine),
+            store=store,
+            libraries=LibraryLoader(store, settings.library_cache_size,
+                                    lambda: metrics.hit("library"),
+                                    lambda: metrics.miss("library")),
+            matchings=LRUCache(settings.matching_cache_size, lambda: metrics.hit("context"),
+                               lambda: metrics.miss("context")),
+            landscapes=LRUCache(LANDSCAPE_CACHE_SIZE, lambda: metrics.hit("landscape"),
+                                lambda: metrics.miss("landscape")),
+            metrics=metrics,
+        )
+
+    def close(self) -> None:
+        self.engine.dispose()

@@ -1,0 +1,52 @@
+"""Job bodies map onto the trainer's configs, and their limits hold."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from pydantic import TypeAdapter, ValidationError
+
+from service.jobs.schemas import (
+    MAX_FINETUNE_STEPS,
+    MAX_PRETRAIN_STEPS,
+    CICHyperparameters,
+    EvalBudgetBody,
+    FinetuneHyperparameters,
+    JobCreate,
+)
+from trainer.evaluate import EvalBudget
+from trainer.finetune import FinetuneConfig
+from trainer.pretrain_cic import CICConfig
+
+
+@pytest.mark.parametrize(("model", "config", "top_level"), [
+    (CICHyperparameters, CICConfig, {"env", "skill_dim", "steps", "seed", "threads"}),
+    (FinetuneHyperparameters, FinetuneConfig, {"steps", "seed", "threads"}),
+    (EvalBudgetBody, EvalBudget, set()),
+])
+def test_every_override_is_a_config_field(model: type, config: type, top_level: set) -> None:
+    fields = {f.name for f in dataclasses.fields(config)}
+    assert set(model.model_fields) <= fields
+    assert set(model.model_fields) | top_level == fields  # and nothing is left out
+
+
+def test_limits() -> None:
+    ta: TypeAdapter = TypeAdapter(JobCreate)
+    ok = ta.validate_python({"kind": "pretrain", "params": {"steps": MAX_PRETRAIN_STEPS}})
+    assert ok.params.library_name == "planar-cic"
+    for body in ({"kind": "pretrain", "params": {"steps": MAX_PRETRAIN_STEPS + 1}},
+                 {"kind": "pretrain", "params": {"hyperparameters": {"hidden": 4096}}},
+                 {"kind": "pretrain", "params": {"hyperparameters": {"knn_k": 200,
+                                                                     "batch_size": 128}}},
+                 {"kind": "pretrain", "params": {"hyperparameters": {"learning_starts": 5000,
+                                                                     "buffer_size": 1000}}},
+                 {"kind": "pretrain", "max_attempts": 0},
+                 {"kind": "finetune", "params": {"library": "x", "task": {},
+                                                 "steps": MAX_FINETUNE_STEPS + 1}},
+                 {"kind": "finetune", "params": {"library": "x", "task": {},
+                                                 "skill": [float("nan")]}},
+                 {"kind": "evaluate", "params": {"library": "x", "task": {},
+                                                 "budget": {"env_cem_samples": 5000}}}):
+        with pytest.raises(ValidationError):
+            ta.validate_python(body)
