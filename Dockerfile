@@ -1,7 +1,8 @@
-# One image for both roles: `serve` (default) and, once it exists, `worker`.
+# One image for both roles: `serve` (default) and `worker`.
 #   docker build -t skillmatch .
 #   docker run --rm -v skillmatch-data:/data skillmatch migrate
 #   docker run --rm -p 8000:8000 -v skillmatch-data:/data skillmatch
+#   docker run --rm -v skillmatch-data:/data skillmatch worker   # (shared DB + artifact dir)
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

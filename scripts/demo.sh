@@ -20,4 +20,4 @@ body='{"library": "planar-default:stable", "method": "cem",
        "task": {"goal": {"feature": "pos", "target": [100, -100]}}}'
 echo "POST /select $body"
 curl -fsS -X POST "http://127.0.0.1:$PORT/select" -H 'content-type: application/json' -d "$body" \
-  | $BIN/python -c 'import json,sys; r=json.load(sys.stdin); print(json.dumps({k: r.get(k) for k in ("skill","epic_loss","method","candidates_scored","env_samples","elapsed_ms","library","selection_id") if k in r}, indent=2))'
+  | $BIN/python -c 'import json,sys; r=json.load(sys.stdin); print(json.dumps({k: r.get(k) for k in ("skill","epic_loss","method","candidates_scored","env_samples","elapsed_ms","library","id") if k in r}, indent=2))'
