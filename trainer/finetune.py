@@ -22,11 +22,8 @@ Never imports ``service``.
 from __future__ import annotations
 
 import copy
-import json
 import logging
 import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -35,19 +32,18 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.library import (
     FORMAT_VERSION,
-    MANIFEST,
     POLICY,
     LibraryError,
     SkillLibrary,
     package_versions,
-    sha256_file,
     verify_library,
+    write_artifact,
 )
 from trainer.rollout import TaskReward, episode_returns, make_batched_env, rollout_skills
 
@@ -288,51 +284,30 @@ def finetune(
 def write_finetuned(out_dir: str | os.PathLike[str], result: FinetuneResult,
                     library: SkillLibrary, *, task: dict[str, Any] | None = None,
                     extra: dict[str, Any] | None = None) -> Path:
-    """Write the finetuned policy atomically (temp dir in the same parent, then rename)."""
-    out = Path(out_dir)
-    if out.exists():
-        raise LibraryError(f"{out} already exists; artifacts are immutable")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        actor = result.actor
-        save_file({k: v.detach().contiguous() for k, v in actor.state_dict().items()},
-                  str(tmp / POLICY))
-        manifest: dict[str, Any] = {
-            "format_version": FORMAT_VERSION,
-            "kind": ARTIFACT_KIND,
-            "env": library.env.name,
-            "base_library": {"digest": library.digest, "algo": library.manifest.get("algo")},
-            "skill": result.skill,
-            "skill_dim": library.skill_dim,
-            "networks": {"policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
-                                    "action_dim": actor.action_dim, "hidden": actor.hidden}},
-            "finetune": result.config.to_dict(),
-            "task": task,
-            "curve": result.curve,
-            "zero_shot_return": result.zero_shot_return,
-            "final_return": result.final_return,
-            "training": {"env_steps": result.env_steps, "updates": result.updates,
-                         "wall_s": round(result.wall_s, 2), "reward_scale": result.reward_scale,
-                         "completed": result.completed},
-            "package_versions": package_versions(),
-            "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "files": {POLICY: sha256_file(tmp / POLICY)},
-        }
-        if extra:
-            manifest.update(extra)
-        with (tmp / MANIFEST).open("w") as f:
-            json.dump(manifest, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o755)
-        for written in tmp.iterdir():
-            os.chmod(written, 0o644)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+    """Write the finetuned policy as an immutable, checksummed artifact (atomically)."""
+    actor = result.actor
+    manifest: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "kind": ARTIFACT_KIND,
+        "env": library.env.name,
+        "base_library": {"digest": library.digest, "algo": library.manifest.get("algo")},
+        "skill": result.skill,
+        "skill_dim": library.skill_dim,
+        "networks": {"policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
+                                "action_dim": actor.action_dim, "hidden": actor.hidden}},
+        "finetune": result.config.to_dict(),
+        "task": task,
+        "curve": result.curve,
+        "zero_shot_return": result.zero_shot_return,
+        "final_return": result.final_return,
+        "training": {"env_steps": result.env_steps, "updates": result.updates,
+                     "wall_s": round(result.wall_s, 2), "reward_scale": result.reward_scale,
+                     "completed": result.completed},
+        "package_versions": package_versions(),
+        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **(extra or {}),
+    }
+    return write_artifact(out_dir, {POLICY: actor.state_dict()}, manifest)
 
 
 @dataclass

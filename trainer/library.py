@@ -81,6 +81,41 @@ class SkillLibrary:
         return dict(self.manifest.get("matching", {}))
 
 
+def write_artifact(
+    out_dir: str | os.PathLike[str],
+    tensors: dict[str, dict[str, torch.Tensor]],
+    manifest: dict[str, Any],
+) -> Path:
+    """Write an immutable artifact directory atomically: safetensors files + manifest.json.
+
+    ``tensors`` maps file names to state dicts; their sha256 go into ``manifest["files"]``.
+    Everything is written to a temp dir in the same parent, then renamed into place, so a crash
+    never leaves a half-written artifact under ``out_dir``. Refuses to overwrite.
+    """
+    out = Path(out_dir)
+    if out.exists():
+        raise LibraryError(f"{out} already exists; artifacts are immutable")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        for name, state in tensors.items():
+            save_file({k: v.detach().contiguous() for k, v in state.items()}, str(tmp / name))
+        manifest = {**manifest, "files": {name: sha256_file(tmp / name) for name in tensors}}
+        with (tmp / MANIFEST).open("w") as f:
+            json.dump(manifest, f, indent=2, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        # mkdtemp makes 0700; an artifact is read by other users and processes (server, worker).
+        os.chmod(tmp, 0o755)
+        for written in tmp.iterdir():
+            os.chmod(written, 0o644)
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
 def write_library(
     out_dir: str | os.PathLike[str],
     *,
@@ -94,58 +129,33 @@ def write_library(
     training: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write a library version to ``out_dir`` atomically (temp dir in the same parent, then rename).
-
-    Refuses to overwrite an existing directory: versions are immutable.
-    """
-    out = Path(out_dir)
-    if out.exists():
-        raise LibraryError(f"{out} already exists; library versions are immutable")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        save_file({k: v.contiguous() for k, v in actor.state_dict().items()}, str(tmp / POLICY))
-        save_file({k: v.contiguous() for k, v in discriminator.state_dict().items()},
-                  str(tmp / DISCRIMINATOR))
-        low, high = torch.zeros(discriminator.skill_dim), torch.ones(discriminator.skill_dim)
-        shape = discriminator.shape
-        manifest: dict[str, Any] = {
-            "format_version": FORMAT_VERSION,
-            "env": env.name,
-            "algo": algo,
-            "skill_dim": discriminator.skill_dim,
-            "skill_support": {"low": low.tolist(), "high": high.tolist()},
-            "disc_features": list(env.disc_features),
-            "networks": {
-                "policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
-                           "action_dim": actor.action_dim, "hidden": actor.hidden},
-                "discriminator": {"state_dim": shape.state_dim, "skill_dim": shape.skill_dim,
-                                  "hidden": shape.hidden, "embed": shape.embed,
-                                  "temperature": shape.temperature},
-            },
-            "hyperparameters": hyperparameters,
-            "matching": matching,
-            "seed": seed,
-            "training": training or {},
-            "package_versions": package_versions(),
-            "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "files": {name: sha256_file(tmp / name) for name in (POLICY, DISCRIMINATOR)},
-        }
-        if extra:
-            manifest.update(extra)
-        with (tmp / MANIFEST).open("w") as f:
-            json.dump(manifest, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        # mkdtemp makes 0700; a version is read by other users and processes (server, worker).
-        os.chmod(tmp, 0o755)
-        for written in tmp.iterdir():
-            os.chmod(written, 0o644)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+    """Write a library version to ``out_dir`` atomically; versions are immutable."""
+    low, high = torch.zeros(discriminator.skill_dim), torch.ones(discriminator.skill_dim)
+    shape = discriminator.shape
+    manifest: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "env": env.name,
+        "algo": algo,
+        "skill_dim": discriminator.skill_dim,
+        "skill_support": {"low": low.tolist(), "high": high.tolist()},
+        "disc_features": list(env.disc_features),
+        "networks": {
+            "policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
+                       "action_dim": actor.action_dim, "hidden": actor.hidden},
+            "discriminator": {"state_dim": shape.state_dim, "skill_dim": shape.skill_dim,
+                              "hidden": shape.hidden, "embed": shape.embed,
+                              "temperature": shape.temperature},
+        },
+        "hyperparameters": hyperparameters,
+        "matching": matching,
+        "seed": seed,
+        "training": training or {},
+        "package_versions": package_versions(),
+        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **(extra or {}),
+    }
+    tensors = {POLICY: actor.state_dict(), DISCRIMINATOR: discriminator.state_dict()}
+    return write_artifact(out_dir, tensors, manifest)
 
 
 def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
