@@ -46,7 +46,8 @@ def make_task(rng: random.Random) -> dict[str, Any]:
                                                   round(rng.uniform(-120, 120), 1)]}}
 
 
-def start_server(library_path: Path, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+def start_server(library_path: Path, workdir: Path,
+                 workers: int = 1) -> tuple[subprocess.Popen[bytes], str]:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -54,9 +55,16 @@ def start_server(library_path: Path, workdir: Path) -> tuple[subprocess.Popen[by
            "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path), "SKILLMATCH_WORKER": "false"}
     env.pop("SKILLMATCH_DATABASE_URL", None)
     env.pop("SKILLMATCH_ARTIFACT_DIR", None)
+    if workers > 1:
+        # migrate and register the default library once, so N processes do not race on it
+        first, _ = start_server(library_path, workdir, 1)
+        first.terminate()
+        first.wait(30)
+        env["SKILLMATCH_AUTO_MIGRATE"] = "false"
     log = (workdir / "server.log").open("wb")
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app",
                              "--factory", "--host", "127.0.0.1", "--port", str(port),
+                             "--workers", str(workers),
                              "--log-level", "warning", "--no-access-log"],
                             env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
@@ -81,9 +89,14 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
     limits = httpx.Limits(max_connections=args.clients, max_keepalive_connections=args.clients)
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
     async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60, headers=headers) as c:
-        for task in pool:  # warm: context built, every pooled task canonicalised once
-            r = await c.post("/select", json={**base, "task": task})
-            r.raise_for_status()
+        async def warm() -> None:
+            for task in pool:
+                r = await c.post("/select", json={**base, "task": task})
+                r.raise_for_status()
+
+        # warm every connection, hence every server process: context built, every pooled task
+        # canonicalised once in each
+        await asyncio.gather(*(warm() for _ in range(args.clients)))
         latencies: list[float] = []
         matching: list[float] = []
         server_total: list[float] = []
@@ -116,6 +129,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         wall = time.perf_counter() - t_start
     return {
         "bench": "select_load", "url": url, "library": args.library, "method": args.method,
+        "server_workers": args.server_workers if args.url is None else None,
         "clients": args.clients, "duration_s": round(wall, 2), "tasks": "distinct" if args.distinct
         else args.tasks, "requests": len(latencies), "errors": errors,
         "req_per_s": round(len(latencies) / wall, 1),
@@ -138,6 +152,8 @@ def main() -> None:
     ap.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
     ap.add_argument("--tasks", type=int, default=32, help="size of the task pool")
     ap.add_argument("--distinct", action="store_true", help="a new task for every request")
+    ap.add_argument("--server-workers", type=int, default=2,
+                    help="uvicorn processes when the bench starts its own server")
     args = ap.parse_args()
     proc = None
     tmp = None
@@ -149,7 +165,7 @@ def main() -> None:
         if not (lib / "manifest.json").is_file():
             raise SystemExit(f"no library at {lib}: pass --library-path or --url")
         tmp = tempfile.TemporaryDirectory(prefix="select-load-")
-        proc, url = start_server(lib, Path(tmp.name))
+        proc, url = start_server(lib, Path(tmp.name), args.server_workers)
     try:
         print(json.dumps(asyncio.run(run(args, url))), flush=True)
     finally:

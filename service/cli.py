@@ -64,8 +64,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.host not in LOOPBACK and not settings.tokens:
         log.warning("serving on %s without SKILLMATCH_TOKENS: write endpoints are open",
                     args.host)
+    if args.workers > 1 and args.migrate:
+        log.error("--migrate with --workers > 1 would race; run `skillmatch migrate` first")
+        return 2
+    # Each process is one Python interpreter: /select is CPU-bound Python glue around small
+    # torch ops, so one process tops out near one core (docs/benchmarks.md, /select under load).
     uvicorn.run("service.app:create_app", factory=True, host=args.host, port=args.port,
-                log_level="debug" if args.verbose else "info", access_log=args.access_log)
+                workers=args.workers, log_level="debug" if args.verbose else "info",
+                access_log=args.access_log)
     return 0
 
 
@@ -93,6 +99,9 @@ def add_service_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--migrate", action="store_true",
                    help="apply pending migrations at start (SKILLMATCH_AUTO_MIGRATE=true)")
     p.add_argument("--access-log", action="store_true", help="log every request")
+    p.add_argument("--workers", type=int, default=1,
+                   help="HTTP worker processes (each keeps its own matching cache and, unless "
+                        "--no-worker, its own in-process job worker)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("migrate", help="create or upgrade the database schema (alembic)")
