@@ -7,6 +7,7 @@ import io
 import logging
 import time
 import uuid
+from collections.abc import Mapping
 from typing import Any
 
 import torch
@@ -22,7 +23,7 @@ from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRea
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
 from trainer.library import SkillLibrary
-from trainer.matching import Matching, TaskSelection, sampling_config, select_for_task
+from trainer.matching import Matching, TaskSelection, select_for_task
 from trainer.spec import CompiledTask, SpecError, compile_task
 
 log = logging.getLogger(__name__)
@@ -56,16 +57,22 @@ def check_budget(method: str, budget: Budget | None) -> dict[str, Any]:
     return given
 
 
-def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
+def compile_checked(task: dict[str, Any], schema: Mapping[str, int]) -> CompiledTask:
+    """Compile a task against a feature schema; a spec error becomes a 422 with its span."""
     try:
-        return compile_task(task, library.env.matching_schema)
+        return compile_task(task, schema)
     except SpecError as e:
         raise Invalid(e.message, code="spec_error", detail=e.to_dict()) from None
 
 
-def _sampling(library: SkillLibrary, overrides: dict[str, Any]) -> SamplingConfig:
+def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
+    return compile_checked(task, library.env.matching_schema)
+
+
+def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> SamplingConfig:
+    """A library's recommended sampling with request overrides, validated and size-capped (422)."""
     try:
-        cfg = sampling_config(library, overrides)
+        cfg = SamplingConfig.from_dict({**recommended, **overrides})
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
@@ -98,7 +105,8 @@ def run_selection(state: ServiceState, req: SelectRequest,
     library = state.libraries.get(version.digest)
     t_load = time.perf_counter()
     compiled = _compile(req.task, library)
-    sampling = _sampling(library, req.sampling.model_dump(exclude_none=True) if req.sampling else {})
+    sampling = checked_sampling(library.matching,
+                                req.sampling.model_dump(exclude_none=True) if req.sampling else {})
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()

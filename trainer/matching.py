@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
@@ -151,7 +151,3 @@ def select_for_task(
         raise ValueError(f"unknown sequencing variant {variant!r}; valid: offline, rollout")
     return TaskSelection(method, metric, results, steps, task.is_sequence,
                          1e3 * (time.perf_counter() - t0), variant if task.is_sequence else None)
-
-
-def with_seed(cfg: SamplingConfig, seed: int) -> SamplingConfig:
-    return replace(cfg, seed=seed)

@@ -18,11 +18,10 @@ from service.jobs.schemas import (
     JobRead,
     PretrainJobCreate,
 )
-from service.selection import MAX_CONTEXT_PAIRS
+from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.epic import SamplingConfig
 from trainer.rollout import make_batched_env
-from trainer.spec import CompiledTask, SpecError, compile_task
+from trainer.spec import CompiledTask
 
 AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
 ANONYMOUS = "anonymous"
@@ -45,10 +44,7 @@ def _env(name: str) -> EnvSpec:
 
 
 def _compile(task: dict[str, Any], env: EnvSpec, kind: str) -> CompiledTask:
-    try:
-        compiled = compile_task(task, env.matching_schema)
-    except SpecError as e:
-        raise Invalid(e.message, code="spec_error", detail=e.to_dict()) from None
+    compiled = compile_checked(task, env.matching_schema)
     if compiled.is_sequence:
         raise Invalid(f"a {kind} job takes a single-reward task ({{'reward': ...}} or "
                       "{'goal': ...}), not waypoints", code="invalid_task")
@@ -100,13 +96,7 @@ def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
     else:
         overrides = body.params.sampling.model_dump(exclude_none=True) \
             if body.params.sampling else {}
-        try:
-            cfg = SamplingConfig.from_dict({**row.manifest.get("matching", {}), **overrides})
-        except (ValueError, TypeError) as e:
-            raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
-        if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
-            raise Invalid(f"sampling.n_pearson * sampling.n_canonical must be at most "
-                          f"{MAX_CONTEXT_PAIRS}", code="invalid_sampling")
+        checked_sampling(row.manifest.get("matching", {}), overrides)
     return params
 
 

@@ -59,9 +59,9 @@ def test_harness_reports_every_method_with_env_steps(tiny_library: SkillLibrary)
     assert res["methods"]["grid"]["env_steps"] == 10 * h
     assert res["methods"]["env_rollout"]["env_steps"] == 10 * h
     assert res["methods"]["env_cem"]["env_steps"] == 40 * h
-    for m, r in res["methods"].items():
+    for r in res["methods"].values():
         assert len(r["returns"]) == 2
-        assert r["return_mean"] <= res["oracle"]["return"] + 1e-3 or m.startswith("env_cem")
+        assert max(r["returns"]) <= res["oracle"]["return"]  # the oracle includes every pick
         if res["gap"] > 0:
             want = [100 * (x - res["random_return"]) / res["gap"] for x in r["returns"]]
             assert r["normalized"] == pytest.approx(sum(want) / 2)

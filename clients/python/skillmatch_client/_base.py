@@ -8,7 +8,7 @@ import os
 import random
 import time
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, Self, TypeVar
 from urllib.parse import quote
 
 import httpx
@@ -113,6 +113,7 @@ class BaseClient:
 
     initial_retry_delay: float = INITIAL_RETRY_DELAY
     max_retry_delay: float = MAX_RETRY_DELAY
+    _owns_http: bool  # whether close() closes the httpx client
 
     def __init__(self, *, base_url: str | httpx.URL | None, token: str | None,
                  timeout: Timeout | NotGiven, max_retries: int,
@@ -143,6 +144,27 @@ class BaseClient:
 
     def _timeout(self, timeout: Timeout | NotGiven) -> httpx.Timeout:
         return self.timeout if isinstance(timeout, NotGiven) else as_timeout(timeout)
+
+    # --- copies ----------------------------------------------------------------------------
+
+    def _attach_resources(self) -> None:
+        """Bind the resource namespaces (libraries, jobs, selections) to this client."""
+        raise NotImplementedError
+
+    def with_options(self, *, timeout: Timeout | NotGiven = NOT_GIVEN,
+                     max_retries: int | None = None, token: str | None = None) -> Self:
+        """A copy with other defaults, sharing this client's connection pool."""
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        if not isinstance(timeout, NotGiven):
+            new.timeout = self._timeout(timeout)
+        if max_retries is not None:
+            new.max_retries = max_retries
+        if token is not None:
+            new.token = token
+        new._owns_http = False  # the pool belongs to the original
+        new._attach_resources()
+        return new
 
     @staticmethod
     def _clean_params(params: Mapping[str, Any] | None) -> dict[str, Any] | None:

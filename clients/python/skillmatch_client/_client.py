@@ -65,9 +65,7 @@ class Client(BaseClient):
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else httpx.Client()
         self._sleep: Callable[[float], None] = time.sleep
-        self.libraries = Libraries(self)
-        self.jobs = Jobs(self)
-        self.selections = Selections(self)
+        self._attach_resources()
 
     # --- the one request loop --------------------------------------------------------------
 
@@ -138,20 +136,8 @@ class Client(BaseClient):
 
     # --- lifecycle -------------------------------------------------------------------------
 
-    def with_options(self: C, *, timeout: Timeout | NotGiven = NOT_GIVEN,
-                     max_retries: int | None = None, token: str | None = None) -> C:
-        """A copy with other defaults, sharing this client's connection pool."""
-        new = type(self).__new__(type(self))
-        new.__dict__.update(self.__dict__)
-        if not isinstance(timeout, NotGiven):
-            new.timeout = self._timeout(timeout)
-        if max_retries is not None:
-            new.max_retries = max_retries
-        if token is not None:
-            new.token = token
-        new._owns_http = False
-        new.libraries, new.jobs, new.selections = Libraries(new), Jobs(new), Selections(new)
-        return new
+    def _attach_resources(self) -> None:
+        self.libraries, self.jobs, self.selections = Libraries(self), Jobs(self), Selections(self)
 
     def close(self) -> None:
         if self._owns_http:
@@ -185,9 +171,7 @@ class AsyncClient(BaseClient):
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else httpx.AsyncClient()
         self._sleep: Callable[[float], Awaitable[None]] = anyio.sleep
-        self.libraries = AsyncLibraries(self)
-        self.jobs = AsyncJobs(self)
-        self.selections = AsyncSelections(self)
+        self._attach_resources()
 
     async def request(self, method: str, path: str, *, params: Mapping[str, Any] | None = None,
                       json: Any = None, headers: Mapping[str, str] | None = None,
@@ -248,21 +232,10 @@ class AsyncClient(BaseClient):
         body = self._json(await self.request("GET", "/healthz", timeout=timeout))
         return body if isinstance(body, dict) else {"status": body}
 
-    def with_options(self: AC, *, timeout: Timeout | NotGiven = NOT_GIVEN,
-                     max_retries: int | None = None, token: str | None = None) -> AC:
-        new = type(self).__new__(type(self))
-        new.__dict__.update(self.__dict__)
-        if not isinstance(timeout, NotGiven):
-            new.timeout = self._timeout(timeout)
-        if max_retries is not None:
-            new.max_retries = max_retries
-        if token is not None:
-            new.token = token
-        new._owns_http = False
-        new.libraries = AsyncLibraries(new)
-        new.jobs = AsyncJobs(new)
-        new.selections = AsyncSelections(new)
-        return new
+    def _attach_resources(self) -> None:
+        self.libraries = AsyncLibraries(self)
+        self.jobs = AsyncJobs(self)
+        self.selections = AsyncSelections(self)
 
     async def close(self) -> None:
         if self._owns_http:
