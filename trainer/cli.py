@@ -27,20 +27,17 @@ def read_task_arg(value: str) -> Any:
 def cmd_pretrain(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from trainer.pretrain_cic import CICConfig
-    from trainer.train_library import train_library
+    from trainer.train_library import make_config, train_library
 
-    if args.algo != "cic":
-        raise SystemExit(f"--algo {args.algo}: only 'cic' is implemented")
-    cfg = CICConfig(env=args.env, skill_dim=args.skill_dim, seed=args.seed,
-                    pair_mode=args.pair_mode, threads=args.threads)
-    if args.steps is not None:
-        cfg.steps = args.steps
+    cfg = make_config(args.algo, args.env, skill_dim=args.skill_dim, seed=args.seed,
+                      pair_mode=args.pair_mode, threads=args.threads,
+                      **({} if args.steps is None else {"steps": args.steps}))
     bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
 
     def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
         bar.update(step - bar.n)
-        bar.set_postfix(disc_acc=f"{metrics.get('disc_acc', 0):.3f}")
+        key = "disc_acc" if "disc_acc" in metrics else "dyn_nll"
+        bar.set_postfix({key: f"{metrics.get(key, 0):.3f}"})
         return True
 
     path, result = train_library(cfg, args.out, progress)
@@ -103,10 +100,10 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
-    p.add_argument("--env", default="planar")
-    p.add_argument("--algo", default="cic", choices=["cic"])
-    p.add_argument("--skill-dim", type=int, default=4)
-    p.add_argument("--steps", type=int, default=None, help="env steps (default: CICConfig's)")
+    p.add_argument("--env", default="planar", choices=["planar", "fetch_reach", "fetch_push"])
+    p.add_argument("--algo", default="cic", choices=["cic", "dads"])
+    p.add_argument("--skill-dim", type=int, default=None, help="default: the env's")
+    p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pair-mode", choices=["step", "start"], default="step")
     p.add_argument("--threads", type=int, default=1)

@@ -8,6 +8,10 @@ of a dense sweep) and the normalised score 100 (R - R_random) / (R_oracle - R_ra
 R_random is the mean return of a uniformly random skill (estimated on the same sweep). The gap
 R_oracle - R_random is reported beside the scores: a small gap means collapsed skills and makes
 normalised scores meaningless.
+
+Every env here resets to one start state and the policy is deterministic, so a skill's
+trajectory is a function of z alone: ``TrajectoryCache`` rolls each skill out once and serves
+every task evaluated on the same library (the MuJoCo envs make rollouts the dominant cost).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -35,7 +39,7 @@ IRM = {"irm_cem": "cem", "irm_random": "random", "irm_gd": "gd", "irm_grid": "gr
 ABLATIONS = {"l1": "l1", "l2": "l2", "l1_scale": "l1_scale", "l2_scale": "l2_scale"}
 ENV_METHODS = ("grid", "env_rollout", "env_cem", "random")
 ALL_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
-               "l1", "l2", "l1_scale", "l2_scale", "irm_grid")
+               "l1", "l2", "l1_scale", "l2_scale", "irm_grid", "relabel")
 DEFAULT_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
                    "l1", "l2")
 
@@ -49,6 +53,55 @@ class EvalBudget:
     env_cem_samples: int = 50
     env_cem_elites: int = 10
     gd_steps: int = 500
+
+    @classmethod
+    def for_env(cls, env: str) -> EvalBudget:
+        """Defaults sized to what one rollout costs: MuJoCo Fetch is ~1000x dearer than planar."""
+        if env == "fetch_reach":
+            return cls(oracle_skills=1000, env_cem_samples=20, env_cem_elites=5)
+        if env == "fetch_push":  # one push is ~20 arm steps; the sweep is halved (documented)
+            return cls(oracle_skills=500, env_cem_samples=16, env_cem_elites=4)
+        return cls()
+
+
+class TrajectoryCache:
+    """Discriminator-space trajectories (T + 1, disc_dim) of skills held for the whole horizon."""
+
+    def __init__(self, library: SkillLibrary) -> None:
+        self.library = library
+        self.horizon = library.env.horizon
+        self._store: dict[bytes, torch.Tensor] = {}
+        self.rollouts = 0  # skills actually rolled out (the cache's misses)
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        z = z.detach().to(torch.float32).contiguous()
+        keys = [row.numpy().tobytes() for row in z]
+        missing = [i for i, k in enumerate(keys) if k not in self._store]
+        if missing:
+            lib = self.library
+            states = lib.env.disc_state(rollout_skills(lib.actor, lib.env, z[missing], self.horizon))
+            for i, traj in zip(missing, states, strict=True):
+                self._store[keys[i]] = traj
+            self.rollouts += len(missing)
+        return torch.stack([self._store[k] for k in keys])
+
+
+def relabel_pick(library: SkillLibrary, reward: Any) -> torch.Tensor:
+    """The Relabel baseline: the skill whose stored pretraining transitions earn the most task reward.
+
+    Pretraining transitions (kept with the library) are relabelled with the task reward, grouped
+    by the skill that produced them, and the skill with the highest mean reward per step wins.
+    No new env steps; it only sees what pretraining happened to visit.
+    """
+    rp = library.replay
+    if not rp:
+        raise ValueError("relabel needs pretraining transitions; this library stores none")
+    with torch.no_grad():
+        r = reward(rp["s"], rp["s_next"]).double()
+    skills, group = torch.unique(rp["z"], dim=0, return_inverse=True)
+    total = torch.zeros(len(skills), dtype=torch.float64).index_add_(0, group, r)
+    count = torch.zeros(len(skills), dtype=torch.float64).index_add_(0, group, torch.ones_like(r))
+    return skills[int(torch.argmax(total / count))][None]
 
 
 def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
@@ -82,18 +135,19 @@ def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 class ReturnOracle:
-    """Episode returns of skills held for the whole horizon, batched."""
+    """Episode returns of skills held for the whole horizon, batched (rollouts cached)."""
 
-    def __init__(self, library: SkillLibrary, task: CompiledTask) -> None:
+    def __init__(self, library: SkillLibrary, task: CompiledTask,
+                 cache: TrajectoryCache | None = None) -> None:
         if task.is_sequence:
             raise ValueError("the zero-shot harness evaluates single-reward tasks")
         self.library = library
         self.reward = task.segments[0].reward
         self.horizon = library.env.horizon
+        self.cache = cache or TrajectoryCache(library)
 
     def __call__(self, z: torch.Tensor) -> torch.Tensor:
-        states = rollout_skills(self.library.actor, self.library.env, z, self.horizon)
-        return episode_returns(states, [self.reward], [self.horizon])
+        return episode_returns(self.cache(z), [self.reward], [self.horizon])
 
 
 def evaluate_task(
@@ -102,16 +156,19 @@ def evaluate_task(
     methods: Sequence[str] = DEFAULT_METHODS,
     seeds: int = 3,
     sampling: dict[str, Any] | None = None,
-    budget: EvalBudget = EvalBudget(),
+    budget: EvalBudget | None = None,
     progress: Callable[[str], None] | None = None,
+    cache: TrajectoryCache | None = None,
 ) -> dict[str, Any]:
+    """Evaluate ``methods`` on one task; pass one ``cache`` to share rollouts across tasks."""
     unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; valid: {', '.join(ALL_METHODS)}")
     t0 = time.perf_counter()
+    budget = budget or EvalBudget.for_env(library.env.name)
     d = library.skill_dim
     low, high = library.support
-    returns_of = ReturnOracle(library, task)
+    returns_of = ReturnOracle(library, task, cache)
     horizon = library.env.horizon
     gen = torch.Generator().manual_seed(12345)  # the sweep is the same for every method
     sweep = low + (high - low) * torch.rand(budget.oracle_skills, d, generator=gen)
@@ -149,6 +206,8 @@ def evaluate_task(
             elif m == "random":
                 g = torch.Generator().manual_seed(3000 + s)
                 z, steps = low + (high - low) * torch.rand(1, d, generator=g), 0
+            elif m == "relabel":
+                z, steps = relabel_pick(library, returns_of.reward), 0
             else:  # pragma: no cover - guarded above
                 raise AssertionError(m)
             rets.append(float(returns_of(z)[0]))
@@ -168,9 +227,9 @@ def evaluate_task(
         norm = [100.0 * (r - r_random) / gap if gap > 0 else float("nan") for r in v["returns"]]
         v["normalized"], v["normalized_se"] = _mean_se(norm)
 
-    # Rank agreement between EPIC loss and return over random skills (seed-0 context).
-    g = torch.Generator().manual_seed(4242)
-    probe = low + (high - low) * torch.rand(budget.spearman_skills, d, generator=g)
+    # Rank agreement between EPIC loss and return over random skills (seed-0 context): the first
+    # skills of the sweep, whose returns are already known.
+    probe = sweep[: budget.spearman_skills]
     with torch.no_grad():
         losses = matchings[0].loss_fn(task.segments[0].reward)(probe)
     rho_s = spearman(losses, returns_of(probe))
@@ -183,5 +242,6 @@ def evaluate_task(
         "seeds": seeds,
         "sampling": matchings[0].sampling.to_dict(),
         "library": library.digest,
+        "budget": asdict(budget),
         "elapsed_s": round(time.perf_counter() - t0, 2),
     }

@@ -14,7 +14,7 @@ import platform
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,12 +23,21 @@ from safetensors.torch import load_file, save_file
 
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
+from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.envs import EnvSpec, get_env_spec
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 POLICY = "policy.safetensors"
 DISCRIMINATOR = "discriminator.safetensors"
+REPLAY = "replay.safetensors"  # optional: a sample of pretraining transitions (Relabel baseline)
+
+# The discriminator of each algorithm: its class and the dataclass of its manifest shape.
+Discriminator = CICDiscriminator | SkillDynamics
+ALGOS: dict[str, tuple[type[Any], type[Any]]] = {
+    "cic": (CICDiscriminator, DiscriminatorShape),
+    "dads": (SkillDynamics, DynamicsShape),
+}
 
 
 class LibraryError(Exception):
@@ -62,9 +71,14 @@ class SkillLibrary:
     path: Path
     manifest: dict[str, Any]
     actor: SkillActor
-    discriminator: CICDiscriminator
+    discriminator: Discriminator
     env: EnvSpec
     digest: str  # sha256 of manifest.json
+    replay: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    @property
+    def algo(self) -> str:
+        return str(self.manifest.get("algo", "cic"))
 
     @property
     def skill_dim(self) -> int:
@@ -121,15 +135,18 @@ def write_library(
     *,
     env: EnvSpec,
     actor: SkillActor,
-    discriminator: CICDiscriminator,
+    discriminator: Discriminator,
     algo: str,
     hyperparameters: dict[str, Any],
     matching: dict[str, Any],
     seed: int,
     training: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
+    replay: dict[str, torch.Tensor] | None = None,
 ) -> Path:
     """Write a library version to ``out_dir`` atomically; versions are immutable."""
+    if algo not in ALGOS or not isinstance(discriminator, ALGOS[algo][0]):
+        raise LibraryError(f"algo {algo!r} does not match a {type(discriminator).__name__}")
     low, high = torch.zeros(discriminator.skill_dim), torch.ones(discriminator.skill_dim)
     shape = discriminator.shape
     manifest: dict[str, Any] = {
@@ -142,9 +159,7 @@ def write_library(
         "networks": {
             "policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
                        "action_dim": actor.action_dim, "hidden": actor.hidden},
-            "discriminator": {"state_dim": shape.state_dim, "skill_dim": shape.skill_dim,
-                              "hidden": shape.hidden, "embed": shape.embed,
-                              "temperature": shape.temperature},
+            "discriminator": asdict(shape),
         },
         "hyperparameters": hyperparameters,
         "matching": matching,
@@ -155,6 +170,8 @@ def write_library(
         **(extra or {}),
     }
     tensors = {POLICY: actor.state_dict(), DISCRIMINATOR: discriminator.state_dict()}
+    if replay:
+        tensors[REPLAY] = replay
     return write_artifact(out_dir, tensors, manifest)
 
 
@@ -196,19 +213,26 @@ def verify_library(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
 def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
     """Load and verify a library directory. Never unpickles: safetensors + JSON only."""
     manifest, digest = verify_library(path)
-    env = get_env_spec(manifest["env"])
-    low, high = env.disc_bounds()
+    try:
+        env = get_env_spec(manifest["env"])
+    except ValueError as e:
+        raise LibraryError(f"{path}: {e}") from None
+    algo = manifest.get("algo", "cic")
+    if algo not in ALGOS:
+        raise LibraryError(f"{path}: unknown algo {algo!r}; known: {', '.join(ALGOS)}")
+    disc_cls, shape_cls = ALGOS[algo]
     try:
         p = manifest["networks"]["policy"]
-        actor = SkillActor(p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"], low, high)
+        actor = SkillActor(p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"],
+                           *env.obs_bounds())
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
-        ds = DiscriminatorShape(**manifest["networks"]["discriminator"])
-        disc = CICDiscriminator(ds, low, high)
+        disc = disc_cls(shape_cls(**manifest["networks"]["discriminator"]), *env.disc_bounds())
         disc.load_state_dict(load_file(str(Path(path) / DISCRIMINATOR)))
-    except (KeyError, TypeError, RuntimeError) as e:
+        replay = load_file(str(Path(path) / REPLAY)) if REPLAY in manifest["files"] else {}
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise LibraryError(f"{path}: cannot build the networks from the manifest ({e})") from None
     actor.eval()
     disc.eval()
     for m in (actor, disc):
         m.requires_grad_(False)
-    return SkillLibrary(Path(path), manifest, actor, disc, env, digest)
+    return SkillLibrary(Path(path), manifest, actor, disc, env, digest, replay)

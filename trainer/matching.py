@@ -15,7 +15,9 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 
+from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
+from trainer.epic_dads import DADSMatchingContext
 from trainer.library import SkillLibrary
 from trainer.rollout import rollout_sequence
 from trainer.select import LossFn, SelectionResult, select, select_sequence, select_sequence_rollout
@@ -46,7 +48,7 @@ class Matching:
 
     library: SkillLibrary
     sampling: SamplingConfig
-    context: CICMatchingContext
+    context: CICMatchingContext | DADSMatchingContext
     build_ms: float = 0.0
 
     @classmethod
@@ -56,7 +58,11 @@ class Matching:
         low, high = library.env.disc_bounds()
         samples = make_samples(low, high, sampling, pearson_states=pearson_states)
         with torch.no_grad():
-            ctx = CICMatchingContext.build(library.discriminator, samples)
+            disc = library.discriminator
+            # One interface, two algorithms: CIC's closed form, DADS's chunked densities.
+            ctx: CICMatchingContext | DADSMatchingContext = (
+                DADSMatchingContext.build(disc, samples) if isinstance(disc, SkillDynamics)
+                else CICMatchingContext.build(disc, samples))
         ms = 1e3 * (time.perf_counter() - t0)
         log.info("matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms)
         return cls(library, sampling, ctx, ms)

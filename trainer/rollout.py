@@ -2,21 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import torch
 
 from trainer.agents.actor_critic import SkillActor
-from trainer.envs import EnvSpec
-from trainer.envs.planar import BatchedPlanar
+from trainer.envs import EnvSpec, TaskReward, make_batched_env
 
-TaskReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-
-
-def make_batched_env(spec: EnvSpec, n: int) -> BatchedPlanar:
-    if spec.name == "planar":
-        return BatchedPlanar(n)
-    raise ValueError(f"no batched implementation of env {spec.name!r}")
+__all__ = ["TaskReward", "episode_returns", "make_batched_env", "rollout_sequence", "rollout_skills"]
 
 
 @torch.no_grad()
@@ -27,17 +20,27 @@ def rollout_sequence(
 
     ``skills`` is (K, S, d): segment k runs skill skills[:, k] for steps[k] steps.
     Returns the visited states (K, sum(steps) + 1, obs_dim), the start state first.
+    Envs without a torch twin are stepped in chunks of their ``max_batch``.
     """
     if skills.dim() != 3 or skills.shape[1] != len(steps):
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
+    env = make_batched_env(spec, min(skills.shape[0], 1))
+    chunk = env.max_batch
+    env.close()
+    if skills.shape[0] > chunk:
+        return torch.cat([rollout_sequence(actor, spec, skills[i : i + chunk], steps)
+                          for i in range(0, skills.shape[0], chunk)])
     env = make_batched_env(spec, skills.shape[0])
-    obs = env.reset()
-    states = [obs]
-    for k, n in enumerate(steps):
-        z = skills[:, k]
-        for _ in range(n):
-            obs = env.step(actor(obs, z))
-            states.append(obs)
+    try:
+        obs = env.reset()
+        states = [obs]
+        for k, n in enumerate(steps):
+            z = skills[:, k]
+            for _ in range(n):
+                obs = env.step(actor(obs, z))
+                states.append(obs)
+    finally:
+        env.close()
     return torch.stack(states, dim=1)
 
 
@@ -47,9 +50,16 @@ def rollout_skills(actor: SkillActor, spec: EnvSpec, skills: torch.Tensor, steps
 
 
 def episode_returns(
-    states: torch.Tensor, rewards: Sequence[TaskReward], steps: Sequence[int]
+    states: torch.Tensor, rewards: Sequence[TaskReward], steps: Sequence[int],
+    spec: EnvSpec | None = None,
 ) -> torch.Tensor:
-    """Sum of each segment's reward over its own transitions: (K,)."""
+    """Sum of each segment's reward over its own transitions: (K,).
+
+    Task rewards are compiled against the discriminator's features: with ``spec``, full
+    observations are projected onto them first (planar's observation is already that space).
+    """
+    if spec is not None:
+        states = spec.disc_state(states)
     total = torch.zeros(states.shape[0])
     t = 0
     for reward, n in zip(rewards, steps, strict=True):

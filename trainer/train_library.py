@@ -7,23 +7,65 @@ from typing import Any
 
 from trainer.envs import get_env_spec
 from trainer.library import write_library
-from trainer.pretrain_cic import CICConfig, PretrainResult, ProgressFn, pretrain_cic
+from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn
+from trainer.pretrain_cic import CICConfig, pretrain_cic
+from trainer.pretrain_dads import DADSConfig, pretrain_dads
+
+CONFIGS: dict[str, type[PretrainConfig]] = {"cic": CICConfig, "dads": DADSConfig}
+
+# DADS scores every candidate against every canonical point (no closed form): fewer samples.
+DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 
 
-def recommended_matching(cfg: CICConfig) -> dict[str, Any]:
+# Per-env defaults sized for this 2-core CPU (docs/benchmarks.md has the wall times). MuJoCo
+# steps are dear, so the Fetch envs run fewer copies and more updates per iteration.
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "planar": {},
+    "fetch_reach": {"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
+                    "buffer_size": 160_000, "learning_starts": 4_096, "expl_decay_steps": 60_000},
+    "fetch_push": {"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
+                   "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
+                   "updates_per_iter": 8.0, "disc_hidden": 16},
+}
+
+
+def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
+    """The config for (algo, env): the env's defaults, then explicit overrides (None = default)."""
+    if algo not in CONFIGS:
+        raise ValueError(f"unknown algo {algo!r}; known: {', '.join(CONFIGS)}")
+    get_env_spec(env)
+    values = {**ENV_DEFAULTS.get(env, {}), **{k: v for k, v in overrides.items() if v is not None}}
+    return CONFIGS[algo](env=env, **values)
+
+
+def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:
     """EPIC sampling that matches the pairs the discriminator was trained on (docs/decisions.md)."""
     if cfg.pair_mode == "step":
-        # One action moves at most 10 per axis: local pairs on that scale, canonical samples of
-        # both terms centred on the first state (near shaping-invariant; docs/decisions.md).
-        return {"kind": "local", "local_scale": 10.0, "anchor": "first"}
-    return {"kind": "workspace"}
+        # One step moves a feature by at most the env's step_scale per axis: local pairs on that
+        # scale, canonical samples of both terms centred on the first state (near
+        # shaping-invariant; docs/decisions.md).
+        out: dict[str, Any] = {"kind": "local", "local_scale": get_env_spec(cfg.env).step_scale,
+                               "anchor": "first"}
+    else:
+        out = {"kind": "workspace"}
+    if cfg.algo == "dads":
+        out.update(DADS_SAMPLES)
+    return out
+
+
+def pretrain(cfg: PretrainConfig, progress: ProgressFn | None = None) -> PretrainResult:
+    if isinstance(cfg, DADSConfig):
+        return pretrain_dads(cfg, progress)
+    if isinstance(cfg, CICConfig):
+        return pretrain_cic(cfg, progress)
+    raise TypeError(f"no pretraining for {type(cfg).__name__}")
 
 
 def train_library(
-    cfg: CICConfig, out: str | Path, progress: ProgressFn | None = None,
+    cfg: PretrainConfig, out: str | Path, progress: ProgressFn | None = None,
     extra: dict[str, Any] | None = None,
 ) -> tuple[Path, PretrainResult]:
-    result = pretrain_cic(cfg, progress)
+    result = pretrain(cfg, progress)
     if not result.completed:
         raise InterruptedError("pretraining was stopped before it finished")
     last = result.metrics[-1] if result.metrics else {}
@@ -32,7 +74,7 @@ def train_library(
         env=get_env_spec(cfg.env),
         actor=result.actor,
         discriminator=result.discriminator,
-        algo="cic",
+        algo=cfg.algo,
         hyperparameters=cfg.to_dict(),
         matching=recommended_matching(cfg),
         seed=cfg.seed,
@@ -40,5 +82,6 @@ def train_library(
                   "wall_s": round(result.wall_s, 1), "final_metrics": last,
                   "pair_mode": cfg.pair_mode},
         extra=extra,
+        replay=result.replay,
     )
     return path, result

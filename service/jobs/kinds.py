@@ -17,6 +17,7 @@ Delivery is at-least-once, so every body is safe to run again:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 from pathlib import Path
@@ -34,9 +35,8 @@ from trainer.evaluate import EvalBudget, evaluate_task
 from trainer.finetune import FinetuneConfig, finetune, write_finetuned
 from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
 from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.pretrain_cic import CICConfig
 from trainer.spec import CompiledTask, compile_task
-from trainer.train_library import train_library
+from trainer.train_library import make_config, train_library
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +111,9 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
     else:
         hp = dict(p.get("hyperparameters", {}))
         hp.setdefault("log_every", JOB_LOG_EVERY)
-        cfg = CICConfig(env=p["env"], skill_dim=p["skill_dim"], steps=p["steps"], seed=p["seed"],
-                        threads=ctx.state.settings.torch_threads, **hp)
+        cfg = make_config(p.get("algo", "cic"), p["env"], skill_dim=p["skill_dim"],
+                          steps=p["steps"], seed=p["seed"],
+                          threads=ctx.state.settings.torch_threads, **hp)
 
         def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
             ctx.progress(step, total)
@@ -120,7 +121,7 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             return not ctx.should_stop()
 
         ctx.progress(0, cfg.steps)
-        ctx.log(f"pretraining CIC on {cfg.env} (skill_dim {cfg.skill_dim}, {cfg.steps} env "
+        ctx.log(f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, {cfg.steps} env "
                 f"steps, seed {cfg.seed})")
         try:
             artifact, res = train_library(
@@ -221,7 +222,7 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
     lib = _library(ctx)
     compiled = _task(ctx, lib)
     methods = list(p["methods"])
-    budget = EvalBudget(**p.get("budget", {}))
+    budget = dataclasses.replace(EvalBudget.for_env(lib.env.name), **p.get("budget", {}))
     done = [0]
     ctx.progress(0, len(methods))
 

@@ -28,7 +28,7 @@ JobKind = Literal["pretrain", "finetune", "evaluate"]
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
 SelectMethod = Literal["cem", "random", "gd", "grid"]
 EvalMethod = Literal["irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem",
-                     "random", "l1", "l2", "l1_scale", "l2_scale", "irm_grid"]
+                     "random", "l1", "l2", "l1_scale", "l2_scale", "irm_grid", "relabel"]
 Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
 LibraryRefStr = Annotated[str, Field(min_length=1, max_length=200,
                                      description="'name' (latest), 'name@3' or 'name:alias'; "
@@ -73,6 +73,8 @@ class CICHyperparameters(_In):
     apt_weight: float | None = Field(default=None, ge=0.0, le=1e3)
     logit_weight: float | None = Field(default=None, ge=0.0, le=1e3)
     pair_mode: Literal["step", "start"] | None = None
+    updates_per_iter: float | None = Field(
+        default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs")
     log_every: int | None = Field(
         default=None, ge=1, le=200,
         description="updates between progress points; also bounds how long a cancel takes")
@@ -83,7 +85,7 @@ class PretrainParams(_In):
         {"env": "planar", "skill_dim": 4, "steps": 200_000, "seed": 0, "library": "my-planar"}]})
 
     env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
-    algo: Literal["cic"] = "cic"
+    algo: Literal["cic", "dads"] = "cic"
     skill_dim: int = Field(default=4, ge=1, le=MAX_SKILL_DIM)
     steps: int = Field(default=600_000, ge=1, le=MAX_PRETRAIN_STEPS,
                        description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}).")
@@ -104,6 +106,11 @@ class PretrainParams(_In):
     @model_validator(mode="after")
     def _consistent(self) -> PretrainParams:
         hp = self.hyperparameters
+        if self.algo != "cic":
+            cic_only = sorted(k for k in ("embed", "temperature", "knn_k", "apt_weight",
+                                          "logit_weight") if getattr(hp, k) is not None)
+            if cic_only:
+                raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
         batch = hp.batch_size or 512
         if hp.knn_k is not None and hp.knn_k >= batch:
             raise ValueError(f"hyperparameters.knn_k ({hp.knn_k}) must be below batch_size "

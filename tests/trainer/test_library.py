@@ -11,6 +11,7 @@ from trainer.library import (
     DISCRIMINATOR,
     MANIFEST,
     POLICY,
+    REPLAY,
     LibraryError,
     LibraryIntegrityError,
     load_library,
@@ -23,7 +24,10 @@ def test_roundtrip_preserves_networks_and_manifest(tiny_library_path: Path) -> N
     lib = load_library(tiny_library_path)
     m = lib.manifest
     assert m["env"] == "planar" and m["algo"] == "cic" and m["skill_dim"] == lib.skill_dim
-    assert set(m["files"]) == {POLICY, DISCRIMINATOR}
+    assert set(m["files"]) == {POLICY, DISCRIMINATOR, REPLAY}
+    # the pretraining sample for Relabel: (z, s, s') rows in discriminator space
+    n = lib.replay["z"].shape[0]
+    assert n > 0 and lib.replay["s"].shape == lib.replay["s_next"].shape == (n, 2)
     assert m["matching"]["kind"] in {"local", "workspace"}
     assert "torch" in m["package_versions"]
     # a second load gives the same networks

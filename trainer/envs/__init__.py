@@ -2,10 +2,29 @@
 
 from __future__ import annotations
 
-from trainer.envs.base import EnvSpec, Feature
+from typing import Protocol
+
+import torch
+
+from trainer.envs.base import EnvSpec, Feature, TaskReward
 from trainer.envs.planar import PLANAR, BatchedPlanar, PlanarEnv
 
-ENV_SPECS: dict[str, EnvSpec] = {PLANAR.name: PLANAR}
+from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
+    FETCH_PUSH, FETCH_REACH, FetchPushPrimitivesEnv, FetchReachEnv,
+)
+
+ENV_SPECS: dict[str, EnvSpec] = {s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH)}
+
+
+class BatchedEnv(Protocol):
+    """n envs as one: reset() -> (n, obs_dim), step(actions) -> (n, obs_dim); no auto-reset."""
+
+    n_envs: int
+    max_batch: int
+
+    def reset(self) -> torch.Tensor: ...
+    def step(self, action: torch.Tensor) -> torch.Tensor: ...
+    def close(self) -> None: ...
 
 
 def get_env_spec(name: str) -> EnvSpec:
@@ -15,4 +34,27 @@ def get_env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown env {name!r}; known: {', '.join(sorted(ENV_SPECS))}") from None
 
 
-__all__ = ["ENV_SPECS", "EnvSpec", "Feature", "PLANAR", "BatchedPlanar", "PlanarEnv", "get_env_spec"]
+def register() -> None:
+    """Register every env with gymnasium under its ``gym_id``."""
+    from trainer.envs import fetch, planar
+
+    planar.register()
+    fetch.register()
+
+
+def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
+    """The fastest batched implementation of an env: torch for planar, lockstep MuJoCo for Fetch."""
+    from trainer.envs.batched import LockstepEnvs
+
+    if spec.name == PLANAR.name:
+        return BatchedPlanar(n)
+    if spec.name == FETCH_REACH.name:
+        return LockstepEnvs(spec.name, FetchReachEnv, n)
+    if spec.name == FETCH_PUSH.name:
+        return LockstepEnvs(spec.name, FetchPushPrimitivesEnv, n)
+    raise ValueError(f"no batched implementation of env {spec.name!r}")
+
+
+__all__ = ["ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH", "Feature", "PLANAR",
+           "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv", "PlanarEnv", "TaskReward",
+           "get_env_spec", "make_batched_env", "register"]

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
+
+# A batched task reward r(s, s') over (B, d) tensors of discriminator-space states.
+TaskReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,9 @@ class EnvSpec:
     horizon: int
     action_dim: int
     skill_steps: int = 50  # pretraining resamples z this often
+    # Typical largest one-step change of a discriminator feature: the scale of local EPIC pairs
+    # and of DADS's modelled deltas.
+    step_scale: float = 1.0
     notes: str = ""
     extra: dict[str, float] = field(default_factory=dict)
 
@@ -66,9 +73,16 @@ class EnvSpec:
 
     def disc_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Workspace box (low, high) of the discriminator input."""
+        return self._bounds(self.disc_features)
+
+    def obs_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Box (low, high) of the full observation, used to normalise policy and critic inputs."""
+        return self._bounds(tuple(self.schema))
+
+    def _bounds(self, names: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         low: list[float] = []
         high: list[float] = []
-        for n in self.disc_features:
+        for n in names:
             f = self.feature(n)
             low.extend(f.low)
             high.extend(f.high)

@@ -6,14 +6,13 @@ rollouts and users) and a batched torch version for fast pretraining.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from trainer.envs.base import EnvSpec, Feature
+from trainer.envs.base import EnvSpec, Feature, TaskReward
 
 BOUND = 128.0
 ACTION_SCALE = 10.0
@@ -27,12 +26,9 @@ PLANAR = EnvSpec(
     horizon=HORIZON,
     action_dim=2,
     skill_steps=50,
+    step_scale=ACTION_SCALE,
     notes="2-D point, start (0, 0), actions in [-1, 1]^2 scaled by 10, position clipped",
 )
-
-# A batched task reward: r(s, s') over (B, obs_dim) tensors.
-TaskReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-
 
 def planar_step(pos: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """Shared transition: both implementations call this, so they cannot drift apart."""
@@ -75,6 +71,7 @@ class BatchedPlanar:
     """n independent planar points stepped together as one (n, 2) tensor."""
 
     spec = PLANAR
+    max_batch = 1 << 20  # torch batches need no chunking
 
     def __init__(self, n_envs: int, device: torch.device | str = "cpu") -> None:
         self.n_envs = n_envs
@@ -88,6 +85,9 @@ class BatchedPlanar:
     def step(self, action: torch.Tensor) -> torch.Tensor:
         self.pos = planar_step(self.pos, action)
         return self.pos.clone()
+
+    def close(self) -> None:
+        """Nothing to release; part of the batched-env interface."""
 
 
 def register() -> None:

@@ -1,0 +1,259 @@
+"""The reward-free skill pretraining loop shared by CIC and DADS (TD3 on an intrinsic reward).
+
+CleanRL style: one readable loop. What differs between skill-discovery algorithms is the
+*objective*: the discriminator it trains and the RL reward it gives (``SkillObjective``). The
+loop owns the env, the replay buffer, the actor-critic and the seeding, so both algorithms are
+trained, logged, checkpointed into artifacts and stopped the same way.
+
+``pair_mode`` decides which pairs the discriminator is trained on:
+- "step":  (s_t, s_{t+1}); match it on *local* EPIC pairs.
+- "start": (state where the current skill started, s_{t+1}); meaningful on far
+  pairs, so match it on *workspace* pairs. The critic then also sees the start
+  state, since the reward depends on it.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal, Protocol
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
+from trainer.envs import EnvSpec, get_env_spec, make_batched_env
+
+log = logging.getLogger(__name__)
+
+PairMode = Literal["step", "start"]
+# Called every log interval with (env_steps_done, env_steps_total, metrics); return False to stop.
+ProgressFn = Callable[[int, int, dict[str, float]], bool]
+
+
+@dataclass
+class PretrainConfig:
+    """What every algorithm's config has: env, budget, seeding and the TD3 learner."""
+
+    env: str = "planar"
+    skill_dim: int = 4
+    steps: int = 1_000_000  # env steps, summed over the parallel envs
+    seed: int = 0
+    n_envs: int = 32
+    batch_size: int = 512
+    buffer_size: int = 300_000
+    learning_starts: int = 8_192
+    hidden: int = 128  # 256 halves the updates per second on this CPU
+    disc_hidden: int = 64
+    lr: float = 3e-4
+    disc_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.01
+    expl_std_start: float = 1.0
+    expl_std_end: float = 0.1
+    expl_decay_steps: int = 150_000  # skills separate only once the noise is low
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    pair_mode: PairMode = "step"
+    # Gradient updates per iteration of the n_envs envs: > 1 where env steps are dear (MuJoCo).
+    updates_per_iter: float = 1.0
+    threads: int = 1
+    log_every: int = 500  # updates
+
+    algo = "base"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class SkillObjective(Protocol):
+    """The algorithm-specific part: a discriminator, its update, and the RL reward it gives."""
+
+    @property
+    def module(self) -> nn.Module:
+        """The discriminator, stored in the library."""
+        ...
+
+    def update(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor) -> dict[str, float]:
+        """One gradient step of the discriminator on discriminator-space pairs."""
+        ...
+
+    def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
+                  gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+        """Intrinsic RL reward per transition, and the reward terms to log."""
+        ...
+
+
+@dataclass
+class PretrainResult:
+    config: PretrainConfig
+    actor: SkillActor
+    discriminator: Any
+    metrics: list[dict[str, float]] = field(default_factory=list)
+    wall_s: float = 0.0
+    env_steps: int = 0
+    updates: int = 0
+    completed: bool = True
+    # A sample of the last pretraining transitions in discriminator space (for "Relabel").
+    replay: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+class ReplayBuffer:
+    """Fixed-size ring of transitions kept as preallocated tensors."""
+
+    def __init__(self, capacity: int, obs_dim: int, action_dim: int, skill_dim: int) -> None:
+        self.capacity = capacity
+        self.obs = torch.zeros(capacity, obs_dim)
+        self.action = torch.zeros(capacity, action_dim)
+        self.next_obs = torch.zeros(capacity, obs_dim)
+        self.skill = torch.zeros(capacity, skill_dim)
+        self.start = torch.zeros(capacity, obs_dim)
+        self.size = 0
+        self._next = 0
+
+    def add(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
+            skill: torch.Tensor, start: torch.Tensor) -> None:
+        n = obs.shape[0]
+        idx = (torch.arange(n) + self._next) % self.capacity
+        self.obs[idx], self.action[idx], self.next_obs[idx] = obs, action, next_obs
+        self.skill[idx], self.start[idx] = skill, start
+        self._next = (self._next + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch: int, gen: torch.Generator) -> tuple[torch.Tensor, ...]:
+        idx = torch.randint(0, self.size, (batch,), generator=gen)
+        return self.obs[idx], self.action[idx], self.next_obs[idx], self.skill[idx], self.start[idx]
+
+    def latest(self, n: int) -> torch.Tensor:
+        """Indices of the n most recent transitions (fewer if the buffer holds fewer)."""
+        n = min(n, self.size)
+        return (self._next - 1 - torch.arange(n)) % self.capacity
+
+
+def skill_support(skill_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    return torch.zeros(skill_dim), torch.ones(skill_dim)
+
+
+REPLAY_KEEP = 4096
+
+
+def run_pretraining(
+    cfg: PretrainConfig,
+    make_objective: Callable[[EnvSpec], SkillObjective],
+    progress: ProgressFn | None = None,
+) -> PretrainResult:
+    """Train a skill library; deterministic for a given config (seeded, single thread)."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    spec = get_env_spec(cfg.env)
+    env = make_batched_env(spec, cfg.n_envs)
+    low, high = spec.obs_bounds()
+    obs_dim, act_dim, d = spec.obs_dim, spec.action_dim, cfg.skill_dim
+    disc_in = spec.disc_state
+
+    actor = SkillActor(obs_dim, d, act_dim, cfg.hidden, low, high)
+    critic_in = obs_dim * (2 if cfg.pair_mode == "start" else 1)
+    crit_low = torch.cat([low, low]) if cfg.pair_mode == "start" else low
+    crit_high = torch.cat([high, high]) if cfg.pair_mode == "start" else high
+    critic = TwinCritic(critic_in, d, act_dim, cfg.hidden, crit_low, crit_high)
+    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    objective = make_objective(spec)  # after the actor-critic: keeps the seeded init order
+    opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
+    buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, d)
+
+    def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+        return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
+
+    result = PretrainResult(cfg, actor, objective.module)
+    iters = cfg.steps // cfg.n_envs
+    obs = env.reset()
+    t = 0
+    z = torch.zeros(cfg.n_envs, d)
+    start = obs.clone()
+    window: dict[str, list[float]] = {}
+    update_credit = 0.0
+    t0 = time.perf_counter()
+    it = -1
+    try:
+        for it in range(iters):
+            if t % spec.skill_steps == 0:
+                z = torch.rand(cfg.n_envs, d, generator=gen)
+                start = obs.clone()
+            env_steps = (it + 1) * cfg.n_envs
+            with torch.no_grad():
+                if buffer.size < cfg.learning_starts:
+                    action = torch.rand(cfg.n_envs, act_dim, generator=gen) * 2 - 1
+                else:
+                    frac = min(1.0, env_steps / cfg.expl_decay_steps)
+                    std = cfg.expl_std_start + frac * (cfg.expl_std_end - cfg.expl_std_start)
+                    noise = torch.randn(cfg.n_envs, act_dim, generator=gen) * std
+                    action = (actor(obs, z) + noise).clamp(-1, 1)
+            next_obs = env.step(action)
+            buffer.add(obs, action, next_obs, z, start)
+            obs, t = next_obs, t + 1
+            if t == spec.horizon:
+                obs, t = env.reset(), 0
+
+            if buffer.size < cfg.learning_starts:
+                continue
+            update_credit += cfg.updates_per_iter
+            logged = False
+            while update_credit >= 1.0:
+                update_credit -= 1.0
+                b_obs, b_act, b_next, b_z, b_start = buffer.sample(cfg.batch_size, gen)
+                pair_s = disc_in(b_start if cfg.pair_mode == "start" else b_obs)
+                pair_next = disc_in(b_next)
+                terms = objective.update(pair_s, pair_next, b_z)
+
+                with torch.no_grad():
+                    reward, reward_terms = objective.rl_reward(pair_s, pair_next, b_z, gen)
+                    noise = (torch.randn(b_act.shape, generator=gen) * cfg.target_noise).clamp(
+                        -cfg.target_noise_clip, cfg.target_noise_clip
+                    )
+                    next_a = (actor_t(b_next, b_z) + noise).clamp(-1, 1)
+                    tq1, tq2 = critic_t(critic_obs(b_next, b_start), b_z, next_a)
+                    target = reward + cfg.gamma * torch.min(tq1, tq2)
+                q1, q2 = critic(critic_obs(b_obs, b_start), b_z, b_act)
+                critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+                opt_critic.zero_grad(set_to_none=True)
+                critic_loss.backward()
+                opt_critic.step()
+
+                aq1, aq2 = critic(critic_obs(b_obs, b_start), b_z, actor(b_obs, b_z))
+                actor_loss = -torch.min(aq1, aq2).mean()
+                opt_actor.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                opt_actor.step()
+                soft_update(critic_t, critic, cfg.tau)
+                soft_update(actor_t, actor, cfg.tau)
+                result.updates += 1
+
+                for k, v in (*terms.items(), *reward_terms.items(),
+                             ("critic_loss", critic_loss.item()), ("actor_loss", actor_loss.item())):
+                    window.setdefault(k, []).append(v)
+                logged = logged or result.updates % cfg.log_every == 0
+            if logged or it == iters - 1:
+                point = {k: sum(v) / len(v) for k, v in window.items()}
+                point.update(env_steps=float(env_steps), updates=float(result.updates),
+                             wall_s=time.perf_counter() - t0, chance_acc=1.0 / cfg.batch_size)
+                window.clear()
+                result.metrics.append(point)
+                log.info("step %d/%d %s", env_steps, cfg.steps,
+                         " ".join(f"{k} {v:.3f}" for k, v in terms.items()))
+                if progress is not None and progress(env_steps, cfg.steps, point) is False:
+                    result.completed = False
+                    break
+    finally:
+        env.close()
+    result.wall_s = time.perf_counter() - t0
+    result.env_steps = min(cfg.steps, (it + 1) * cfg.n_envs) if iters else 0
+    idx = buffer.latest(REPLAY_KEEP)
+    result.replay = {"s": disc_in(buffer.obs[idx]), "s_next": disc_in(buffer.next_obs[idx]),
+                     "z": buffer.skill[idx]}
+    return result
