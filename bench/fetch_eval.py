@@ -2,6 +2,7 @@
 
     python bench/fetch_eval.py --task reach runs/fetch/reach-cic-s0 runs/fetch/reach-cic-s1 ...
     python bench/fetch_eval.py --task push runs/fetch/push-cic-s0 ...
+    python bench/fetch_eval.py --summarize eval-s0.jsonl eval-s1.jsonl ...   # lines -> summary
 
 Goals were fixed before any library was trained and are never used to choose anything.
 Reach: the paper's 4 reference goals clipped to the workspace box of ``fetch_reach`` (what the
@@ -18,6 +19,7 @@ import logging
 import math
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
@@ -47,24 +49,50 @@ def mean_se(xs: list[float]) -> tuple[float, float]:
     return statistics.mean(xs), statistics.stdev(xs) / math.sqrt(len(xs))
 
 
+def summarize(lines: list[dict]) -> dict:
+    """The summary of per-(library, goal) lines: mean ± SE over libraries of per-library means."""
+    methods = [m for m in METHODS if m in lines[0]["normalized"]]
+    by_lib: dict[str, list[dict]] = {}
+    for line in lines:
+        by_lib.setdefault(line["library"], []).append(line)
+    per_lib = {m: [statistics.mean(x["normalized"][m] for x in ls) for ls in by_lib.values()]
+               for m in methods}
+    return {
+        "bench": "fetch_eval", "libraries": list(by_lib), "goals": [x["goal"] for x in lines
+                                                                    if x["library"] == lines[0]["library"]],
+        "algo": sorted({x["algo"] for x in lines}),
+        "normalized": {m: [round(v, 1) for v in mean_se(per_lib[m])] for m in methods},
+        "per_library": {m: [round(v, 1) for v in per_lib[m]] for m in methods},
+        "return_mean": {m: round(statistics.mean(x["return_mean"][m] for x in lines), 3)
+                        for m in methods},
+        "env_steps": {m: max(x["env_steps"][m] for x in lines) for m in methods},
+        "spearman_mean": round(statistics.mean(x["spearman"] for x in lines), 3),
+        "gap_median": round(statistics.median(x["gap"] for x in lines), 3),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("libraries", nargs="+")
-    ap.add_argument("--task", choices=sorted(TASKS), required=True)
+    ap.add_argument("libraries", nargs="*")
+    ap.add_argument("--summarize", nargs="+", default=None, metavar="JSONL",
+                    help="summarise per-goal lines written by earlier runs instead")
+    ap.add_argument("--task", choices=sorted(TASKS))
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.summarize:
+        lines = [json.loads(x) for f in args.summarize for x in Path(f).read_text().splitlines()
+                 if '"normalized"' in x and '"bench"' not in x]
+        print(json.dumps(summarize(lines)))
+        return
+    if not args.task or not args.libraries:
+        ap.error("give --task and libraries (or --summarize)")
     torch.set_num_threads(args.threads)
     methods = args.methods.split(",")
     feature, env_name = TASKS[args.task]
-    per_lib: dict[str, list[float]] = {m: [] for m in methods}
-    raw: dict[str, list[float]] = {m: [] for m in methods}
-    env_steps: dict[str, int] = {}
-    spear: list[float] = []
-    gaps: list[float] = []
-    goals: list[list[float]] = []
+    lines: list[dict] = []
     t0 = time.perf_counter()
     for path in args.libraries:
         lib = load_library(path)
@@ -72,36 +100,21 @@ def main() -> None:
             raise SystemExit(f"{path} is a {lib.env.name} library, not {env_name}")
         goals = goals_for(args.task, *lib.env.disc_bounds())
         cache = TrajectoryCache(lib)
-        scores: dict[str, list[float]] = {m: [] for m in methods}
         for goal in goals:
             task = compile_task(parse_task({"goal": {"feature": feature, "target": goal}}),
                                 lib.env.matching_schema)
             res = evaluate_task(lib, task, methods, seeds=args.seeds, cache=cache)
-            for m in methods:
-                scores[m].append(res["methods"][m]["normalized"])
-                raw[m].append(res["methods"][m]["return_mean"])
-                env_steps[m] = max(env_steps.get(m, 0), res["methods"][m]["env_steps"])
-            spear.append(res["spearman"])
-            gaps.append(res["gap"])
-            print(json.dumps({"library": path, "algo": lib.algo, "goal": goal,
-                              "gap": round(res["gap"], 3), "spearman": round(res["spearman"], 3),
-                              "rollouts_so_far": cache.rollouts,
-                              **{m: round(res["methods"][m]["normalized"], 1) for m in methods}}),
-                  flush=True)
-        for m in methods:
-            per_lib[m].append(statistics.mean(scores[m]))
-    summary = {
-        "bench": "fetch_eval", "task": args.task, "libraries": args.libraries, "goals": goals,
-        "seeds": args.seeds,
-        "normalized": {m: [round(x, 1) for x in mean_se(v)] for m, v in per_lib.items()},
-        "per_library": {m: [round(x, 1) for x in v] for m, v in per_lib.items()},
-        "return_mean": {m: round(statistics.mean(v), 3) for m, v in raw.items()},
-        "env_steps": env_steps,
-        "spearman_mean": round(statistics.mean(spear), 3),
-        "gap_median": round(statistics.median(gaps), 3),
-        "wall_s": round(time.perf_counter() - t0, 1),
-    }
-    print(json.dumps(summary))
+            line = {"library": path, "algo": lib.algo, "task": args.task, "goal": goal,
+                    "gap": round(res["gap"], 4), "spearman": round(res["spearman"], 3),
+                    "rollouts_so_far": cache.rollouts,
+                    "normalized": {m: round(res["methods"][m]["normalized"], 2) for m in methods},
+                    "return_mean": {m: round(res["methods"][m]["return_mean"], 4) for m in methods},
+                    "env_steps": {m: res["methods"][m]["env_steps"] for m in methods},
+                    "skills": {m: res["methods"][m]["skills"] for m in methods}}
+            lines.append(line)
+            print(json.dumps(line), flush=True)
+    print(json.dumps({**summarize(lines), "task": args.task, "seeds": args.seeds,
+                      "wall_s": round(time.perf_counter() - t0, 1)}))
 
 
 if __name__ == "__main__":

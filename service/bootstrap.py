@@ -1,8 +1,9 @@
-"""First start: register the shipped default planar library as ``planar-default``."""
+"""First start: register the shipped default libraries (``planar-default``, ``fetch-reach-default``)."""
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from sqlalchemy import select
 
@@ -14,13 +15,17 @@ from service.state import ServiceState
 log = logging.getLogger(__name__)
 
 DEFAULT_ALIAS = "stable"
+# Shipped libraries for other envs, registered beside the main default when it is the shipped
+# one: env -> registry name.
+EXTRA_DEFAULTS = {"fetch_reach": "fetch-reach-default"}
 
 
 def register_default_library(state: ServiceState) -> registry.RegisteredVersion | None:
-    """Register the shipped library unless its content is already there (idempotent).
+    """Register the shipped libraries unless their content is already there (idempotent).
 
-    The alias ``stable`` is created when the library has none (on first start it points at
+    The alias ``stable`` is created when a library has none (on first start it points at
     version 1); it is never moved afterwards. A missing default library is logged, not fatal.
+    Returns the main default's registration.
     """
     settings = state.settings
     path = settings.resolved_default_library_path()
@@ -28,7 +33,21 @@ def register_default_library(state: ServiceState) -> registry.RegisteredVersion 
         log.warning("no default library at %s: %s is not registered", path,
                     settings.default_library_name)
         return None
-    name = settings.default_library_name
+    main = _register(state, settings.default_library_name, path,
+                     "The default planar skill library shipped with skillmatch.")
+    if settings.default_library_path is None:
+        from trainer.assets import default_library_path
+
+        for env, name in EXTRA_DEFAULTS.items():
+            extra = default_library_path(env)
+            if (extra / "manifest.json").is_file():
+                _register(state, name, extra,
+                          f"The default {env} skill library shipped with skillmatch.")
+    return main
+
+
+def _register(state: ServiceState, name: str, path: Path,
+              description: str) -> registry.RegisteredVersion | None:
     with state.sessions() as session:
         try:
             reg = registry.register_version(
@@ -44,7 +63,7 @@ def register_default_library(state: ServiceState) -> registry.RegisteredVersion 
         if has_alias is None:
             registry.set_alias(session, name, DEFAULT_ALIAS, reg.version)
         if reg.created and not lib.description:
-            lib.description = "The default planar skill library shipped with skillmatch."
+            lib.description = description
             session.commit()
         if reg.created:
             log.info("registered the default library as %s@%d", name, reg.version)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +22,14 @@ DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 # steps are dear, so the Fetch envs run fewer copies and more updates per iteration.
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "planar": {},
+    # apt_weight 0: at these budgets the APT term drives every skill into one corner of the box
+    # (measured on Reach: final-state std ~0 with it, 0.22-0.41 m per axis without).
     "fetch_reach": {"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
-                    "buffer_size": 160_000, "learning_starts": 4_096, "expl_decay_steps": 60_000},
+                    "buffer_size": 160_000, "learning_starts": 4_096, "expl_decay_steps": 60_000,
+                    "apt_weight": 0.0},
     "fetch_push": {"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
                    "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
-                   "updates_per_iter": 8.0, "disc_hidden": 16},
+                   "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0},
 }
 
 
@@ -34,8 +38,12 @@ def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
     if algo not in CONFIGS:
         raise ValueError(f"unknown algo {algo!r}; known: {', '.join(CONFIGS)}")
     get_env_spec(env)
-    values = {**ENV_DEFAULTS.get(env, {}), **{k: v for k, v in overrides.items() if v is not None}}
-    return CONFIGS[algo](env=env, **values)
+    cls = CONFIGS[algo]
+    names = {f.name for f in dataclasses.fields(cls)}
+    # An env default that the algorithm does not have (apt_weight for DADS) does not apply.
+    defaults = {k: v for k, v in ENV_DEFAULTS.get(env, {}).items() if k in names}
+    values = {**defaults, **{k: v for k, v in overrides.items() if v is not None}}
+    return cls(env=env, **values)
 
 
 def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:

@@ -50,3 +50,13 @@ def test_limits() -> None:
                                                  "budget": {"env_cem_samples": 5000}}}):
         with pytest.raises(ValidationError):
             ta.validate_python(body)
+
+
+def test_dads_pretrain_jobs_reject_cic_only_hyperparameters() -> None:
+    ta: TypeAdapter = TypeAdapter(JobCreate)
+    ok = ta.validate_python({"kind": "pretrain", "params": {"env": "fetch_reach", "algo": "dads",
+                                                            "steps": 1000}})
+    assert ok.params.algo == "dads"
+    with pytest.raises(ValidationError, match="CIC only"):
+        ta.validate_python({"kind": "pretrain", "params": {
+            "algo": "dads", "hyperparameters": {"knn_k": 8, "updates_per_iter": 2.0}}})

@@ -104,6 +104,8 @@ def fetch_libraries(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
                                   **TINY_FETCH),
         "push-cic": make_config("cic", "fetch_push", steps=24, learning_starts=8,
                                 updates_per_iter=2.0, **TINY_FETCH),
+        "push-dads": make_config("dads", "fetch_push", steps=24, learning_starts=8,
+                                 updates_per_iter=2.0, **TINY_FETCH),
     }
     return {name: train_library(cfg, out / name)[0] for name, cfg in runs.items()}
 
@@ -112,6 +114,7 @@ def fetch_libraries(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
     ("reach-cic", {"feature": "grip", "target": [1.5, 0.6, 0.7]}),
     ("reach-dads", {"feature": "grip", "target": [1.2, 0.9, 0.5]}),
     ("push-cic", {"feature": "block_xy", "target": [1.4, 0.8]}),
+    ("push-dads", {"feature": "block_xy", "target": [1.2, 0.6]}),
 ])
 def test_tiny_library_selects_and_evaluates(fetch_libraries: dict[str, Path], name: str,
                                             goal: dict) -> None:

@@ -5,6 +5,7 @@ import math
 import torch
 
 from trainer.pretrain_cic import CICConfig, pretrain_cic
+from trainer.pretrain_dads import DADSConfig, pretrain_dads
 
 from .conftest import TINY
 
@@ -45,3 +46,25 @@ def test_progress_callback_can_stop_training() -> None:
 
     r = pretrain_cic(CICConfig(seed=0, **{**TINY, "steps": 6_400}), progress=stop)
     assert not r.completed and len(seen) == 1
+
+
+def test_dads_learning_happens_skill_dynamics_likelihood_rises() -> None:
+    cfg = DADSConfig(seed=0, **{**TINY, "steps": 12_800})
+    result = pretrain_dads(cfg)
+    nll = [m["dyn_nll"] for m in result.metrics]
+    # The dynamics start near a unit Gaussian over the normalised delta (NLL ~2.1); a few hundred
+    # updates must cut it clearly (a uniform random action alone has entropy log 4 = 1.39).
+    assert nll[-1] < nll[0] - 0.25, nll
+    assert {"reward_dads", "critic_loss", "dyn_mse"} <= set(result.metrics[-1])
+    same = pretrain_dads(DADSConfig(seed=0, **{**TINY, "steps": 2_048, "learning_starts": 1_024}))
+    again = pretrain_dads(DADSConfig(seed=0, **{**TINY, "steps": 2_048, "learning_starts": 1_024}))
+    for pa, pb in zip(same.discriminator.parameters(), again.discriminator.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+def test_updates_per_iter_sets_the_replay_ratio() -> None:
+    base = {**TINY, "steps": 2_048, "learning_starts": 1_024}
+    one = pretrain_cic(CICConfig(seed=0, **base))
+    three = pretrain_cic(CICConfig(seed=0, updates_per_iter=3.0, **base))
+    half = pretrain_cic(CICConfig(seed=0, updates_per_iter=0.5, **base))
+    assert three.updates == 3 * one.updates and half.updates == one.updates // 2

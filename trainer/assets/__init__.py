@@ -6,7 +6,7 @@ from pathlib import Path
 
 LIBRARIES_DIR = Path(__file__).parent / "libraries"
 # env name -> directory name of the shipped default library for that env
-DEFAULT_LIBRARIES = {"planar": "planar-cic"}
+DEFAULT_LIBRARIES = {"planar": "planar-cic", "fetch_reach": "fetch-reach-cic"}
 
 
 def default_library_path(env: str = "planar") -> Path:
