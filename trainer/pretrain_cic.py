@@ -8,7 +8,9 @@ itself is ``trainer.pretrain.run_pretraining``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -28,6 +30,9 @@ __all__ = ["CICConfig", "CICObjective", "PairMode", "PretrainResult", "ProgressF
            "apt_reward", "pretrain_cic", "skill_support"]
 
 
+LogitReward = Literal["positive", "contrastive"]
+
+
 @dataclass
 class CICConfig(PretrainConfig):
     embed: int = 64
@@ -35,6 +40,10 @@ class CICConfig(PretrainConfig):
     knn_k: int = 16
     apt_weight: float = 1.0
     logit_weight: float = 1.0
+    # "positive": the skill's own logit <g, h(z)>/T. "contrastive": that logit minus the
+    # log-mean-exp of the logits of the batch's other skills, i.e. log q(z|s,s') - log p(z):
+    # a transition every skill makes (a corner) earns nothing.
+    logit_reward: LogitReward = "positive"
 
     algo = "cic"
 
@@ -78,8 +87,13 @@ class CICObjective:
 
     def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
                   gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        r_apt = apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
-        r_logit = self.module.reward(s, s_next, z)
+        r_apt = (apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
+                 if self.cfg.apt_weight else torch.zeros(s.shape[0]))
+        if self.cfg.logit_reward == "contrastive":
+            logits = self.module.contrastive_logits(s, s_next, z)
+            r_logit = logits.diagonal() - torch.logsumexp(logits, dim=1) + math.log(len(logits))
+        else:
+            r_logit = self.module.reward(s, s_next, z)
         reward = self.cfg.apt_weight * r_apt + self.cfg.logit_weight * r_logit
         return reward, {"reward_apt": float(r_apt.mean()), "reward_logit": float(r_logit.mean())}
 

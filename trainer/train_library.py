@@ -22,14 +22,16 @@ DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 # steps are dear, so the Fetch envs run fewer copies and more updates per iteration.
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "planar": {},
-    # apt_weight 0: at these budgets the APT term drives every skill into one corner of the box
-    # (measured on Reach: final-state std ~0 with it, 0.22-0.41 m per axis without).
+    # At these budgets the APT term, and the positive logit on 2 of 3 seeds, drove every Reach
+    # skill into one corner of the box; the contrastive logit alone spreads them
+    # (docs/decisions.md, "No APT on Fetch; the contrastive logit").
     "fetch_reach": {"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
                     "buffer_size": 160_000, "learning_starts": 4_096, "expl_decay_steps": 60_000,
-                    "apt_weight": 0.0},
+                    "apt_weight": 0.0, "logit_reward": "contrastive"},
     "fetch_push": {"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
                    "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
-                   "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0},
+                   "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0,
+                   "logit_reward": "contrastive"},
 }
 
 

@@ -73,6 +73,7 @@ class CICHyperparameters(_In):
     apt_weight: float | None = Field(default=None, ge=0.0, le=1e3)
     logit_weight: float | None = Field(default=None, ge=0.0, le=1e3)
     pair_mode: Literal["step", "start"] | None = None
+    logit_reward: Literal["positive", "contrastive"] | None = None
     updates_per_iter: float | None = Field(
         default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs")
     log_every: int | None = Field(
@@ -108,7 +109,8 @@ class PretrainParams(_In):
         hp = self.hyperparameters
         if self.algo != "cic":
             cic_only = sorted(k for k in ("embed", "temperature", "knn_k", "apt_weight",
-                                          "logit_weight") if getattr(hp, k) is not None)
+                                          "logit_weight", "logit_reward")
+                              if getattr(hp, k) is not None)
             if cic_only:
                 raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
         batch = hp.batch_size or 512

@@ -68,3 +68,22 @@ def test_updates_per_iter_sets_the_replay_ratio() -> None:
     three = pretrain_cic(CICConfig(seed=0, updates_per_iter=3.0, **base))
     half = pretrain_cic(CICConfig(seed=0, updates_per_iter=0.5, **base))
     assert three.updates == 3 * one.updates and half.updates == one.updates // 2
+
+
+def test_contrastive_logit_pays_nothing_for_what_every_skill_does() -> None:
+    from trainer.envs import PLANAR
+    from trainer.pretrain_cic import CICObjective
+
+    gen = torch.Generator().manual_seed(0)
+    obj = CICObjective(CICConfig(logit_reward="contrastive", apt_weight=0.0), PLANAR)
+    s, s_next = torch.randn(16, 2) * 50, torch.randn(16, 2) * 50
+    same = torch.rand(1, 4).expand(16, 4)  # one skill for the whole batch: nothing to tell apart
+    r, _ = obj.rl_reward(s, s_next, same, gen)
+    torch.testing.assert_close(r, torch.zeros(16), atol=1e-5, rtol=0)
+    # with distinct skills it is log q(z|s,s') - log p(z) <= log B, and the positive logit differs
+    z = torch.rand(16, 4)
+    r, _ = obj.rl_reward(s, s_next, z, gen)
+    assert bool((r <= math.log(16) + 1e-6).all())
+    pos = CICObjective(CICConfig(apt_weight=0.0), PLANAR)
+    pos.module.load_state_dict(obj.module.state_dict())
+    assert not torch.allclose(pos.rl_reward(s, s_next, z, gen)[0], r)
