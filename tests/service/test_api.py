@@ -360,3 +360,30 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     assert register(client, name, src).json()["version"] == 1
     assert client.post("/select", json={"library": name, "task": TASK,
                                         "method": "grid"}).status_code == 200
+
+
+# --- other algorithms and envs through the same API ------------------------------------------
+
+
+def test_dads_and_fetch_libraries_select_through_the_same_api(
+        client: httpx.Client, tmp_path_factory: pytest.TempPathFactory) -> None:
+    from trainer.assets import default_library_path
+    from trainer.train_library import make_config, train_library
+
+    out = tmp_path_factory.mktemp("dads")
+    dads, _ = train_library(make_config("dads", "planar", steps=2048, learning_starts=512,
+                                        n_envs=16, batch_size=64, hidden=32), out / "planar-dads")
+    for name, path, task in (
+        (unique("dads"), dads, TASK),
+        (unique("reach"), default_library_path("fetch_reach"),
+         {"goal": {"feature": "grip", "target": [1.5, 0.6, 0.7]}}),
+    ):
+        assert register(client, name, path).status_code == 201
+        r = client.post("/select", json={"library": name, "task": task, "method": "cem"})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["env_samples"] == 0 and 0.0 <= body["epic_loss"] <= 1.0
+        lib = client.get(f"/libraries/{name}/versions/1").json()
+        assert len(body["skill"]) == lib["skill_dim"]
+    bad = client.post("/select", json={"library": name, "task": TASK})  # pos is not a Fetch feature
+    assert bad.status_code == 422 and "grip" in bad.text
