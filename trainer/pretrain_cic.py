@@ -85,6 +85,7 @@ class CICObjective:
         self.opt.step()
         return {"disc_loss": loss.item(), "disc_acc": acc.item()}
 
+    @torch.no_grad()
     def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
                   gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         r_apt = (apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
