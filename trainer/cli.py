@@ -29,9 +29,11 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     from trainer.train_library import make_config, train_library
 
-    cfg = make_config(args.algo, args.env, skill_dim=args.skill_dim, seed=args.seed,
-                      pair_mode=args.pair_mode, threads=args.threads,
-                      **({} if args.steps is None else {"steps": args.steps}))
+    try:
+        cfg = make_config(args.algo, args.env, skill_dim=args.skill_dim, seed=args.seed,
+                          pair_mode=args.pair_mode, threads=args.threads, steps=args.steps)
+    except ValueError as e:
+        raise SystemExit(f"skillmatch pretrain: {e}") from None
     bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
 
     def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
@@ -100,8 +102,9 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
-    p.add_argument("--env", default="planar", choices=["planar", "fetch_reach", "fetch_push"])
-    p.add_argument("--algo", default="cic", choices=["cic", "dads"])
+    # Checked by make_config (not argparse choices: naming them here would import torch at parse).
+    p.add_argument("--env", default="planar", help="planar | fetch_reach | fetch_push")
+    p.add_argument("--algo", default="cic", help="cic | dads")
     p.add_argument("--skill-dim", type=int, default=None, help="default: the env's")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
     p.add_argument("--seed", type=int, default=0)

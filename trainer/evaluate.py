@@ -228,7 +228,7 @@ def evaluate_task(
         v["normalized"], v["normalized_se"] = _mean_se(norm)
 
     # Rank agreement between EPIC loss and return over random skills (seed-0 context): the first
-    # skills of the sweep, whose returns are already known.
+    # skills of the sweep, whose returns are already known (at most the whole sweep).
     probe = sweep[: budget.spearman_skills]
     with torch.no_grad():
         losses = matchings[0].loss_fn(task.segments[0].reward)(probe)
@@ -239,6 +239,7 @@ def evaluate_task(
         "random_return": r_random,
         "gap": gap,
         "spearman": rho_s,
+        "spearman_skills": len(probe),
         "seeds": seeds,
         "sampling": matchings[0].sampling.to_dict(),
         "library": library.digest,

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from trainer.agents.actor_critic import SkillActor
-from trainer.envs import EnvSpec, TaskReward, make_batched_env
+from trainer.envs import EnvSpec, TaskReward, batch_limit, make_batched_env
 
 __all__ = ["TaskReward", "episode_returns", "make_batched_env", "rollout_sequence", "rollout_skills"]
 
@@ -20,13 +20,11 @@ def rollout_sequence(
 
     ``skills`` is (K, S, d): segment k runs skill skills[:, k] for steps[k] steps.
     Returns the visited states (K, sum(steps) + 1, obs_dim), the start state first.
-    Envs without a torch twin are stepped in chunks of their ``max_batch``.
+    Envs without a torch twin are stepped in chunks of ``batch_limit(spec)``.
     """
     if skills.dim() != 3 or skills.shape[1] != len(steps):
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
-    env = make_batched_env(spec, min(skills.shape[0], 1))
-    chunk = env.max_batch
-    env.close()
+    chunk = batch_limit(spec)
     if skills.shape[0] > chunk:
         return torch.cat([rollout_sequence(actor, spec, skills[i : i + chunk], steps)
                           for i in range(0, skills.shape[0], chunk)])

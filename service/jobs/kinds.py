@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session
 from service import registry
 from service.db.models import Library, LibraryVersion
 from service.jobs.runner import JobBody, JobContext, JobFailed
+from service.jobs.schemas import PretrainParams
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
 from trainer.evaluate import EvalBudget, evaluate_task
@@ -36,7 +37,7 @@ from trainer.finetune import FinetuneConfig, finetune, write_finetuned
 from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.spec import CompiledTask, compile_task
-from trainer.train_library import make_config, train_library
+from trainer.train_library import train_library
 
 log = logging.getLogger(__name__)
 
@@ -109,11 +110,9 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
     if artifact is not None:
         ctx.log(f"resuming from the trained library an earlier attempt left ({artifact.parent.name})")
     else:
-        hp = dict(p.get("hyperparameters", {}))
-        hp.setdefault("log_every", JOB_LOG_EVERY)
-        cfg = make_config(p.get("algo", "cic"), p["env"], skill_dim=p["skill_dim"],
-                          steps=p["steps"], seed=p["seed"],
-                          threads=ctx.state.settings.torch_threads, **hp)
+        params = PretrainParams.model_validate(p)
+        params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
+        cfg = params.config(threads=ctx.state.settings.torch_threads)
 
         def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
             ctx.progress(step, total)
@@ -121,8 +120,8 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             return not ctx.should_stop()
 
         ctx.progress(0, cfg.steps)
-        ctx.log(f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, {cfg.steps} env "
-                f"steps, seed {cfg.seed})")
+        ctx.log(f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, "
+                f"{cfg.steps} env steps, seed {cfg.seed})")
         try:
             artifact, res = train_library(
                 cfg, fresh_output(ctx, "library"), progress,

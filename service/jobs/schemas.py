@@ -16,6 +16,9 @@ from service.jobs.models import KEY_LEN
 from service.schemas import MAX_INT, LibraryName, SamplingOverrides
 from trainer.envs import ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
+from trainer.pretrain import PretrainConfig
+from trainer.pretrain_cic import CICConfig
+from trainer.train_library import make_config
 
 MAX_PRETRAIN_STEPS = 5_000_000
 MAX_FINETUNE_STEPS = 1_000_000
@@ -87,9 +90,11 @@ class PretrainParams(_In):
 
     env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
     algo: Literal["cic", "dads"] = "cic"
-    skill_dim: int = Field(default=4, ge=1, le=MAX_SKILL_DIM)
-    steps: int = Field(default=600_000, ge=1, le=MAX_PRETRAIN_STEPS,
-                       description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}).")
+    skill_dim: int | None = Field(default=None, ge=1, le=MAX_SKILL_DIM,
+                                  description="Default: the env's (trainer.train_library).")
+    steps: int | None = Field(default=None, ge=1, le=MAX_PRETRAIN_STEPS,
+                              description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}); "
+                                          "default: the env's.")
     seed: Seed = 0
     hyperparameters: CICHyperparameters = Field(default_factory=CICHyperparameters)
     library: LibraryName | None = Field(
@@ -113,18 +118,23 @@ class PretrainParams(_In):
                               if getattr(hp, k) is not None)
             if cic_only:
                 raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
-        batch = hp.batch_size or 512
-        if hp.knn_k is not None and hp.knn_k >= batch:
-            raise ValueError(f"hyperparameters.knn_k ({hp.knn_k}) must be below batch_size "
-                             f"({batch})")
-        starts = hp.learning_starts if hp.learning_starts is not None else 8_192
-        buf = hp.buffer_size if hp.buffer_size is not None else 300_000
-        if starts > buf:
-            raise ValueError(f"hyperparameters.learning_starts ({starts}) must not exceed "
-                             f"buffer_size ({buf})")
-        if self.steps < (hp.n_envs or 32):
+        # Check the config the worker will build, env defaults included, not guessed defaults.
+        cfg = self.config()
+        if isinstance(cfg, CICConfig) and cfg.apt_weight > 0 and cfg.knn_k >= cfg.batch_size:
+            raise ValueError(f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size "
+                             f"({cfg.batch_size})")
+        if cfg.learning_starts > cfg.buffer_size:
+            raise ValueError(f"hyperparameters.learning_starts ({cfg.learning_starts}) must not "
+                             f"exceed buffer_size ({cfg.buffer_size})")
+        if cfg.steps < cfg.n_envs:
             raise ValueError("steps must be at least n_envs (one step of every env)")
         return self
+
+    def config(self, threads: int = 1) -> PretrainConfig:
+        """The trainer config of this job: the env's defaults, then the job's overrides."""
+        return make_config(self.algo, self.env, skill_dim=self.skill_dim, steps=self.steps,
+                           seed=self.seed, threads=threads,
+                           **self.hyperparameters.model_dump(exclude_none=True))
 
     @property
     def library_name(self) -> str:

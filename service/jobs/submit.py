@@ -20,7 +20,6 @@ from service.jobs.schemas import (
 )
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.rollout import make_batched_env
 from trainer.spec import CompiledTask
 
 AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
@@ -75,12 +74,8 @@ def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
     """The params stored with the job: validated, library pinned. Raises 404 / 422."""
     params = body.params.model_dump(mode="json", exclude_none=True)
     if isinstance(body, PretrainJobCreate):
+        # The env was checked by the schema; every env in trainer.envs can be pretrained on.
         p = body.params
-        try:
-            make_batched_env(_env(p.env), 1)
-        except ValueError:
-            raise Invalid(f"pretraining on env {p.env!r} is not implemented",
-                          code="unknown_env") from None
         registry.check_name(p.library_name)
         params["library"] = p.library_name
         return params

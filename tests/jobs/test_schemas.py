@@ -60,3 +60,14 @@ def test_dads_pretrain_jobs_reject_cic_only_hyperparameters() -> None:
     with pytest.raises(ValidationError, match="CIC only"):
         ta.validate_python({"kind": "pretrain", "params": {
             "algo": "dads", "hyperparameters": {"knn_k": 8, "updates_per_iter": 2.0}}})
+
+
+def test_pretrain_jobs_resolve_the_envs_defaults() -> None:
+    ta: TypeAdapter = TypeAdapter(JobCreate)
+    push = ta.validate_python({"kind": "pretrain", "params": {"env": "fetch_push"}}).params.config()
+    assert (push.steps, push.skill_dim, push.n_envs) == (8_000, 4, 8)  # not planar's 1M steps
+    planar = ta.validate_python({"kind": "pretrain", "params": {"skill_dim": 2}}).params.config()
+    assert planar.skill_dim == 2 and planar.steps == CICConfig().steps
+    with pytest.raises(ValidationError, match="learning_starts"):  # checked on the resolved config
+        ta.validate_python({"kind": "pretrain", "params": {
+            "env": "fetch_push", "hyperparameters": {"learning_starts": 30_000}}})

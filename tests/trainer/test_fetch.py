@@ -39,6 +39,18 @@ def test_env_passes_gymnasium_checker(env_cls: type) -> None:
     check_env(env_cls(), skip_render_check=True)
 
 
+def test_registered_gym_ids_make_the_adapters() -> None:
+    import gymnasium as gym
+
+    from trainer.envs import fetch
+
+    fetch.register()
+    for spec, cls in ((FETCH_REACH, FetchReachEnv), (FETCH_PUSH, FetchPushPrimitivesEnv)):
+        env = gym.make(spec.gym_id)
+        assert isinstance(env.unwrapped, cls)
+        assert env.observation_space.shape == (spec.obs_dim,)
+
+
 def test_reach_observation_is_named_and_moves_with_the_action() -> None:
     env = FetchReachEnv()
     obs, _ = env.reset(seed=0)

@@ -20,7 +20,6 @@ class BatchedEnv(Protocol):
     """n envs as one: reset() -> (n, obs_dim), step(actions) -> (n, obs_dim); no auto-reset."""
 
     n_envs: int
-    max_batch: int
 
     def reset(self) -> torch.Tensor: ...
     def step(self, action: torch.Tensor) -> torch.Tensor: ...
@@ -34,12 +33,11 @@ def get_env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown env {name!r}; known: {', '.join(sorted(ENV_SPECS))}") from None
 
 
-def register() -> None:
-    """Register every env with gymnasium under its ``gym_id``."""
-    from trainer.envs import fetch, planar
+def batch_limit(spec: EnvSpec) -> int:
+    """Most envs one batched env should hold: torch batches are free, MuJoCo copies are not."""
+    from trainer.envs.batched import LockstepEnvs
 
-    planar.register()
-    fetch.register()
+    return 1 << 20 if spec.name == PLANAR.name else LockstepEnvs.max_batch
 
 
 def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
@@ -57,4 +55,4 @@ def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
 
 __all__ = ["ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH", "Feature", "PLANAR",
            "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv", "PlanarEnv", "TaskReward",
-           "get_env_spec", "make_batched_env", "register"]
+           "batch_limit", "get_env_spec", "make_batched_env"]

@@ -71,7 +71,6 @@ class BatchedPlanar:
     """n independent planar points stepped together as one (n, 2) tensor."""
 
     spec = PLANAR
-    max_batch = 1 << 20  # torch batches need no chunking
 
     def __init__(self, n_envs: int, device: torch.device | str = "cpu") -> None:
         self.n_envs = n_envs
