@@ -450,12 +450,16 @@ class AblationMatcher:
     """
 
     def __init__(self, disc: CICLike, g_pairs: Tensor, r_ext: Tensor, metric: AblationMetric):
-        if metric not in ABLATION_METRICS:
-            raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(ABLATION_METRICS)}")
-        if r_ext.shape != (g_pairs.shape[0],):
-            raise ValueError(f"r_ext must be ({g_pairs.shape[0]},), got {tuple(r_ext.shape)}")
+        self._set_target(r_ext, g_pairs.shape[0], metric)
         self.disc = disc
         self.g_pairs = g_pairs.to(torch.float64)
+
+    def _set_target(self, r_ext: Tensor, n: int, metric: AblationMetric) -> None:
+        """Check and keep the external reward on the n Pearson pairs and the metric."""
+        if metric not in ABLATION_METRICS:
+            raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(ABLATION_METRICS)}")
+        if r_ext.shape != (n,):
+            raise ValueError(f"r_ext must be ({n},), got {tuple(r_ext.shape)}")
         self.r_ext = r_ext.detach().to(torch.float64)
         self.metric = metric
 

@@ -38,11 +38,11 @@ from torch.utils.checkpoint import checkpoint
 
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
 from trainer.epic import (
-    ABLATION_METRICS,
     AblationMatcher,
     AblationMetric,
     EpicSamples,
     RewardFn,
+    _eval_reward,
     batched_pearson_rho,
     canonicalize,
     rho_to_distance,
@@ -147,14 +147,9 @@ class DADSAblationMatcher(AblationMatcher):
 
     def __init__(self, ctx: DADSMatchingContext, r_ext: Tensor, metric: AblationMetric) -> None:
         # Not super().__init__: that one wants a CIC discriminator and its pair embeddings.
-        if metric not in ABLATION_METRICS:
-            raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(ABLATION_METRICS)}")
-        if r_ext.shape != (ctx.samples.n,):
-            raise ValueError(f"r_ext must be ({ctx.samples.n},), got {tuple(r_ext.shape)}")
+        self._set_target(r_ext, ctx.samples.n, metric)
         self.ctx = ctx
         self.dynamics = ctx.disc
-        self.r_ext = r_ext.detach().to(torch.float64)
-        self.metric = metric
 
     def intrinsic(self, z: Tensor) -> Tensor:
         """r_int on the Pearson pairs for every candidate, (K, N) float64."""
@@ -324,9 +319,7 @@ class DADSMatchingContext:
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> DADSAblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""
         with torch.no_grad():
-            r_ext = reward_fn(self.samples.s, self.samples.s_next)
-        if r_ext.shape != (self.samples.n,):
-            raise ValueError(f"reward_fn must return ({self.samples.n},), got {tuple(r_ext.shape)}")
+            r_ext = _eval_reward(reward_fn, self.samples.s, self.samples.s_next)
         return DADSAblationMatcher(self, r_ext, metric)
 
     # ----------------------------------------------------------------------------- storage

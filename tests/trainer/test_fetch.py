@@ -8,6 +8,7 @@ are benchmarks (bench/fetch_eval.py, docs/benchmarks.md).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,8 +26,17 @@ from trainer.envs.fetch import BLOCK_START, PUSH_X, push_direction
 from trainer.evaluate import EvalBudget, evaluate_task
 from trainer.library import load_library
 from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.rollout import episode_returns, rollout_skills
 from trainer.spec import compile_task, parse_task
 from trainer.train_library import make_config, recommended_matching, train_library
+
+
+def fresh_return(lib: Any, task: Any, z: torch.Tensor) -> float:
+    """Return of skill z by a fresh rollout, without the harness's cache."""
+    states = rollout_skills(lib.actor, lib.env, z, lib.env.horizon)
+    return float(episode_returns(states, [task.segments[0].reward], [lib.env.horizon],
+                                 spec=lib.env)[0])
+
 
 TINY_FETCH = dict(n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10)
 TINY_EVAL = EvalBudget(oracle_skills=12, spearman_skills=8, env_rollout_skills=3,
@@ -147,8 +157,15 @@ def test_tiny_library_selects_and_evaluates(fetch_libraries: dict[str, Path], na
     for meth in ("irm_cem", "irm_gd", "irm_random", "relabel", "random"):
         assert res["methods"][meth]["env_steps"] == 0
     assert res["methods"]["env_rollout"]["env_steps"] == 3 * lib.env.horizon
-    best = max(r for v in res["methods"].values() for r in v["returns"])
-    assert res["oracle"]["return"] >= best and np.isfinite(res["spearman"])
+    # The scores are the documented normalisation of the returns actually measured, and a
+    # pick's return is what rolling that skill out earns (the cache serves true rollouts).
+    for v in res["methods"].values():
+        want = [100 * (r - res["random_return"]) / res["gap"] for r in v["returns"]]
+        assert v["normalized"] == pytest.approx(sum(want) / len(want))
+    pick = torch.tensor(res["methods"]["irm_cem"]["skills"])
+    fresh = fresh_return(lib, task, pick)
+    assert fresh == pytest.approx(res["methods"]["irm_cem"]["returns"][0], abs=1e-3)
+    assert np.isfinite(res["spearman"]) and res["spearman_skills"] == TINY_EVAL.spearman_skills
 
 
 def test_dads_matching_recommends_fewer_samples() -> None:
