@@ -135,6 +135,9 @@ class SamplingOverrides(_In):
     gamma: float | None = Field(default=None, ge=0.0, le=1.0)
     local_scale: float | None = Field(default=None, gt=0.0, le=1e6)
     gaussian_sigma: float | None = Field(default=None, gt=0.0, le=1e6)
+    offsets: Literal["cube", "transitions"] | None = Field(
+        default=None, description="local offsets: uniform in the cube, or the displacements of "
+                                  "the library's stored pretraining transitions")
     seed: int | None = Field(default=None, ge=0, le=MAX_INT)
 
 

@@ -23,7 +23,7 @@ from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRea
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
 from trainer.library import SkillLibrary
-from trainer.matching import Matching, TaskSelection, select_for_task
+from trainer.matching import Matching, TaskSelection, merge_sampling, select_for_task
 from trainer.spec import CompiledTask, SpecError, compile_task
 
 log = logging.getLogger(__name__)
@@ -69,12 +69,20 @@ def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
     return compile_checked(task, library.env.matching_schema)
 
 
-def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> SamplingConfig:
-    """A library's recommended sampling with request overrides, validated and size-capped (422)."""
+def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any],
+                     has_transitions: bool) -> SamplingConfig:
+    """A library's recommended sampling with request overrides, validated and size-capped (422).
+
+    ``has_transitions``: whether the library stores pretraining transitions, which
+    ``offsets: "transitions"`` draws on."""
     try:
-        cfg = SamplingConfig.from_dict({**recommended, **overrides})
+        cfg = SamplingConfig.from_dict(merge_sampling(recommended, overrides))
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
+    if cfg.offsets == "transitions" and not has_transitions:
+        raise Invalid("invalid sampling: offsets 'transitions' needs a library version that "
+                      "stores pretraining transitions; this one does not (use offsets 'cube')",
+                      code="invalid_sampling")
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
         raise Invalid(f"sampling.n_pearson * sampling.n_canonical must be at most "
                       f"{MAX_CONTEXT_PAIRS}", code="invalid_sampling")
@@ -106,7 +114,8 @@ def run_selection(state: ServiceState, req: SelectRequest,
     t_load = time.perf_counter()
     compiled = _compile(req.task, library)
     sampling = checked_sampling(library.matching,
-                                req.sampling.model_dump(exclude_none=True) if req.sampling else {})
+                                req.sampling.model_dump(exclude_none=True) if req.sampling else {},
+                                has_transitions=bool(library.replay))
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()

@@ -31,7 +31,8 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     try:
         cfg = make_config(args.algo, args.env, skill_dim=args.skill_dim, seed=args.seed,
-                          pair_mode=args.pair_mode, threads=args.threads, steps=args.steps)
+                          pair_mode=args.pair_mode, start_states=args.start_states,
+                          threads=args.threads, steps=args.steps)
     except ValueError as e:
         raise SystemExit(f"skillmatch pretrain: {e}") from None
     bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
@@ -109,6 +110,8 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pair-mode", choices=["step", "start"], default="step")
+    p.add_argument("--start-states", choices=["fixed", "uniform"], default=None,
+                   help="where pretraining episodes start (default: the env's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")

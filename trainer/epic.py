@@ -48,6 +48,8 @@ SamplingKind = Literal["workspace", "local", "gaussian"]
 SAMPLING_KINDS: tuple[str, ...] = ("workspace", "local", "gaussian")
 Anchor = Literal["each", "first"]
 ANCHORS: tuple[str, ...] = ("each", "first")
+Offsets = Literal["cube", "transitions"]
+OFFSETS: tuple[str, ...] = ("cube", "transitions")
 AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
 ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
 
@@ -88,8 +90,17 @@ class SamplingConfig:
     # (around s'_i itself) or "first" (around s_i, like the s term), which keeps potential
     # shaping removed up to a (gamma^2 - gamma) residual (see the module docstring).
     anchor: Anchor = "each"
+    # What the offsets of "local" are drawn from: "cube" (uniform in the L-inf ball of
+    # local_scale) or "transitions" (the displacements s' - s of the library's stored
+    # pretraining transitions, so scored pairs look like the pairs the discriminator was
+    # trained on; needs them, see make_samples' offset_pool).
+    offsets: Offsets = "cube"
 
     def __post_init__(self) -> None:
+        if self.offsets not in OFFSETS:
+            raise ValueError(f"unknown offsets {self.offsets!r}; valid: {', '.join(OFFSETS)}")
+        if self.offsets == "transitions" and self.kind != "local":
+            raise ValueError("offsets 'transitions' applies to kind 'local' only")
         if self.anchor not in ANCHORS:
             raise ValueError(f"unknown anchor {self.anchor!r}; valid: {', '.join(ANCHORS)}")
         if self.kind not in SAMPLING_KINDS:
@@ -238,12 +249,14 @@ def make_samples(
     cfg: SamplingConfig,
     pearson_states: Tensor | None = None,
     dtype: torch.dtype = torch.float32,
+    offset_pool: Tensor | None = None,
 ) -> EpicSamples:
     """Draw Pearson pairs and canonical samples in the box [low, high] (see SamplingConfig).
 
     With ``pearson_states`` (e.g. rollout states, shape (P, d)), s_i are drawn from them with
-    replacement and s'_i as the kind says. Draws are made in float64 and then cast, so the same
-    seed gives the same samples in every dtype.
+    replacement and s'_i as the kind says. ``offset_pool`` (P, d) holds the displacements that
+    ``offsets="transitions"`` draws from, with replacement. Draws are made in float64 and then
+    cast, so the same seed gives the same samples in every dtype.
     """
     low64 = torch.as_tensor(low, dtype=torch.float64).flatten()
     high64 = torch.as_tensor(high, dtype=torch.float64).flatten()
@@ -257,6 +270,21 @@ def make_samples(
 
     def cube(k: int) -> Tensor:
         return cfg.local_scale * (2.0 * torch.rand(k, d, generator=gen, dtype=torch.float64) - 1.0)
+
+    pool64: Tensor | None = None
+    if cfg.offsets == "transitions":
+        if offset_pool is None:
+            raise ValueError("offsets 'transitions' needs stored pretraining transitions "
+                             "(offset_pool); use offsets 'cube'")
+        pool64 = torch.as_tensor(offset_pool, dtype=torch.float64).detach()
+        if pool64.ndim != 2 or pool64.shape[1] != d or pool64.shape[0] == 0:
+            raise ValueError(f"offset_pool must be a non-empty (P, {d}) tensor, "
+                             f"got {tuple(pool64.shape)}")
+
+    def offsets(k: int) -> Tensor:
+        if pool64 is None:
+            return cube(k)
+        return pool64[torch.randint(pool64.shape[0], (k,), generator=gen)]
 
     if pearson_states is None:
         s = uniform(n)
@@ -272,8 +300,8 @@ def make_samples(
     if cfg.kind == "workspace":
         s_next, canonical, mode = uniform(n), uniform(m), "shared"
     elif cfg.kind == "local":
-        s_next = torch.clamp(s + cube(n), min=low64, max=high64)
-        canonical, mode = cube(m), "offset"
+        s_next = torch.clamp(s + offsets(n), min=low64, max=high64)
+        canonical, mode = offsets(m), "offset"
         clip_low, clip_high = low64.to(dtype), high64.to(dtype)
     else:  # gaussian: canonical = state + N(0, sigma^2), unclipped as in DESIGN.md ("Pearson + noise")
         s_next = uniform(n)

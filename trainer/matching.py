@@ -32,14 +32,32 @@ METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale")
 SequenceVariant = Literal["offline", "rollout"]
 
 
+def merge_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Overrides on top of a library's recommendation. The recommended offsets belong to its
+    "local" kind: an override to another kind that says nothing of offsets drops them."""
+    merged = {**recommended, **overrides}
+    if "offsets" not in overrides and merged.get("kind", "workspace") != "local":
+        merged.pop("offsets", None)
+    return merged
+
+
 def sampling_config(library: SkillLibrary, overrides: Mapping[str, Any] | None = None,
                     seed: int | None = None) -> SamplingConfig:
     """The library's recommended sampling, with request overrides and an explicit seed on top."""
-    merged: dict[str, Any] = dict(library.matching)
-    merged.update(overrides or {})
+    merged = merge_sampling(library.matching, overrides or {})
     if seed is not None:
         merged["seed"] = seed
     return SamplingConfig.from_dict(merged)
+
+
+def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
+    """Displacements s' - s of the library's stored transitions, where the sampling draws on them."""
+    if sampling.offsets != "transitions":
+        return None
+    if not library.replay:
+        raise ValueError("sampling offsets 'transitions' needs a library that stores pretraining "
+                         "transitions (replay.safetensors); this one does not: use offsets 'cube'")
+    return library.replay["s_next"] - library.replay["s"]
 
 
 @dataclass
@@ -56,7 +74,8 @@ class Matching:
               pearson_states: torch.Tensor | None = None) -> Matching:
         t0 = time.perf_counter()
         low, high = library.env.disc_bounds()
-        samples = make_samples(low, high, sampling, pearson_states=pearson_states)
+        samples = make_samples(low, high, sampling, pearson_states=pearson_states,
+                               offset_pool=transition_offsets(library, sampling))
         with torch.no_grad():
             disc = library.discriminator
             # One interface, two algorithms: CIC's closed form, DADS's chunked densities.

@@ -26,11 +26,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
-from trainer.envs import EnvSpec, get_env_spec, make_batched_env
+from trainer.envs import EnvSpec, can_reset_to, get_env_spec, make_batched_env
 
 log = logging.getLogger(__name__)
 
 PairMode = Literal["step", "start"]
+StartStates = Literal["fixed", "uniform"]
 # Called every log interval with (env_steps_done, env_steps_total, metrics); return False to stop.
 ProgressFn = Callable[[int, int, dict[str, float]], bool]
 
@@ -59,6 +60,10 @@ class PretrainConfig:
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
     pair_mode: PairMode = "step"
+    # "fixed": every episode starts where the env's reset puts it (planar: the origin).
+    # "uniform": episodes start uniformly over the workspace, so the discriminator is trained
+    # on transitions from the whole state box -- the distribution EPIC's Pearson states come from.
+    start_states: StartStates = "fixed"
     # Gradient updates per iteration of the n_envs envs: > 1 where env steps are dear (MuJoCo).
     updates_per_iter: float = 1.0
     threads: int = 1
@@ -151,6 +156,9 @@ def run_pretraining(
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     spec = get_env_spec(cfg.env)
+    if cfg.start_states == "uniform" and not can_reset_to(spec):
+        raise ValueError(f"start_states 'uniform' needs an env that can be reset to a state; "
+                         f"{spec.name!r} cannot")
     env = make_batched_env(spec, cfg.n_envs)
     low, high = spec.obs_bounds()
     obs_dim, act_dim, d = spec.obs_dim, spec.action_dim, cfg.skill_dim
@@ -170,9 +178,17 @@ def run_pretraining(
     def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
 
+
+    def reset() -> torch.Tensor:
+        if cfg.start_states == "uniform":
+            env.reset()
+            starts = low + (high - low) * torch.rand(cfg.n_envs, obs_dim, generator=gen)
+            return env.reset_to(starts)  # type: ignore[attr-defined]
+        return env.reset()
+
     result = PretrainResult(cfg, actor, objective.module)
     iters = cfg.steps // cfg.n_envs
-    obs = env.reset()
+    obs = reset()
     t = 0
     z = torch.zeros(cfg.n_envs, d)
     start = obs.clone()
@@ -198,7 +214,7 @@ def run_pretraining(
             buffer.add(obs, action, next_obs, z, start)
             obs, t = next_obs, t + 1
             if t == spec.horizon:
-                obs, t = env.reset(), 0
+                obs, t = reset(), 0
 
             if buffer.size < cfg.learning_starts:
                 continue

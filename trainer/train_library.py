@@ -14,6 +14,11 @@ from trainer.pretrain_dads import DADSConfig, pretrain_dads
 
 CONFIGS: dict[str, type[PretrainConfig]] = {"cic": CICConfig, "dads": DADSConfig}
 
+# Per-env choices for local EPIC sampling, measured on that env's dev goals only
+# (docs/decisions.md): on planar, offsets drawn from the library's own stored transitions.
+# Fetch keeps the uniform cube it was measured with.
+LOCAL_MATCHING: dict[str, dict[str, Any]] = {"planar": {"offsets": "transitions"}}
+
 # DADS scores every candidate against every canonical point (no closed form): fewer samples.
 DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 
@@ -21,7 +26,9 @@ DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 # Per-env defaults sized for this 2-core CPU (docs/benchmarks.md has the wall times). MuJoCo
 # steps are dear, so the Fetch envs run fewer copies and more updates per iteration.
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "planar": {},
+    # Episodes start anywhere in the box: the discriminator then sees transitions from the whole
+    # box EPIC samples, and every skill heads for its end point from anywhere (docs/decisions.md).
+    "planar": {"start_states": "uniform"},
     # At these budgets the APT term, and the positive logit on 2 of 3 seeds, drove every Reach
     # skill into one corner of the box; the contrastive logit alone spreads them
     # (docs/decisions.md, "No APT on Fetch; the contrastive logit").
@@ -55,7 +62,7 @@ def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:
         # scale, canonical samples of both terms centred on the first state (near
         # shaping-invariant; docs/decisions.md).
         out: dict[str, Any] = {"kind": "local", "local_scale": get_env_spec(cfg.env).step_scale,
-                               "anchor": "first"}
+                               "anchor": "first", **LOCAL_MATCHING.get(cfg.env, {})}
     else:
         out = {"kind": "workspace"}
     if cfg.algo == "dads":

@@ -20,6 +20,7 @@ from service.jobs.schemas import (
 )
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.library import REPLAY
 from trainer.spec import CompiledTask
 
 AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
@@ -91,7 +92,8 @@ def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
     else:
         overrides = body.params.sampling.model_dump(exclude_none=True) \
             if body.params.sampling else {}
-        checked_sampling(row.manifest.get("matching", {}), overrides)
+        checked_sampling(row.manifest.get("matching", {}), overrides,
+                         has_transitions=REPLAY in row.manifest.get("files", {}))
     return params
 
 

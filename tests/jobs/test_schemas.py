@@ -71,3 +71,13 @@ def test_pretrain_jobs_resolve_the_envs_defaults() -> None:
     with pytest.raises(ValidationError, match="learning_starts"):  # checked on the resolved config
         ta.validate_python({"kind": "pretrain", "params": {
             "env": "fetch_push", "hyperparameters": {"learning_starts": 30_000}}})
+
+
+def test_uniform_start_states_only_where_the_env_supports_them() -> None:
+    ta: TypeAdapter = TypeAdapter(JobCreate)
+    ok = ta.validate_python({"kind": "pretrain", "params": {
+        "hyperparameters": {"start_states": "uniform"}}}).params.config()
+    assert ok.start_states == "uniform"
+    with pytest.raises(ValidationError, match="start_states 'uniform' is not supported by env"):
+        ta.validate_python({"kind": "pretrain", "params": {
+            "env": "fetch_reach", "hyperparameters": {"start_states": "uniform"}}})

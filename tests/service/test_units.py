@@ -16,7 +16,7 @@ from service.jsonsafe import json_safe
 from service.pagination import decode_cursor, encode_cursor
 from service.registry import Ref, check_alias, parse_ref
 from service.schemas import Budget
-from service.selection import check_budget
+from service.selection import check_budget, checked_sampling
 
 
 @pytest.mark.parametrize(("text", "ref"), [
@@ -136,3 +136,20 @@ def test_migrations_dir_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     monkeypatch.chdir(tmp_path / "..")
     with pytest.raises(migrate.MigrationsNotFound):
         migrate.migrations_dir()
+
+
+def test_transition_offsets_need_stored_transitions() -> None:
+    rec = {"kind": "local", "local_scale": 10.0, "anchor": "first"}
+    cfg = checked_sampling(rec, {"offsets": "transitions"}, has_transitions=True)
+    assert cfg.offsets == "transitions" and cfg.anchor == "first"
+    with pytest.raises(Invalid) as e:
+        checked_sampling(rec, {"offsets": "transitions"}, has_transitions=False)
+    assert e.value.code == "invalid_sampling" and "offsets 'cube'" in e.value.message
+    with pytest.raises(Invalid) as e:
+        checked_sampling(rec, {"kind": "workspace", "offsets": "transitions"}, has_transitions=True)
+    assert e.value.code == "invalid_sampling" and "kind 'local'" in e.value.message
+    assert checked_sampling(rec, {}, has_transitions=False).offsets == "cube"
+    # A library that recommends transition offsets can still be asked for another kind.
+    rec_t = {**rec, "offsets": "transitions"}
+    assert checked_sampling(rec_t, {"kind": "workspace"}, has_transitions=True).kind == "workspace"
+    assert checked_sampling(rec_t, {"n_pearson": 64}, has_transitions=True).offsets == "transitions"

@@ -101,6 +101,9 @@ def test_sampling_config_roundtrip_and_key() -> None:
         {"gamma": 1.5},
         {"local_scale": 0},
         {"n_canonical": 2.5},
+        {"kind": "local", "offsets": "replay"},
+        {"kind": "workspace", "offsets": "transitions"},
+        {"kind": "gaussian", "offsets": "transitions"},
     ],
 )
 def test_sampling_config_rejects_bad_values(bad: dict) -> None:
@@ -155,6 +158,32 @@ def test_make_samples_from_pearson_states() -> None:
         assert torch.equal(smp.s, again.s) and torch.equal(smp.s_next, again.s_next)
     loc = make_samples(LOW, HIGH, small_cfg("local"), pearson_states=pool)
     assert float((loc.s_next - loc.s).abs().max()) <= 20.0 + 1e-4
+
+
+def test_make_samples_transition_offsets() -> None:
+    pool = torch.tensor([[10.0, 0.0], [0.0, -3.0], [0.5, 0.5]])
+    cfg = SamplingConfig(kind="local", offsets="transitions", n_pearson=200, n_canonical=40)
+    smp = make_samples(LOW, HIGH, cfg, offset_pool=pool)
+    # Every offset is one of the stored displacements (s' is clipped to the box, canonical rows not).
+    inside = ((smp.s + 10.0).abs() < 118.0).all(dim=1)
+    for delta in (smp.s_next - smp.s)[inside]:
+        assert any(torch.allclose(delta, p, atol=1e-4) for p in pool)
+    assert all(any(torch.equal(row, p) for p in pool) for row in smp.canonical)
+    assert {tuple(r.tolist()) for r in smp.canonical} == {tuple(p.tolist()) for p in pool}
+    assert bool(((smp.s_next >= LOW) & (smp.s_next <= HIGH)).all())
+    again = make_samples(LOW, HIGH, cfg, offset_pool=pool)
+    assert torch.equal(smp.s_next, again.s_next) and torch.equal(smp.canonical, again.canonical)
+    # The cube is the default, and the pool is ignored by it.
+    cube = make_samples(LOW, HIGH, SamplingConfig(kind="local", local_scale=20.0), offset_pool=pool)
+    assert float(cube.canonical.abs().max()) <= 20.0 and cube.canonical.unique(dim=0).shape[0] > 3
+    assert cfg.key() != SamplingConfig(kind="local", n_pearson=200, n_canonical=40).key()
+
+
+@pytest.mark.parametrize("pool", [None, torch.zeros(0, 2), torch.zeros(5, 3)])
+def test_make_samples_transition_offsets_need_a_pool(pool: torch.Tensor | None) -> None:
+    cfg = SamplingConfig(kind="local", offsets="transitions")
+    with pytest.raises(ValueError, match="offset_pool|transitions"):
+        make_samples(LOW, HIGH, cfg, offset_pool=pool)
 
 
 def test_samples_tensor_roundtrip() -> None:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -77,6 +78,19 @@ def test_selection_is_deterministic_and_in_support(tiny_library: SkillLibrary) -
     assert a["skill"] == b["skill"] and a["epic_loss"] == b["epic_loss"]
     assert all(0.0 <= x <= 1.0 for x in a["skill"])
     assert a["env_samples"] == 0 and a["candidates_scored"] == 5000
+
+
+def test_planar_libraries_match_on_their_own_transition_offsets(tiny_library: SkillLibrary) -> None:
+    assert tiny_library.matching["offsets"] == "transitions"  # the planar recommendation
+    m = Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 256}))
+    rp = tiny_library.replay
+    stored = {tuple(r) for r in (rp["s_next"] - rp["s"]).tolist()}
+    assert {tuple(r) for r in m.context.samples.canonical.tolist()} <= stored
+    # Without stored transitions the choice is refused with a message that says what to use.
+    bare = dataclasses.replace(tiny_library, replay={})
+    with pytest.raises(ValueError, match="offsets 'cube'"):
+        Matching.build(bare, sampling_config(bare))
+    Matching.build(bare, sampling_config(bare, {"offsets": "cube", "n_pearson": 64}))
 
 
 def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from trainer.pretrain_cic import CICConfig, pretrain_cic
@@ -87,3 +88,20 @@ def test_contrastive_logit_pays_nothing_for_what_every_skill_does() -> None:
     pos = CICObjective(CICConfig(apt_weight=0.0), PLANAR)
     pos.module.load_state_dict(obj.module.state_dict())
     assert not torch.allclose(pos.rl_reward(s, s_next, z, gen)[0], r)
+
+
+def test_uniform_start_states_cover_the_workspace() -> None:
+    # One iteration of the 32 envs, before any update: the stored states are the start states.
+    one = {**TINY, "steps": 32, "learning_starts": 1_024}
+    fixed = pretrain_cic(CICConfig(seed=0, **one)).replay["s"]
+    uniform = pretrain_cic(CICConfig(seed=0, start_states="uniform", **one)).replay["s"]
+    assert torch.equal(fixed, torch.zeros_like(fixed))  # planar's reset: the origin
+    assert uniform.shape == (32, 2) and bool((uniform.abs() <= 128.0).all())
+    assert float(uniform.std(dim=0).min()) > 40.0  # uniform on [-128, 128] has std 74
+
+
+def test_uniform_start_states_need_an_env_that_can_be_reset_to_a_state() -> None:
+    cfg = CICConfig(env="fetch_reach", seed=0, start_states="uniform",
+                    **{**TINY, "steps": 16, "n_envs": 2})
+    with pytest.raises(ValueError, match="start_states 'uniform'"):
+        pretrain_cic(cfg)

@@ -33,6 +33,11 @@ def get_env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown env {name!r}; known: {', '.join(sorted(ENV_SPECS))}") from None
 
 
+def can_reset_to(spec: EnvSpec) -> bool:
+    """Whether the env's batched form can start episodes at given states (``reset_to``)."""
+    return spec.name == PLANAR.name
+
+
 def batch_limit(spec: EnvSpec) -> int:
     """Most envs one batched env should hold: torch batches are free, MuJoCo copies are not."""
     from trainer.envs.batched import LockstepEnvs
@@ -55,4 +60,4 @@ def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
 
 __all__ = ["ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH", "Feature", "PLANAR",
            "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv", "PlanarEnv", "TaskReward",
-           "batch_limit", "get_env_spec", "make_batched_env"]
+           "batch_limit", "can_reset_to", "get_env_spec", "make_batched_env"]

@@ -81,6 +81,11 @@ class BatchedPlanar:
         self.pos = torch.zeros(self.n_envs, 2, device=self.device)
         return self.pos.clone()
 
+    def reset_to(self, pos: torch.Tensor) -> torch.Tensor:
+        """Start every point at a given position (clipped to the workspace)."""
+        self.pos = pos.to(self.device, torch.float32).clamp(-BOUND, BOUND).clone()
+        return self.pos.clone()
+
     def step(self, action: torch.Tensor) -> torch.Tensor:
         self.pos = planar_step(self.pos, action)
         return self.pos.clone()
