@@ -178,7 +178,6 @@ def run_pretraining(
     def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
 
-
     def reset() -> torch.Tensor:
         if cfg.start_states == "uniform":
             env.reset()
