@@ -23,7 +23,13 @@ from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRea
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
 from trainer.library import SkillLibrary
-from trainer.matching import Matching, TaskSelection, merge_sampling, select_for_task
+from trainer.matching import (
+    Matching,
+    TaskSelection,
+    check_offsets_available,
+    merge_sampling,
+    select_for_task,
+)
 from trainer.spec import CompiledTask, SpecError, compile_task
 
 log = logging.getLogger(__name__)
@@ -77,12 +83,9 @@ def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any
     ``offsets: "transitions"`` draws on."""
     try:
         cfg = SamplingConfig.from_dict(merge_sampling(recommended, overrides))
+        check_offsets_available(cfg, has_transitions)
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
-    if cfg.offsets == "transitions" and not has_transitions:
-        raise Invalid("invalid sampling: offsets 'transitions' needs a library version that "
-                      "stores pretraining transitions; this one does not (use offsets 'cube')",
-                      code="invalid_sampling")
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
         raise Invalid(f"sampling.n_pearson * sampling.n_canonical must be at most "
                       f"{MAX_CONTEXT_PAIRS}", code="invalid_sampling")

@@ -243,6 +243,17 @@ class EpicSamples:
         )
 
 
+def _as_pool(x: Tensor, d: int, name: str) -> Tensor:
+    """Rows (P, d) in float64 to draw from with replacement; any leading shape is flattened."""
+    pool = torch.as_tensor(x, dtype=torch.float64).detach()
+    if pool.ndim == 0 or pool.shape[-1] != d:
+        raise ValueError(f"{name} must have last dimension {d}, got shape {tuple(pool.shape)}")
+    pool = pool.reshape(-1, d)
+    if pool.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    return pool
+
+
 def make_samples(
     low: Tensor,
     high: Tensor,
@@ -271,28 +282,20 @@ def make_samples(
     def cube(k: int) -> Tensor:
         return cfg.local_scale * (2.0 * torch.rand(k, d, generator=gen, dtype=torch.float64) - 1.0)
 
-    pool64: Tensor | None = None
+    def draw(pool: Tensor, k: int) -> Tensor:
+        return pool[torch.randint(pool.shape[0], (k,), generator=gen)]
+
+    offset_rows: Tensor | None = None
     if cfg.offsets == "transitions":
         if offset_pool is None:
             raise ValueError("offsets 'transitions' needs stored pretraining transitions "
                              "(offset_pool); use offsets 'cube'")
-        pool64 = torch.as_tensor(offset_pool, dtype=torch.float64).detach()
-        if pool64.ndim != 2 or pool64.shape[1] != d or pool64.shape[0] == 0:
-            raise ValueError(f"offset_pool must be a non-empty (P, {d}) tensor, "
-                             f"got {tuple(pool64.shape)}")
+        offset_rows = _as_pool(offset_pool, d, "offset_pool")
 
     def offsets(k: int) -> Tensor:
-        if pool64 is None:
-            return cube(k)
-        return pool64[torch.randint(pool64.shape[0], (k,), generator=gen)]
+        return cube(k) if offset_rows is None else draw(offset_rows, k)
 
-    if pearson_states is None:
-        s = uniform(n)
-    else:
-        pool = torch.as_tensor(pearson_states, dtype=torch.float64).detach().reshape(-1, d)
-        if pool.shape[0] == 0:
-            raise ValueError("pearson_states is empty")
-        s = pool[torch.randint(pool.shape[0], (n,), generator=gen)]
+    s = uniform(n) if pearson_states is None else draw(_as_pool(pearson_states, d, "pearson_states"), n)
 
     clip_low: Tensor | None = None
     clip_high: Tensor | None = None

@@ -50,13 +50,19 @@ def sampling_config(library: SkillLibrary, overrides: Mapping[str, Any] | None =
     return SamplingConfig.from_dict(merged)
 
 
+def check_offsets_available(sampling: SamplingConfig, has_transitions: bool) -> None:
+    """Transition offsets draw on a library's stored pretraining transitions: refuse them
+    (ValueError) for a library that has none."""
+    if sampling.offsets == "transitions" and not has_transitions:
+        raise ValueError("offsets 'transitions' needs a library version that stores pretraining "
+                         "transitions (replay.safetensors); this one does not: use offsets 'cube'")
+
+
 def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
     """Displacements s' - s of the library's stored transitions, where the sampling draws on them."""
+    check_offsets_available(sampling, bool(library.replay))
     if sampling.offsets != "transitions":
         return None
-    if not library.replay:
-        raise ValueError("sampling offsets 'transitions' needs a library that stores pretraining "
-                         "transitions (replay.safetensors); this one does not: use offsets 'cube'")
     return library.replay["s_next"] - library.replay["s"]
 
 

@@ -71,6 +71,13 @@ class PretrainConfig:
 
     algo = "base"
 
+    def __post_init__(self) -> None:
+        if self.start_states not in ("fixed", "uniform"):
+            raise ValueError(f"unknown start_states {self.start_states!r}; valid: fixed, uniform")
+        if self.start_states == "uniform" and not can_reset_to(get_env_spec(self.env)):
+            raise ValueError(f"start_states 'uniform' needs an env that can be reset to a state; "
+                             f"{self.env!r} cannot")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
@@ -156,9 +163,6 @@ def run_pretraining(
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     spec = get_env_spec(cfg.env)
-    if cfg.start_states == "uniform" and not can_reset_to(spec):
-        raise ValueError(f"start_states 'uniform' needs an env that can be reset to a state; "
-                         f"{spec.name!r} cannot")
     env = make_batched_env(spec, cfg.n_envs)
     low, high = spec.obs_bounds()
     obs_dim, act_dim, d = spec.obs_dim, spec.action_dim, cfg.skill_dim
@@ -180,7 +184,6 @@ def run_pretraining(
 
     def reset() -> torch.Tensor:
         if cfg.start_states == "uniform":
-            env.reset()
             starts = low + (high - low) * torch.rand(cfg.n_envs, obs_dim, generator=gen)
             return env.reset_to(starts)  # type: ignore[attr-defined]
         return env.reset()

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from service.jobs.models import KEY_LEN
 from service.schemas import MAX_INT, LibraryName, SamplingOverrides
-from trainer.envs import ENV_SPECS, can_reset_to, get_env_spec
+from trainer.envs import ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
 from trainer.pretrain import PretrainConfig
 from trainer.pretrain_cic import CICConfig
@@ -126,9 +126,6 @@ class PretrainParams(_In):
         if isinstance(cfg, CICConfig) and cfg.apt_weight > 0 and cfg.knn_k >= cfg.batch_size:
             raise ValueError(f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size "
                              f"({cfg.batch_size})")
-        if cfg.start_states == "uniform" and not can_reset_to(get_env_spec(cfg.env)):
-            raise ValueError(f"hyperparameters.start_states 'uniform' is not supported by env "
-                             f"{cfg.env!r}")
         if cfg.learning_starts > cfg.buffer_size:
             raise ValueError(f"hyperparameters.learning_starts ({cfg.learning_starts}) must not "
                              f"exceed buffer_size ({cfg.buffer_size})")

@@ -78,6 +78,6 @@ def test_uniform_start_states_only_where_the_env_supports_them() -> None:
     ok = ta.validate_python({"kind": "pretrain", "params": {
         "hyperparameters": {"start_states": "uniform"}}}).params.config()
     assert ok.start_states == "uniform"
-    with pytest.raises(ValidationError, match="start_states 'uniform' is not supported by env"):
+    with pytest.raises(ValidationError, match="start_states 'uniform' needs an env that can be reset"):
         ta.validate_python({"kind": "pretrain", "params": {
             "env": "fetch_reach", "hyperparameters": {"start_states": "uniform"}}})

@@ -132,7 +132,7 @@ def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
     second = client.post("/select", json=req).json()
     assert first["sampling"]["kind"] == "workspace" and first["sampling"]["n_pearson"] == 256
     assert first["cache"]["context"] is False and second["cache"]["context"] is True
-    assert "offsets" not in first["sampling"] or first["sampling"]["offsets"] == "cube"
+    assert first["sampling"]["offsets"] == "cube"  # the recommended offsets went with "local"
     # The planar library's own recommendation: local pairs on its stored transitions' offsets.
     plain = client.post("/select", json={"library": "planar-default", "task": TASK}).json()
     assert plain["sampling"]["kind"] == "local" and plain["sampling"]["offsets"] == "transitions"

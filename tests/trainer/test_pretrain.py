@@ -101,7 +101,9 @@ def test_uniform_start_states_cover_the_workspace() -> None:
 
 
 def test_uniform_start_states_need_an_env_that_can_be_reset_to_a_state() -> None:
-    cfg = CICConfig(env="fetch_reach", seed=0, start_states="uniform",
-                    **{**TINY, "steps": 16, "n_envs": 2})
-    with pytest.raises(ValueError, match="start_states 'uniform'"):
-        pretrain_cic(cfg)
+    # Refused when the config is made, before any env is built.
+    with pytest.raises(ValueError, match="start_states 'uniform'.*'fetch_reach' cannot"):
+        CICConfig(env="fetch_reach", start_states="uniform")
+    with pytest.raises(ValueError, match="unknown start_states"):
+        CICConfig(start_states="random")  # type: ignore[arg-type]
+    assert CICConfig(env="fetch_reach").start_states == "fixed"
