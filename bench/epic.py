@@ -9,6 +9,8 @@ Prints one JSON line:
   extrapolated_loop_cem_ms   per_candidate_ms * 5000
   ratio                      extrapolated_loop_cem_ms / batched_cem_ms
   ratio_cold                 extrapolated_loop_cem_ms / (context_ms + task_ms + batched_cem_ms)
+  vmf_context_ms, vmf_cem_ms the same for the vmf skill reward (trainer.epic_kernel: exact per
+                             candidate on cached pair embeddings), N x --vmf-m canonical samples
 
 Usage: python bench/epic.py [--skill-dim 8] [--n 1024] [--m 1024] [--loop-candidates 10]
 """
@@ -31,6 +33,7 @@ from trainer.epic import (
     make_samples,
     pearson_distance,
 )
+from trainer.epic_kernel import CICKernelContext
 from trainer.select import select_cem
 
 
@@ -45,6 +48,8 @@ def main() -> None:
     p.add_argument("--cem-repeats", type=int, default=7)
     p.add_argument("--loop-candidates", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--vmf-m", type=int, default=16, help="canonical samples of the vmf path")
+    p.add_argument("--vmf-tau", type=float, default=0.05)
     args = p.parse_args()
 
     torch.set_num_threads(1)
@@ -97,6 +102,20 @@ def main() -> None:
     extrapolated = per_candidate_ms * 5000
     max_err = max(abs(a - float(b)) for a, b in zip(loop_losses, fast, strict=True))
 
+    # The vmf reward (the planar default): no closed form, so fewer canonical samples.
+    vmf_cfg = SamplingConfig(kind=args.kind, n_pearson=args.n, n_canonical=args.vmf_m,
+                             seed=args.seed, skill_reward="vmf", vmf_temperature=args.vmf_tau)
+    vmf_samples = make_samples(low, high, vmf_cfg)
+    t0 = time.perf_counter()
+    vmf_ctx = CICKernelContext.build(disc, vmf_samples, args.vmf_tau)
+    vmf_context_ms = 1e3 * (time.perf_counter() - t0)
+    vmf_matcher = vmf_ctx.task_for_reward(task_reward)
+    vmf_ms = []
+    for rep in range(3):
+        t0 = time.perf_counter()
+        select_cem(vmf_matcher.loss, args.skill_dim, seed=rep)
+        vmf_ms.append(1e3 * (time.perf_counter() - t0))
+
     print(
         json.dumps(
             {
@@ -119,6 +138,9 @@ def main() -> None:
                 "ratio_cold": round(extrapolated / (context_ms + task_ms + batched_cem_ms), 1),
                 "cem_loss": round(cem_loss, 5),
                 "fast_vs_loop_max_abs_err": max_err,
+                "vmf_n_canonical": args.vmf_m,
+                "vmf_context_ms": round(vmf_context_ms, 1),
+                "vmf_cem_ms": round(statistics.median(vmf_ms), 1),
             }
         )
     )

@@ -138,6 +138,10 @@ class SamplingOverrides(_In):
     offsets: Literal["cube", "transitions"] | None = Field(
         default=None, description="local offsets: uniform in the cube, or the displacements of "
                                   "the library's stored pretraining transitions")
+    skill_reward: Literal["logit", "vmf"] | None = Field(
+        default=None, description="CIC reward EPIC scores: the logit cos/T, or the sharper "
+                                  "exp((cos - 1) / vmf_temperature)")
+    vmf_temperature: float | None = Field(default=None, ge=0.02, le=10.0)
     seed: int | None = Field(default=None, ge=0, le=MAX_INT)
 
 

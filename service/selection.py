@@ -27,6 +27,7 @@ from trainer.matching import (
     Matching,
     TaskSelection,
     check_offsets_available,
+    check_skill_reward,
     merge_sampling,
     select_for_task,
 )
@@ -76,14 +77,16 @@ def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
 
 
 def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any],
-                     has_transitions: bool) -> SamplingConfig:
+                     has_transitions: bool, is_cic: bool = True) -> SamplingConfig:
     """A library's recommended sampling with request overrides, validated and size-capped (422).
 
     ``has_transitions``: whether the library stores pretraining transitions, which
-    ``offsets: "transitions"`` draws on."""
+    ``offsets: "transitions"`` draws on; ``is_cic``: whether it is a CIC library, the only kind
+    ``skill_reward: "vmf"`` applies to."""
     try:
         cfg = SamplingConfig.from_dict(merge_sampling(recommended, overrides))
         check_offsets_available(cfg, has_transitions)
+        check_skill_reward(cfg, is_cic)
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
@@ -118,7 +121,8 @@ def run_selection(state: ServiceState, req: SelectRequest,
     compiled = _compile(req.task, library)
     sampling = checked_sampling(library.matching,
                                 req.sampling.model_dump(exclude_none=True) if req.sampling else {},
-                                has_transitions=bool(library.replay))
+                                has_transitions=bool(library.replay),
+                                is_cic=library.algo == "cic")
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()

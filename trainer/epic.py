@@ -50,6 +50,8 @@ Anchor = Literal["each", "first"]
 ANCHORS: tuple[str, ...] = ("each", "first")
 Offsets = Literal["cube", "transitions"]
 OFFSETS: tuple[str, ...] = ("cube", "transitions")
+SkillReward = Literal["logit", "vmf"]
+SKILL_REWARDS: tuple[str, ...] = ("logit", "vmf")
 AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
 ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
 
@@ -95,8 +97,16 @@ class SamplingConfig:
     # pretraining transitions, so scored pairs look like the pairs the discriminator was
     # trained on; needs them, see make_samples' offset_pool).
     offsets: Offsets = "cube"
+    # The CIC intrinsic reward EPIC scores: "logit" (the paper's cos / T; batched closed form) or
+    # "vmf" (exp((cos - 1) / vmf_temperature), sharper; exact per candidate, see
+    # trainer.epic_kernel). DADS libraries have their own reward and take "logit" only.
+    skill_reward: SkillReward = "logit"
+    vmf_temperature: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.skill_reward not in SKILL_REWARDS:
+            raise ValueError(
+                f"unknown skill_reward {self.skill_reward!r}; valid: {', '.join(SKILL_REWARDS)}")
         if self.offsets not in OFFSETS:
             raise ValueError(f"unknown offsets {self.offsets!r}; valid: {', '.join(OFFSETS)}")
         if self.offsets == "transitions" and self.kind != "local":
@@ -110,8 +120,11 @@ class SamplingConfig:
         # Coerce so that {"local_scale": 10} and {"local_scale": 10.0} give the same key().
         for name in ("n_pearson", "n_canonical", "seed"):
             object.__setattr__(self, name, _as_int(name, getattr(self, name)))
-        for name in ("gamma", "local_scale", "gaussian_sigma"):
+        for name in ("gamma", "local_scale", "gaussian_sigma", "vmf_temperature"):
             object.__setattr__(self, name, float(getattr(self, name)))
+        # Below 0.02 the kernel underflows float32 on pairs a skill merely disagrees with.
+        if not 0.02 <= self.vmf_temperature <= 10.0:
+            raise ValueError(f"vmf_temperature must be in [0.02, 10], got {self.vmf_temperature}")
         if self.n_pearson < 2 or self.n_canonical < 1:
             raise ValueError("need n_pearson >= 2 and n_canonical >= 1")
         if not 0.0 <= self.gamma <= 1.0:

@@ -18,6 +18,7 @@ import torch
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
 from trainer.epic_dads import DADSMatchingContext
+from trainer.epic_kernel import MAX_KERNEL_PAIRS, CICKernelContext
 from trainer.library import SkillLibrary
 from trainer.rollout import rollout_sequence
 from trainer.select import LossFn, SelectionResult, select, select_sequence, select_sequence_rollout
@@ -58,6 +59,21 @@ def check_offsets_available(sampling: SamplingConfig, has_transitions: bool) -> 
                          "transitions (replay.safetensors); this one does not: use offsets 'cube'")
 
 
+def check_skill_reward(sampling: SamplingConfig, is_cic: bool) -> None:
+    """The vmf reward transforms CIC's cosine (a DADS library has none) and scores every
+    candidate on all N x M canonical pairs, which are capped (ValueError)."""
+    if sampling.skill_reward == "logit":
+        return
+    if not is_cic:
+        raise ValueError(f"skill_reward {sampling.skill_reward!r} applies to CIC libraries only; "
+                         "DADS libraries take 'logit' (their own log-ratio reward)")
+    if sampling.n_pearson * sampling.n_canonical > MAX_KERNEL_PAIRS:
+        raise ValueError(
+            f"skill_reward 'vmf' scores every candidate on all canonical pairs: n_pearson x "
+            f"n_canonical = {sampling.n_pearson} x {sampling.n_canonical} exceeds "
+            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 is the recommendation)")
+
+
 def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
     """Displacements s' - s of the library's stored transitions, where the sampling draws on them."""
     check_offsets_available(sampling, bool(library.replay))
@@ -72,7 +88,7 @@ class Matching:
 
     library: SkillLibrary
     sampling: SamplingConfig
-    context: CICMatchingContext | DADSMatchingContext
+    context: CICMatchingContext | CICKernelContext | DADSMatchingContext
     build_ms: float = 0.0
 
     @classmethod
@@ -84,10 +100,15 @@ class Matching:
                                offset_pool=transition_offsets(library, sampling))
         with torch.no_grad():
             disc = library.discriminator
-            # One interface, two algorithms: CIC's closed form, DADS's chunked densities.
-            ctx: CICMatchingContext | DADSMatchingContext = (
-                DADSMatchingContext.build(disc, samples) if isinstance(disc, SkillDynamics)
-                else CICMatchingContext.build(disc, samples))
+            # One interface: CIC's closed form or its vmf kernel, DADS's chunked densities.
+            ctx: CICMatchingContext | CICKernelContext | DADSMatchingContext
+            check_skill_reward(sampling, is_cic=not isinstance(disc, SkillDynamics))
+            if isinstance(disc, SkillDynamics):
+                ctx = DADSMatchingContext.build(disc, samples)
+            elif sampling.skill_reward == "vmf":
+                ctx = CICKernelContext.build(disc, samples, sampling.vmf_temperature)
+            else:
+                ctx = CICMatchingContext.build(disc, samples)
         ms = 1e3 * (time.perf_counter() - t0)
         log.info("matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms)
         return cls(library, sampling, ctx, ms)

@@ -93,7 +93,8 @@ def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
         overrides = body.params.sampling.model_dump(exclude_none=True) \
             if body.params.sampling else {}
         checked_sampling(row.manifest.get("matching", {}), overrides,
-                         has_transitions=REPLAY in row.manifest.get("files", {}))
+                         has_transitions=REPLAY in row.manifest.get("files", {}),
+                         is_cic=row.manifest.get("algo") == "cic")
     return params
 
 

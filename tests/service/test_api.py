@@ -136,6 +136,16 @@ def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
     # The planar library's own recommendation: local pairs on its stored transitions' offsets.
     plain = client.post("/select", json={"library": "planar-default", "task": TASK}).json()
     assert plain["sampling"]["kind"] == "local" and plain["sampling"]["offsets"] == "transitions"
+    assert plain["sampling"]["skill_reward"] == "logit"
+    # The sharpened vmf reward on request; too many canonical pairs for it is a clear 422.
+    vmf = client.post("/select", json={"library": "planar-default", "task": TASK, "sampling": {
+        "skill_reward": "vmf", "n_canonical": 16, "n_pearson": 256}})
+    assert vmf.status_code == 200, vmf.text
+    assert vmf.json()["sampling"]["skill_reward"] == "vmf" and 0 <= vmf.json()["epic_loss"] <= 1
+    bad = client.post("/select", json={"library": "planar-default", "task": TASK,
+                                       "sampling": {"skill_reward": "vmf"}})
+    assert_error(bad, 422, "invalid_sampling")
+    assert "fewer canonical samples" in bad.json()["error"]["message"]
     metrics = client.get("/metrics").text
     assert 'skillmatch_cache_hits_total{cache="context"}' in metrics
     assert 'skillmatch_selections_total{method="grid"}' in metrics

@@ -138,6 +138,23 @@ def test_migrations_dir_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
         migrate.migrations_dir()
 
 
+def test_vmf_skill_reward_is_checked_per_library() -> None:
+    rec = {"kind": "local", "anchor": "first", "skill_reward": "vmf", "n_canonical": 16}
+    assert checked_sampling(rec, {}, has_transitions=False, is_cic=True).skill_reward == "vmf"
+    with pytest.raises(Invalid) as e:
+        checked_sampling(rec, {}, has_transitions=False, is_cic=False)
+    assert e.value.code == "invalid_sampling" and "CIC libraries only" in e.value.message
+    with pytest.raises(Invalid) as e:
+        checked_sampling(rec, {"n_canonical": 1024}, has_transitions=False, is_cic=True)
+    assert e.value.code == "invalid_sampling" and "fewer canonical samples" in e.value.message
+    with pytest.raises(Invalid) as e:
+        checked_sampling(rec, {"vmf_temperature": 0.0}, has_transitions=False, is_cic=True)
+    assert "vmf_temperature" in e.value.message
+    logit = checked_sampling(rec, {"skill_reward": "logit", "n_canonical": 1024},
+                             has_transitions=False, is_cic=False)
+    assert logit.skill_reward == "logit" and logit.n_canonical == 1024
+
+
 def test_transition_offsets_need_stored_transitions() -> None:
     rec = {"kind": "local", "local_scale": 10.0, "anchor": "first"}
     cfg = checked_sampling(rec, {"offsets": "transitions"}, has_transitions=True)

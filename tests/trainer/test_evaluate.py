@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from trainer.epic import CICMatchingContext
+from trainer.epic_kernel import CICKernelContext
 from trainer.evaluate import EvalBudget, evaluate_task, spearman
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
@@ -91,6 +93,23 @@ def test_planar_libraries_match_on_their_own_transition_offsets(tiny_library: Sk
     with pytest.raises(ValueError, match="offsets 'cube'"):
         Matching.build(bare, sampling_config(bare))
     Matching.build(bare, sampling_config(bare, {"offsets": "cube", "n_pearson": 64}))
+
+
+def test_cic_libraries_select_with_the_vmf_reward_on_request(tiny_library: SkillLibrary) -> None:
+    assert "skill_reward" not in tiny_library.matching  # the logit is the default
+    assert isinstance(Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 64})
+                                     ).context, CICMatchingContext)
+    vmf = {"skill_reward": "vmf", "n_canonical": 16, "n_pearson": 128}
+    m = Matching.build(tiny_library, sampling_config(tiny_library, vmf))
+    assert isinstance(m.context, CICKernelContext) and m.context.tau == 0.05
+    task = compile_task(parse_task({"goal": {"feature": "pos", "target": [40, -60]}}),
+                        tiny_library.env.matching_schema)
+    for method in ("cem", "random", "gd"):
+        out = select_for_task(m, task, method, seed=0, **({"steps": 20} if method == "gd" else {}))
+        assert 0.0 <= out.segments[0].loss <= 1.0 and out.env_samples == 0
+    # Too many canonical pairs for the per-candidate path: refused before any work.
+    with pytest.raises(ValueError, match="fewer canonical samples"):
+        Matching.build(tiny_library, sampling_config(tiny_library, {**vmf, "n_canonical": 1024}))
 
 
 def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:
