@@ -71,7 +71,7 @@ def check_skill_reward(sampling: SamplingConfig, is_cic: bool) -> None:
         raise ValueError(
             f"skill_reward 'vmf' scores every candidate on all canonical pairs: n_pearson x "
             f"n_canonical = {sampling.n_pearson} x {sampling.n_canonical} exceeds "
-            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 is the recommendation)")
+            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 score like 1024 on planar)")
 
 
 def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
@@ -95,6 +95,7 @@ class Matching:
     def build(cls, library: SkillLibrary, sampling: SamplingConfig,
               pearson_states: torch.Tensor | None = None) -> Matching:
         t0 = time.perf_counter()
+        check_skill_reward(sampling, is_cic=not isinstance(library.discriminator, SkillDynamics))
         low, high = library.env.disc_bounds()
         samples = make_samples(low, high, sampling, pearson_states=pearson_states,
                                offset_pool=transition_offsets(library, sampling))
@@ -102,7 +103,6 @@ class Matching:
             disc = library.discriminator
             # One interface: CIC's closed form or its vmf kernel, DADS's chunked densities.
             ctx: CICMatchingContext | CICKernelContext | DADSMatchingContext
-            check_skill_reward(sampling, is_cic=not isinstance(disc, SkillDynamics))
             if isinstance(disc, SkillDynamics):
                 ctx = DADSMatchingContext.build(disc, samples)
             elif sampling.skill_reward == "vmf":
