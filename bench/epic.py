@@ -102,7 +102,7 @@ def main() -> None:
     extrapolated = per_candidate_ms * 5000
     max_err = max(abs(a - float(b)) for a, b in zip(loop_losses, fast, strict=True))
 
-    # The vmf reward (the planar default): no closed form, so fewer canonical samples.
+    # The opt-in vmf reward: no closed form, so fewer canonical samples.
     vmf_cfg = SamplingConfig(kind=args.kind, n_pearson=args.n, n_canonical=args.vmf_m,
                              seed=args.seed, skill_reward="vmf", vmf_temperature=args.vmf_tau)
     vmf_samples = make_samples(low, high, vmf_cfg)

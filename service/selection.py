@@ -22,7 +22,7 @@ from service.pagination import decode_cursor, encode_cursor
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
-from trainer.library import SkillLibrary
+from trainer.library import REPLAY, SkillLibrary
 from trainer.matching import (
     Matching,
     TaskSelection,
@@ -76,17 +76,15 @@ def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
     return compile_checked(task, library.env.matching_schema)
 
 
-def checked_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any],
-                     has_transitions: bool, is_cic: bool = True) -> SamplingConfig:
-    """A library's recommended sampling with request overrides, validated and size-capped (422).
-
-    ``has_transitions``: whether the library stores pretraining transitions, which
-    ``offsets: "transitions"`` draws on; ``is_cic``: whether it is a CIC library, the only kind
-    ``skill_reward: "vmf"`` applies to."""
+def checked_sampling(manifest: Mapping[str, Any], overrides: Mapping[str, Any]) -> SamplingConfig:
+    """A library version's recommended sampling with request overrides, validated and
+    size-capped (422). The manifest also says whether the version stores the pretraining
+    transitions ``offsets: "transitions"`` draws on, and whether it is a CIC library, the only
+    kind ``skill_reward: "vmf"`` applies to."""
     try:
-        cfg = SamplingConfig.from_dict(merge_sampling(recommended, overrides))
-        check_offsets_available(cfg, has_transitions)
-        check_skill_reward(cfg, is_cic)
+        cfg = SamplingConfig.from_dict(merge_sampling(manifest.get("matching", {}), overrides))
+        check_offsets_available(cfg, REPLAY in manifest.get("files", {}))
+        check_skill_reward(cfg, is_cic=manifest.get("algo", "cic") == "cic")
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
@@ -119,10 +117,8 @@ def run_selection(state: ServiceState, req: SelectRequest,
     library = state.libraries.get(version.digest)
     t_load = time.perf_counter()
     compiled = _compile(req.task, library)
-    sampling = checked_sampling(library.matching,
-                                req.sampling.model_dump(exclude_none=True) if req.sampling else {},
-                                has_transitions=bool(library.replay),
-                                is_cic=library.algo == "cic")
+    sampling = checked_sampling(library.manifest,
+                                req.sampling.model_dump(exclude_none=True) if req.sampling else {})
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()

@@ -109,11 +109,8 @@ class CICKernelContext:
 
     @classmethod
     def build(cls, disc: CICLike, samples: EpicSamples, tau: float) -> CICKernelContext:
-        if not tau > 0.0:
-            raise ValueError(f"vmf_temperature must be > 0, got {tau}")
-        if samples.n * samples.m > MAX_KERNEL_PAIRS:
-            raise ValueError(f"N x M = {samples.n} x {samples.m} canonical pairs exceed "
-                             f"{MAX_KERNEL_PAIRS} (trainer.matching.check_skill_reward)")
+        """Caches 2 N M + N pair embeddings; callers keep N M within MAX_KERNEL_PAIRS and tau in
+        the range SamplingConfig allows (trainer.matching.check_skill_reward)."""
         t0 = time.perf_counter()
         samples = samples.to(_param_dtype(disc))
         with torch.no_grad():
@@ -131,11 +128,6 @@ class CICKernelContext:
         logger.debug("CIC kernel context: N=%d M=%d in %.1f ms", samples.n, samples.m,
                      1e3 * (time.perf_counter() - t0))
         return cls(disc, samples, float(tau), g_direct, g_next, g_s)
-
-    def reward(self, s: Tensor, s_next: Tensor, z: Tensor) -> Tensor:
-        """r_vmf(s, s', z) on arbitrary transitions (the reference the tests compare with)."""
-        g = self.disc.combine(self.disc.encode_state(s), self.disc.encode_next(s_next))
-        return vmf((g * _embed(self.disc, z).to(g.dtype)).sum(-1), self.tau)
 
     def task(self, c_ext: Tensor) -> KernelTaskMatcher:
         if c_ext.shape != (self.samples.n,):

@@ -20,7 +20,6 @@ from service.jobs.schemas import (
 )
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.library import REPLAY
 from trainer.spec import CompiledTask
 
 AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
@@ -92,9 +91,7 @@ def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
     else:
         overrides = body.params.sampling.model_dump(exclude_none=True) \
             if body.params.sampling else {}
-        checked_sampling(row.manifest.get("matching", {}), overrides,
-                         has_transitions=REPLAY in row.manifest.get("files", {}),
-                         is_cic=row.manifest.get("algo") == "cic")
+        checked_sampling(row.manifest, overrides)
     return params
 
 

@@ -17,6 +17,7 @@ from service.pagination import decode_cursor, encode_cursor
 from service.registry import Ref, check_alias, parse_ref
 from service.schemas import Budget
 from service.selection import check_budget, checked_sampling
+from trainer.library import REPLAY
 
 
 @pytest.mark.parametrize(("text", "ref"), [
@@ -138,35 +139,41 @@ def test_migrations_dir_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
         migrate.migrations_dir()
 
 
+def manifest(matching: dict, algo: str = "cic", transitions: bool = False) -> dict:
+    files = {"policy.safetensors": "x", **({REPLAY: "y"} if transitions else {})}
+    return {"algo": algo, "matching": matching, "files": files}
+
+
 def test_vmf_skill_reward_is_checked_per_library() -> None:
-    rec = {"kind": "local", "anchor": "first", "skill_reward": "vmf", "n_canonical": 16}
-    assert checked_sampling(rec, {}, has_transitions=False, is_cic=True).skill_reward == "vmf"
+    cic = manifest({"kind": "local", "anchor": "first", "skill_reward": "vmf", "n_canonical": 16})
+    dads = {**cic, "algo": "dads"}
+    assert checked_sampling(cic, {}).skill_reward == "vmf"
     with pytest.raises(Invalid) as e:
-        checked_sampling(rec, {}, has_transitions=False, is_cic=False)
+        checked_sampling(dads, {})
     assert e.value.code == "invalid_sampling" and "CIC libraries only" in e.value.message
     with pytest.raises(Invalid) as e:
-        checked_sampling(rec, {"n_canonical": 1024}, has_transitions=False, is_cic=True)
+        checked_sampling(cic, {"n_canonical": 1024})
     assert e.value.code == "invalid_sampling" and "fewer canonical samples" in e.value.message
     with pytest.raises(Invalid) as e:
-        checked_sampling(rec, {"vmf_temperature": 0.0}, has_transitions=False, is_cic=True)
+        checked_sampling(cic, {"vmf_temperature": 0.0})
     assert "vmf_temperature" in e.value.message
-    logit = checked_sampling(rec, {"skill_reward": "logit", "n_canonical": 1024},
-                             has_transitions=False, is_cic=False)
+    logit = checked_sampling(dads, {"skill_reward": "logit", "n_canonical": 1024})
     assert logit.skill_reward == "logit" and logit.n_canonical == 1024
 
 
 def test_transition_offsets_need_stored_transitions() -> None:
     rec = {"kind": "local", "local_scale": 10.0, "anchor": "first"}
-    cfg = checked_sampling(rec, {"offsets": "transitions"}, has_transitions=True)
+    stored, bare = manifest(rec, transitions=True), manifest(rec)
+    cfg = checked_sampling(stored, {"offsets": "transitions"})
     assert cfg.offsets == "transitions" and cfg.anchor == "first"
     with pytest.raises(Invalid) as e:
-        checked_sampling(rec, {"offsets": "transitions"}, has_transitions=False)
+        checked_sampling(bare, {"offsets": "transitions"})
     assert e.value.code == "invalid_sampling" and "offsets 'cube'" in e.value.message
     with pytest.raises(Invalid) as e:
-        checked_sampling(rec, {"kind": "workspace", "offsets": "transitions"}, has_transitions=True)
+        checked_sampling(stored, {"kind": "workspace", "offsets": "transitions"})
     assert e.value.code == "invalid_sampling" and "kind 'local'" in e.value.message
-    assert checked_sampling(rec, {}, has_transitions=False).offsets == "cube"
+    assert checked_sampling(bare, {}).offsets == "cube"
     # A library that recommends transition offsets can still be asked for another kind.
-    rec_t = {**rec, "offsets": "transitions"}
-    assert checked_sampling(rec_t, {"kind": "workspace"}, has_transitions=True).kind == "workspace"
-    assert checked_sampling(rec_t, {"n_pearson": 64}, has_transitions=True).offsets == "transitions"
+    rec_t = manifest({**rec, "offsets": "transitions"}, transitions=True)
+    assert checked_sampling(rec_t, {"kind": "workspace"}).kind == "workspace"
+    assert checked_sampling(rec_t, {"n_pearson": 64}).offsets == "transitions"
