@@ -24,15 +24,34 @@ def read_task_arg(value: str) -> Any:
         raise SystemExit(f"--task is not valid JSON: {e}") from None
 
 
+def parse_settings(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs; VALUE is JSON (``0.1``, ``"start"``), or a bare string."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--set {item!r}: expected KEY=VALUE")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
 def cmd_pretrain(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from trainer.train_library import make_config, train_library
 
+    named = {"skill_dim": args.skill_dim, "seed": args.seed, "pair_mode": args.pair_mode,
+             "start_states": args.start_states, "threads": args.threads, "steps": args.steps}
+    settings = parse_settings(args.set)
+    clash = sorted(set(settings) & set(named))
+    if clash:
+        flags = ", ".join("--" + k.replace("_", "-") for k in clash)
+        raise SystemExit(f"skillmatch pretrain: set {flags} with its own flag, not --set")
     try:
-        cfg = make_config(args.algo, args.env, skill_dim=args.skill_dim, seed=args.seed,
-                          pair_mode=args.pair_mode, start_states=args.start_states,
-                          threads=args.threads, steps=args.steps)
+        cfg = make_config(args.algo, args.env, **settings, **named)
     except ValueError as e:
         raise SystemExit(f"skillmatch pretrain: {e}") from None
     bar = tqdm(total=cfg.steps, unit="step", disable=args.no_progress, dynamic_ncols=True)
@@ -109,9 +128,13 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--skill-dim", type=int, default=None, help="default: the env's")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pair-mode", choices=["step", "start"], default="step")
+    p.add_argument("--pair-mode", choices=["step", "start"], default=None,
+                   help="discriminator pairs (default: step)")
     p.add_argument("--start-states", choices=["fixed", "uniform"], default=None,
                    help="where pretraining episodes start (default: the env's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any other hyperparameter of the algo's config (repeatable), "
+                        "e.g. --set temperature=0.1")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")

@@ -31,6 +31,7 @@ __all__ = ["CICConfig", "CICObjective", "PairMode", "PretrainResult", "ProgressF
 
 
 LogitReward = Literal["positive", "contrastive"]
+DiscInputs = Literal["pair", "next"]
 
 
 @dataclass
@@ -44,8 +45,15 @@ class CICConfig(PretrainConfig):
     # log-mean-exp of the logits of the batch's other skills, i.e. log q(z|s,s') - log p(z):
     # a transition every skill makes (a corner) earns nothing.
     logit_reward: LogitReward = "positive"
+    # What the discriminator sees: the pair (s, s'), or only the state reached s'.
+    disc_inputs: DiscInputs = "pair"
 
     algo = "cic"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.disc_inputs not in ("pair", "next"):
+            raise ValueError(f"unknown disc_inputs {self.disc_inputs!r}; valid: pair, next")
 
 
 class RunningMean:
@@ -74,7 +82,7 @@ class CICObjective:
         self.cfg = cfg
         self.module = CICDiscriminator(
             DiscriminatorShape(spec.disc_dim, cfg.skill_dim, cfg.disc_hidden, cfg.embed,
-                               cfg.temperature), low, high)
+                               cfg.temperature, cfg.disc_inputs), low, high)
         self.opt = torch.optim.Adam(self.module.parameters(), lr=cfg.disc_lr)
         self.apt_scale = RunningMean()
 

@@ -48,11 +48,32 @@ def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
         raise ValueError(f"unknown algo {algo!r}; known: {', '.join(CONFIGS)}")
     get_env_spec(env)
     cls = CONFIGS[algo]
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "env"}
+    given = {k: v for k, v in overrides.items() if v is not None}
+    unknown = sorted(set(given) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown {algo} hyperparameters {unknown}; valid: {', '.join(sorted(fields))}")
+    for name, value in given.items():
+        _check_type(name, value, fields[name].default)
     # An env default that the algorithm does not have (apt_weight for DADS) does not apply.
-    defaults = {k: v for k, v in ENV_DEFAULTS.get(env, {}).items() if k in names}
-    values = {**defaults, **{k: v for k, v in overrides.items() if v is not None}}
-    return cls(env=env, **values)
+    defaults = {k: v for k, v in ENV_DEFAULTS.get(env, {}).items() if k in fields}
+    return cls(env=env, **{**defaults, **given})
+
+
+def _check_type(name: str, value: Any, default: Any) -> None:
+    """Overrides from the CLI arrive as parsed JSON: a number where a number goes, and so on."""
+    if default is None or default is dataclasses.MISSING:  # optional: no type to hold it to
+        return
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, (int, float)):  # an int is a fine float, a bool is no number
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = ok and (isinstance(value, int) or isinstance(default, float))
+    else:
+        ok = isinstance(value, type(default))
+    if not ok:
+        raise ValueError(f"hyperparameter {name} must be {type(default).__name__}, "
+                         f"got {value!r}")
 
 
 def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:

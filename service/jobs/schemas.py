@@ -80,6 +80,8 @@ class CICHyperparameters(_In):
         default=None, description="where pretraining episodes start: the env's reset, or "
                                   "uniformly over the workspace (planar only)")
     logit_reward: Literal["positive", "contrastive"] | None = None
+    disc_inputs: Literal["pair", "next"] | None = Field(
+        default=None, description="what the CIC discriminator sees: (s, s') or only s'")
     updates_per_iter: float | None = Field(
         default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs")
     log_every: int | None = Field(
@@ -117,7 +119,7 @@ class PretrainParams(_In):
         hp = self.hyperparameters
         if self.algo != "cic":
             cic_only = sorted(k for k in ("embed", "temperature", "knn_k", "apt_weight",
-                                          "logit_weight", "logit_reward")
+                                          "logit_weight", "logit_reward", "disc_inputs")
                               if getattr(hp, k) is not None)
             if cic_only:
                 raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")

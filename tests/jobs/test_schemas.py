@@ -60,6 +60,11 @@ def test_dads_pretrain_jobs_reject_cic_only_hyperparameters() -> None:
     with pytest.raises(ValidationError, match="CIC only"):
         ta.validate_python({"kind": "pretrain", "params": {
             "algo": "dads", "hyperparameters": {"knn_k": 8, "updates_per_iter": 2.0}}})
+    with pytest.raises(ValidationError, match=r"\['disc_inputs'\] apply to CIC only"):
+        ta.validate_python({"kind": "pretrain", "params": {
+            "algo": "dads", "hyperparameters": {"disc_inputs": "next"}}})
+    cic = ta.validate_python({"kind": "pretrain", "params": {"hyperparameters": {"disc_inputs": "next"}}})
+    assert cic.params.config().disc_inputs == "next"
 
 
 def test_pretrain_jobs_resolve_the_envs_defaults() -> None:

@@ -1,12 +1,17 @@
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
 from trainer.pretrain_cic import CICConfig, pretrain_cic
 from trainer.pretrain_dads import DADSConfig, pretrain_dads
+from trainer.train_library import make_config
 
 from .conftest import TINY
 
@@ -107,3 +112,65 @@ def test_uniform_start_states_need_an_env_that_can_be_reset_to_a_state() -> None
     with pytest.raises(ValueError, match="unknown start_states"):
         CICConfig(start_states="random")  # type: ignore[arg-type]
     assert CICConfig(env="fetch_reach").start_states == "fixed"
+
+
+def test_make_config_refuses_unknown_and_mistyped_hyperparameters() -> None:
+    cfg = make_config("cic", "planar", temperature=0.1, logit_weight=1)  # an int is a fine float
+    assert (cfg.temperature, cfg.logit_weight, cfg.start_states) == (0.1, 1, "uniform")
+    with pytest.raises(ValueError, match=r"unknown cic hyperparameters \['temprature'\].*temperature"):
+        make_config("cic", "planar", temprature=0.1)
+    with pytest.raises(ValueError, match="unknown dads hyperparameters"):
+        make_config("dads", "planar", apt_weight=0.0)  # CIC only
+    with pytest.raises(ValueError, match="hyperparameter steps must be int, got 1.5"):
+        make_config("cic", "planar", steps=1.5)
+    with pytest.raises(ValueError, match="hyperparameter temperature must be float, got 'low'"):
+        make_config("cic", "planar", temperature="low")
+    with pytest.raises(ValueError, match="hyperparameter logit_reward must be str"):
+        make_config("cic", "planar", logit_reward=True)
+
+
+def _pretrain_cli(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    tiny = ["--set", "n_envs=8", "--set", "batch_size=32", "--set", "learning_starts=64",
+            "--set", "buffer_size=512", "--set", "hidden=16", "--set", "log_every=5"]
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "pretrain", "--steps", "256", "--seed", "3",
+         "--out", str(tmp_path / "lib"), "--no-progress", *tiny, *extra],
+        capture_output=True, text=True)
+
+
+def test_cli_pretrain_set_reaches_the_library(tmp_path: Path) -> None:
+    out = _pretrain_cli(tmp_path, "--set", "temperature=0.1", "--set", "logit_reward=contrastive")
+    assert out.returncode == 0, out.stderr
+    hp = json.loads((tmp_path / "lib" / "manifest.json").read_text())["hyperparameters"]
+    assert (hp["temperature"], hp["logit_reward"], hp["seed"], hp["hidden"]) == (0.1, "contrastive", 3, 16)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--set", "temprature=0.1"], "unknown cic hyperparameters ['temprature']"),
+    (["--set", "seed=4"], "set --seed with its own flag, not --set"),
+    (["--set", "temperature"], "expected KEY=VALUE"),
+    (["--set", "hidden=wide"], "hyperparameter hidden must be int, got 'wide'"),
+])
+def test_cli_pretrain_set_refuses_bad_settings(tmp_path: Path, extra: list[str], message: str) -> None:
+    out = _pretrain_cli(tmp_path, *extra)
+    assert out.returncode != 0 and message in out.stderr
+    assert not (tmp_path / "lib").exists()  # refused before any training
+
+
+def test_next_state_discriminator_ignores_the_first_state_and_round_trips(tmp_path: Path) -> None:
+    from trainer.library import load_library
+    from trainer.train_library import train_library
+
+    cfg = CICConfig(seed=0, disc_inputs="next", **{**TINY, "steps": 2_048})
+    path, result = train_library(cfg, tmp_path / "lib")
+    disc = load_library(path).discriminator
+    gen = torch.Generator().manual_seed(0)
+    s, s2 = (torch.rand(64, 2, generator=gen) * 256 - 128 for _ in range(2))
+    z = torch.rand(64, 4, generator=gen)
+    with torch.no_grad():
+        r = disc.reward(s, s2, z)
+        assert torch.equal(r, disc.reward(s2, s2, z))  # only the state reached counts
+        assert torch.equal(r, result.discriminator.reward(s, s2, z))  # stored as trained
+        assert float(r.std()) > 0
+    with pytest.raises(ValueError, match="unknown disc_inputs 'both'"):
+        CICConfig(disc_inputs="both")  # type: ignore[arg-type]

@@ -25,6 +25,13 @@ class DiscriminatorShape:
     hidden: int = 64
     embed: int = 64
     temperature: float = 0.5
+    # "pair": g(s, s') as in CIC. "next": g(s') only -- the state net is dropped, so the reward
+    # is a function of the state reached and is never asked about a pair it has not seen.
+    inputs: str = "pair"
+
+    def __post_init__(self) -> None:
+        if self.inputs not in ("pair", "next"):
+            raise ValueError(f"unknown discriminator inputs {self.inputs!r}; valid: pair, next")
 
 
 class CICDiscriminator(nn.Module):
@@ -43,6 +50,8 @@ class CICDiscriminator(nn.Module):
     # The state part and the skill part are separate so that EPIC can share
     # the state features across all candidate skills.
     def encode_state(self, s: torch.Tensor) -> torch.Tensor:
+        if self.shape.inputs == "next":
+            return torch.zeros(*s.shape[:-1], self.shape.embed, dtype=s.dtype, device=s.device)
         return self.state_net(self.normalize_state(s))
 
     def encode_next(self, s_next: torch.Tensor) -> torch.Tensor:
