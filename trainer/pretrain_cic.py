@@ -14,7 +14,12 @@ from typing import Literal
 
 import torch
 
-from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
+from trainer.agents.cic_discriminator import (
+    CICDiscriminator,
+    DiscInputs,
+    DiscriminatorShape,
+    check_disc_inputs,
+)
 from trainer.envs import EnvSpec
 from trainer.pretrain import (
     PairMode,
@@ -31,7 +36,6 @@ __all__ = ["CICConfig", "CICObjective", "PairMode", "PretrainResult", "ProgressF
 
 
 LogitReward = Literal["positive", "contrastive"]
-DiscInputs = Literal["pair", "next"]
 
 
 @dataclass
@@ -52,8 +56,7 @@ class CICConfig(PretrainConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.disc_inputs not in ("pair", "next"):
-            raise ValueError(f"unknown disc_inputs {self.disc_inputs!r}; valid: pair, next")
+        check_disc_inputs(self.disc_inputs)  # before any env is built (a 422 for jobs)
 
 
 class RunningMean:

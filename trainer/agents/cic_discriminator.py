@@ -10,12 +10,22 @@ EPIC exact (DESIGN.md section 4).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from trainer.agents.nets import BoxNormalizer, center_skill, mlp
+
+# "pair": g(s, s') as in CIC. "next": g(s') only -- the state net goes unused, so the reward is a
+# function of the state reached and is never asked about a pair it has not seen.
+DiscInputs = Literal["pair", "next"]
+
+
+def check_disc_inputs(value: str) -> None:
+    if value not in get_args(DiscInputs):
+        raise ValueError(f"unknown disc_inputs {value!r}; valid: {', '.join(get_args(DiscInputs))}")
 
 
 @dataclass(frozen=True)
@@ -25,13 +35,10 @@ class DiscriminatorShape:
     hidden: int = 64
     embed: int = 64
     temperature: float = 0.5
-    # "pair": g(s, s') as in CIC. "next": g(s') only -- the state net is dropped, so the reward
-    # is a function of the state reached and is never asked about a pair it has not seen.
-    inputs: str = "pair"
+    inputs: DiscInputs = "pair"
 
-    def __post_init__(self) -> None:
-        if self.inputs not in ("pair", "next"):
-            raise ValueError(f"unknown discriminator inputs {self.inputs!r}; valid: pair, next")
+    def __post_init__(self) -> None:  # also guards manifests read from disk
+        check_disc_inputs(self.inputs)
 
 
 class CICDiscriminator(nn.Module):
