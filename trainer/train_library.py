@@ -64,11 +64,13 @@ def _check_type(name: str, value: Any, default: Any) -> None:
     """Overrides from the CLI arrive as parsed JSON: a number where a number goes, and so on."""
     if default is None or default is dataclasses.MISSING:  # optional: no type to hold it to
         return
+    number = not isinstance(value, bool)  # JSON true is no number
     if isinstance(default, bool):
         ok = isinstance(value, bool)
-    elif isinstance(default, (int, float)):  # an int is a fine float, a bool is no number
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        ok = ok and (isinstance(value, int) or isinstance(default, float))
+    elif isinstance(default, int):
+        ok = number and isinstance(value, int)
+    elif isinstance(default, float):  # an int is a fine float
+        ok = number and isinstance(value, (int, float))
     else:
         ok = isinstance(value, type(default))
     if not ok:

@@ -164,6 +164,7 @@ def test_next_state_discriminator_ignores_the_first_state_and_round_trips(tmp_pa
     cfg = CICConfig(seed=0, disc_inputs="next", **{**TINY, "steps": 2_048})
     path, result = train_library(cfg, tmp_path / "lib")
     disc = load_library(path).discriminator
+    assert not any(k.startswith("state_net.") for k in disc.state_dict())  # nothing unused stored
     gen = torch.Generator().manual_seed(0)
     s, s2 = (torch.rand(64, 2, generator=gen) * 256 - 128 for _ in range(2))
     z = torch.rand(64, 4, generator=gen)

@@ -49,7 +49,8 @@ class CICDiscriminator(nn.Module):
         self.temperature = shape.temperature
         h, e = shape.hidden, shape.embed
         self.normalize_state = BoxNormalizer(low, high)
-        self.state_net = mlp([shape.state_dim, h, h, e])
+        # Not built at all for "next": a net that never runs would still be trained and stored.
+        self.state_net = mlp([shape.state_dim, h, h, e]) if shape.inputs == "pair" else None
         self.next_state_net = mlp([shape.state_dim, h, h, e])
         self.pred_net = mlp([2 * e, h, e])
         self.skill_net = mlp([shape.skill_dim, h, h, e])
@@ -57,7 +58,7 @@ class CICDiscriminator(nn.Module):
     # The state part and the skill part are separate so that EPIC can share
     # the state features across all candidate skills.
     def encode_state(self, s: torch.Tensor) -> torch.Tensor:
-        if self.shape.inputs == "next":
+        if self.state_net is None:  # inputs "next": the first state carries nothing
             return torch.zeros(*s.shape[:-1], self.shape.embed, dtype=s.dtype, device=s.device)
         return self.state_net(self.normalize_state(s))
 
