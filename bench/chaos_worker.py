@@ -19,7 +19,6 @@ import json
 import os
 import random
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -28,61 +27,30 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _support
 import httpx
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY_HP = {"n_envs": 32, "batch_size": 128, "learning_starts": 1024, "buffer_size": 20000,
            "hidden": 64, "log_every": 20}
 LIBRARY = "chaos"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str, str]:
-    env = {**os.environ, "SKILLMATCH_DATA_DIR": str(workdir), "SKILLMATCH_WORKER": "false",
-           "SKILLMATCH_REGISTER_DEFAULT": "false", "SKILLMATCH_LEASE_SECONDS": str(lease),
-           "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-    env.pop("SKILLMATCH_ARTIFACT_DIR", None)
-    env.pop("SKILLMATCH_TOKENS", None)
+    env = _support.server_env(workdir, {
+        "SKILLMATCH_WORKER": "false", "SKILLMATCH_REGISTER_DEFAULT": "false",
+        "SKILLMATCH_LEASE_SECONDS": str(lease), "OMP_NUM_THREADS": "1",
+        "PYTHONUNBUFFERED": "1"},
+        unset=("SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS", "SKILLMATCH_DATABASE_URL"))
     if database_url:
         env["SKILLMATCH_DATABASE_URL"] = database_url
-    else:
-        env.pop("SKILLMATCH_DATABASE_URL", None)
     return env
-
-
-def start_server(env: dict[str, str], workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    with (workdir / "server.log").open("wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory", "--host",
-             "127.0.0.1", "--port", str(port), "--log-level", "warning", "--no-access-log"],
-            env={**env, "SKILLMATCH_AUTO_MIGRATE": "true"}, stdout=log,
-            stderr=subprocess.STDOUT, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited: {(workdir / 'server.log').read_text()[-2000:]}")
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("server did not come up")
 
 
 def start_worker(env: dict[str, str], workdir: Path, name: str) -> subprocess.Popen[bytes]:
     with (workdir / f"worker-{name}.log").open("wb") as log:
         return subprocess.Popen([sys.executable, "-m", "service.cli", "worker",
-                                 "--poll-interval", "0.2", "--worker-id", name],
-                                env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+                                 "--poll-interval", "0.2", "--worker-id", name], env=env,
+                                stdout=log, stderr=subprocess.STDOUT, cwd=_support.ROOT)
 
 
 def kill9(proc: subprocess.Popen[bytes]) -> None:
@@ -175,7 +143,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="chaos-") as tmp:
         workdir = Path(tmp)
         env = base_env(workdir, args.database_url, args.lease)
-        server, url = start_server(env, workdir)
+        server_env = {**env, "SKILLMATCH_AUTO_MIGRATE": "true"}  # the server migrates, not workers
+        server, url = _support.start_server(server_env, workdir)
         try:
             out = run(args, url, env, workdir)
         finally:

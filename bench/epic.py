@@ -1,4 +1,4 @@
-"""Batched EPIC + CEM against the reference's per-candidate loop (PAPER.md bug 1).
+"""Batched EPIC + CEM against the reference's per-candidate loop (docs/architecture.md).
 
 Prints one JSON line:
   context_ms                 build CICMatchingContext (2 N M pred_net evaluations)
@@ -9,7 +9,7 @@ Prints one JSON line:
   extrapolated_loop_cem_ms   per_candidate_ms * 5000
   ratio                      extrapolated_loop_cem_ms / batched_cem_ms
   ratio_cold                 extrapolated_loop_cem_ms / (context_ms + task_ms + batched_cem_ms)
-  vmf_context_ms, vmf_cem_ms the same for the vmf skill reward (trainer.epic_kernel: exact per
+  vmf_context_ms, vmf_cem_ms the same for the vmf skill reward (trainer.epic.kernel: exact per
                              candidate on cached pair embeddings), N x --vmf-m canonical samples
 
 Usage: python bench/epic.py [--skill-dim 8] [--n 1024] [--m 1024] [--loop-candidates 10]
@@ -33,7 +33,7 @@ from trainer.epic import (
     make_samples,
     pearson_distance,
 )
-from trainer.epic_kernel import CICKernelContext
+from trainer.epic.kernel import CICKernelContext
 from trainer.select import select_cem
 
 

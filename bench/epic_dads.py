@@ -27,7 +27,7 @@ import torch
 
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.epic import SamplingConfig, canonicalize, make_samples, pearson_distance
-from trainer.epic_dads import DADSMatchingContext
+from trainer.epic.dads import DADSMatchingContext
 
 log = logging.getLogger("bench.epic_dads")
 

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -25,36 +23,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _support
 import httpx
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def start_server(library: Path, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {**os.environ, "SKILLMATCH_DATA_DIR": str(workdir), "SKILLMATCH_AUTO_MIGRATE": "true",
-           "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library), "SKILLMATCH_WORKER": "true",
-           "OMP_NUM_THREADS": "1"}
-    for k in ("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS"):
-        env.pop(k, None)
-    with (workdir / "server.log").open("wb") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app",
-                                 "--factory", "--host", "127.0.0.1", "--port", str(port),
-                                 "--log-level", "warning", "--no-access-log"],
-                                env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(1200):
-        if proc.poll() is not None:
-            raise SystemExit((workdir / "server.log").read_text()[-2000:])
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise SystemExit("server did not come up")
+    env = _support.server_env(workdir, {
+        "SKILLMATCH_AUTO_MIGRATE": "true", "SKILLMATCH_WORKER": "true",
+        "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library), "OMP_NUM_THREADS": "1"},
+        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS"))
+    return _support.start_server(env, workdir)
 
 
 def main() -> None:

@@ -20,18 +20,15 @@ import asyncio
 import json
 import os
 import random
-import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+import _support
 import httpx
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def pct(values: list[float], q: float) -> float:
@@ -48,38 +45,18 @@ def make_task(rng: random.Random) -> dict[str, Any]:
 
 def start_server(library_path: Path, workdir: Path,
                  workers: int = 1) -> tuple[subprocess.Popen[bytes], str]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {**os.environ, "SKILLMATCH_DATA_DIR": str(workdir), "SKILLMATCH_AUTO_MIGRATE": "true",
-           "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path), "SKILLMATCH_WORKER": "false"}
-    env.pop("SKILLMATCH_DATABASE_URL", None)
-    env.pop("SKILLMATCH_ARTIFACT_DIR", None)
+    env = _support.server_env(workdir, {
+        "SKILLMATCH_AUTO_MIGRATE": "true", "SKILLMATCH_WORKER": "false",
+        "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path)},
+        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR"))
     if workers > 1:
         # migrate and register the default library once, so N processes do not race on it
         first, _ = start_server(library_path, workdir, 1)
         first.terminate()
         first.wait(30)
         env["SKILLMATCH_AUTO_MIGRATE"] = "false"
-    log = (workdir / "server.log").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:create_app",
-                             "--factory", "--host", "127.0.0.1", "--port", str(port),
-                             "--workers", str(workers),
-                             "--log-level", "warning", "--no-access-log"],
-                            env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited: {(workdir / 'server.log').read_text()}")
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise SystemExit("server did not start")
+    return _support.start_server(env, workdir, ready_path="/healthz",
+                                 uvicorn_args=["--workers", str(workers)])
 
 
 async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:

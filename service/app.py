@@ -23,12 +23,6 @@ from trainer import __version__
 
 log = logging.getLogger(__name__)
 
-# Hook for the job worker (a later issue): called with the state after start-up when
-# SKILLMATCH_WORKER is on; returns a stop function. None: no in-process worker yet.
-WorkerStarter = Callable[[ServiceState], Callable[[], None]]
-worker_starter: WorkerStarter | None = start_in_process_worker
-
-
 def prepare(state: ServiceState) -> None:
     """Start-up work that needs the DB: migration check, store clean-up, default library."""
     if state.settings.auto_migrate:
@@ -52,9 +46,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except migrate.DatabaseNotMigrated as e:
             log.error("%s", e)
             raise
+        # The in-process job worker (service.jobs.worker), unless SKILLMATCH_WORKER=false /
+        # ``serve --no-worker``; separate ``skillmatch worker`` processes may run beside it.
         stop: Callable[[], None] | None = None
-        if settings.worker and worker_starter is not None:
-            stop = worker_starter(state)
+        if settings.worker:
+            stop = start_in_process_worker(state)
         log.info("skillmatch %s ready (db %s, artifacts %s, auth %s)", __version__,
                  state.engine.url.render_as_string(hide_password=True), state.store.root,
                  "on" if settings.auth_enabled else "off")

@@ -1,4 +1,4 @@
-"""First start: register the shipped default libraries (``planar-default``, ``fetch-reach-default``)."""
+"""First start: register the shipped default libraries (``EnvSpec.shipped_library`` of each env)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,15 @@ from service.state import ServiceState
 log = logging.getLogger(__name__)
 
 DEFAULT_ALIAS = "stable"
-# Shipped libraries for other envs, registered beside the main default when it is the shipped
-# one: env -> registry name.
-EXTRA_DEFAULTS = {"fetch_reach": "fetch-reach-default"}
+
+
+def extra_defaults() -> dict[str, tuple[str, Path]]:
+    """Shipped libraries of the other envs, registered beside the main default (the default
+    env's) when it is the shipped one: env -> (registry name, path)."""
+    from trainer.assets import shipped_libraries
+    from trainer.envs import DEFAULT_ENV
+
+    return {env: lib for env, lib in shipped_libraries().items() if env != DEFAULT_ENV}
 
 
 def register_default_library(state: ServiceState) -> registry.RegisteredVersion | None:
@@ -27,21 +33,20 @@ def register_default_library(state: ServiceState) -> registry.RegisteredVersion 
     version 1); it is never moved afterwards. A missing default library is logged, not fatal.
     Returns the main default's registration.
     """
+    from trainer.envs import DEFAULT_ENV
+
     settings = state.settings
     path = settings.resolved_default_library_path()
+    name = settings.resolved_default_library_name()
     if path is None or not (path / "manifest.json").is_file():
-        log.warning("no default library at %s: %s is not registered", path,
-                    settings.default_library_name)
+        log.warning("no default library at %s: %s is not registered", path, name)
         return None
-    main = _register(state, settings.default_library_name, path,
-                     "The default planar skill library shipped with skillmatch.")
+    main = _register(state, name, path,
+                     f"The default {DEFAULT_ENV} skill library shipped with skillmatch.")
     if settings.default_library_path is None:
-        from trainer.assets import default_library_path
-
-        for env, name in EXTRA_DEFAULTS.items():
-            extra = default_library_path(env)
+        for env, (extra_name, extra) in extra_defaults().items():
             if (extra / "manifest.json").is_file():
-                _register(state, name, extra,
+                _register(state, extra_name, extra,
                           f"The default {env} skill library shipped with skillmatch.")
     return main
 

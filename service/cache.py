@@ -53,24 +53,27 @@ class LRUCache(Generic[K, V]):
         with self._lock:
             self._data.clear()
 
+    def _hit(self, key: K) -> V | None:
+        """The cached value, counted as a hit; None (not counted) when absent."""
+        value = self.get(key)
+        if value is not None and self._on_hit:
+            self._on_hit()
+        return value
+
     def get_or_create(self, key: K, factory: Callable[[], V]) -> tuple[V, bool]:
         """The cached value (and True), or ``factory()`` stored and returned (and False).
 
         Only one thread runs the factory for a key; an exception is raised to every waiter
         of that attempt (the next call tries again).
         """
-        value = self.get(key)
+        value = self._hit(key)
         if value is not None:
-            if self._on_hit:
-                self._on_hit()
             return value, True
         with self._lock:
             build_lock = self._building.setdefault(key, threading.Lock())
         with build_lock:
-            value = self.get(key)
+            value = self._hit(key)  # built by the thread we waited for
             if value is not None:
-                if self._on_hit:
-                    self._on_hit()
                 return value, True
             if self._on_miss:
                 self._on_miss()

@@ -1,8 +1,7 @@
 """The ``skillmatch`` console script: the trainer's science commands plus the service's.
 
-Service commands: ``serve`` (HTTP API under uvicorn) and ``migrate`` (alembic upgrade head).
-A future ``worker`` command plugs in the same way: write ``add_worker_command(sub)`` and call
-it from :func:`add_service_commands`.
+Service commands: ``serve`` (HTTP API under uvicorn, with an in-process job worker unless
+``--no-worker``), ``migrate`` (alembic upgrade head) and ``worker`` (a job worker process).
 """
 
 from __future__ import annotations

@@ -31,9 +31,10 @@ class Settings(BaseSettings):
     worker: bool = True
     auto_migrate: bool = False
     register_default: bool = True
-    # The library registered as ``planar-default`` at start; default: the one shipped in trainer/.
+    # The library registered at start; default: the one shipped in trainer/ for the default env
+    # (trainer.envs.DEFAULT_ENV), under the name it ships with (EnvSpec.shipped_library).
     default_library_path: Path | None = None
-    default_library_name: str = "planar-default"
+    default_library_name: str | None = None
     matching_cache_size: int = Field(default=16, ge=1)
     library_cache_size: int = Field(default=8, ge=1)
     torch_threads: int = Field(default=1, ge=1)
@@ -76,6 +77,15 @@ class Settings(BaseSettings):
         try:
             from trainer.assets import default_library_path
 
-            return default_library_path("planar")
+            return default_library_path()
         except ValueError:
             return None
+
+    def resolved_default_library_name(self) -> str:
+        if self.default_library_name is not None:
+            return self.default_library_name
+        from trainer.assets import shipped_libraries
+        from trainer.envs import DEFAULT_ENV
+
+        shipped = shipped_libraries().get(DEFAULT_ENV)
+        return shipped[0] if shipped is not None else f"{DEFAULT_ENV}-default"

@@ -54,21 +54,11 @@ class Unauthorized(ServiceError):
         super().__init__(message, **kw)
 
 
-class PayloadTooLarge(ServiceError):
-    status_code = 413
-    code = "payload_too_large"
-
-
 class ArtifactCorrupted(ServiceError):
     """A stored library version whose files do not match its manifest (or are missing)."""
 
     status_code = 409
     code = "artifact_corrupted"
-
-
-class NotReady(ServiceError):
-    status_code = 503
-    code = "not_ready"
 
 
 def error_body(code: str, message: str, detail: Any = None) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""The library registry (DESIGN.md section 3): names, immutable versions, tags, aliases.
+"""The library registry: names, immutable versions, tags, aliases.
 
 A version is one artifact in the content-addressed store plus one row in ``library_versions``.
 The artifact is stored (atomically) before the row is committed, so a crash at any point never
@@ -25,7 +25,7 @@ from service.artifacts import ArtifactStore
 from service.db.models import Alias, AliasEvent, Library, LibraryVersion
 from service.errors import Conflict, Invalid, NotFound
 from service.jsonsafe import json_safe
-from service.pagination import decode_cursor, encode_cursor
+from service.pagination import Keyset, paginate
 from service.schemas import (
     ALIAS_PATTERN,
     NAME_PATTERN,
@@ -43,6 +43,12 @@ _ALIAS = re.compile(ALIAS_PATTERN)
 _REF = re.compile(r"^(?P<name>[^@:]+)(?:@(?P<version>[0-9]{1,9})|:(?P<alias>[^@:]+))?$")
 LATEST = "latest"
 MAX_TAGS = 32
+
+# The order of each list (and what its cursors hold).
+LIBRARIES_BY_NAME = Keyset((Library.name,))
+VERSIONS_NEWEST_FIRST = Keyset((LibraryVersion.version,), descending=True, kind=int)
+ALIASES_BY_NAME = Keyset((Alias.name,))
+ALIAS_EVENTS_NEWEST_FIRST = Keyset((AliasEvent.id,), descending=True, kind=int)
 
 
 def check_name(name: str) -> str:
@@ -110,6 +116,17 @@ def latest_version(session: Session, lib: Library) -> LibraryVersion:
     return row
 
 
+def find_alias(session: Session, lib: Library, alias: str) -> Alias | None:
+    return session.scalar(select(Alias).where(Alias.library_id == lib.id, Alias.name == alias))
+
+
+def get_alias(session: Session, lib: Library, alias: str) -> Alias:
+    row = find_alias(session, lib, alias)
+    if row is None:
+        raise NotFound(f"library {lib.name!r} has no alias {alias!r}", code="alias_not_found")
+    return row
+
+
 def resolve(session: Session, ref: str | Ref) -> LibraryVersion:
     """The one immutable version a reference names."""
     r = parse_ref(ref) if isinstance(ref, str) else ref
@@ -118,10 +135,7 @@ def resolve(session: Session, ref: str | Ref) -> LibraryVersion:
         return get_version(session, lib, r.version)
     if r.alias is None or r.alias == LATEST:
         return latest_version(session, lib)
-    alias = session.scalar(select(Alias).where(Alias.library_id == lib.id, Alias.name == r.alias))
-    if alias is None:
-        raise NotFound(f"library {lib.name!r} has no alias {r.alias!r}", code="alias_not_found")
-    return alias.version
+    return get_alias(session, lib, r.alias).version
 
 
 # --- reads ---------------------------------------------------------------------------------
@@ -153,15 +167,8 @@ def read_library(session: Session, name: str) -> LibraryRead:
 
 
 def list_libraries(session: Session, limit: int, cursor: str | None) -> Page[LibraryRead]:
-    after = decode_cursor(cursor, str)
-    q = select(Library).order_by(Library.name).limit(limit + 1)
-    if after is not None:
-        q = q.where(Library.name > after)
-    libs = list(session.scalars(q))
-    more = len(libs) > limit
-    libs = libs[:limit]
-    return Page(items=library_reads(session, libs),
-                next_cursor=encode_cursor(libs[-1].name) if more else None)
+    libs, nxt = paginate(session, select(Library), LIBRARIES_BY_NAME, cursor, limit)
+    return Page(items=library_reads(session, libs), next_cursor=nxt)
 
 
 def version_read(session: Session, lib: Library, row: LibraryVersion) -> VersionRead:
@@ -183,16 +190,9 @@ def list_versions(session: Session, name: str, limit: int,
                   cursor: str | None) -> Page[VersionRead]:
     """Versions of a library, newest first."""
     lib = get_library(session, name)
-    before = decode_cursor(cursor, int)
-    q = (select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
-         .order_by(LibraryVersion.version.desc()).limit(limit + 1))
-    if before is not None:
-        q = q.where(LibraryVersion.version < before)
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
-    return Page(items=[version_read(session, lib, r) for r in rows],
-                next_cursor=encode_cursor(rows[-1].version) if more else None)
+    q = select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
+    rows, nxt = paginate(session, q, VERSIONS_NEWEST_FIRST, cursor, limit)
+    return Page(items=[version_read(session, lib, r) for r in rows], next_cursor=nxt)
 
 
 def _alias_read(lib: Library, alias: Alias, version: int | None = None) -> AliasRead:
@@ -203,43 +203,27 @@ def _alias_read(lib: Library, alias: Alias, version: int | None = None) -> Alias
 
 def list_aliases(session: Session, name: str, limit: int, cursor: str | None) -> Page[AliasRead]:
     lib = get_library(session, name)
-    after = decode_cursor(cursor, str)
-    q = select(Alias).where(Alias.library_id == lib.id).order_by(Alias.name).limit(limit + 1)
-    if after is not None:
-        q = q.where(Alias.name > after)
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
-    return Page(items=[_alias_read(lib, a) for a in rows],
-                next_cursor=encode_cursor(rows[-1].name) if more else None)
+    rows, nxt = paginate(session, select(Alias).where(Alias.library_id == lib.id),
+                         ALIASES_BY_NAME, cursor, limit)
+    return Page(items=[_alias_read(lib, a) for a in rows], next_cursor=nxt)
 
 
 def read_alias(session: Session, name: str, alias: str) -> AliasRead:
     lib = get_library(session, name)
-    row = session.scalar(select(Alias).where(Alias.library_id == lib.id, Alias.name == alias))
-    if row is None:
-        raise NotFound(f"library {name!r} has no alias {alias!r}", code="alias_not_found")
-    return _alias_read(lib, row)
+    return _alias_read(lib, get_alias(session, lib, alias))
 
 
 def alias_history(session: Session, name: str, alias: str | None, limit: int,
                   cursor: str | None) -> Page[AliasEventRead]:
     """Alias moves, newest first (all aliases of the library when ``alias`` is None)."""
     lib = get_library(session, name)
-    before = decode_cursor(cursor, int)
-    q = (select(AliasEvent).where(AliasEvent.library_id == lib.id)
-         .order_by(AliasEvent.id.desc()).limit(limit + 1))
+    q = select(AliasEvent).where(AliasEvent.library_id == lib.id)
     if alias is not None:
         q = q.where(AliasEvent.alias == alias)
-    if before is not None:
-        q = q.where(AliasEvent.id < before)
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
+    rows, nxt = paginate(session, q, ALIAS_EVENTS_NEWEST_FIRST, cursor, limit)
     return Page(items=[AliasEventRead(alias=e.alias, from_version=e.from_version,
                                       to_version=e.to_version, created_at=e.created_at)
-                       for e in rows],
-                next_cursor=encode_cursor(rows[-1].id) if more else None)
+                       for e in rows], next_cursor=nxt)
 
 
 # --- writes --------------------------------------------------------------------------------
@@ -279,7 +263,7 @@ def set_alias(session: Session, name: str, alias: str, version: int) -> AliasRea
     lib = get_library(session, name)
     target = get_version(session, lib, version)
     for attempt in range(3):
-        row = session.scalar(select(Alias).where(Alias.library_id == lib.id, Alias.name == alias))
+        row = find_alias(session, lib, alias)
         if row is not None and row.version_id == target.id:
             return _alias_read(lib, row, target.version)
         previous = row.version.version if row is not None else None

@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Any, Generic, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from trainer.methods import (
+    DEFAULT_METHOD,
+    DEFAULT_METRIC,
+    METHOD_NAMES,
+    METRICS,
+    SEQUENCE_VARIANTS,
+    budget_params,
+)
 
 T = TypeVar("T")
 
@@ -145,21 +154,30 @@ class SamplingOverrides(_In):
     seed: int | None = Field(default=None, ge=0, le=MAX_INT)
 
 
-class Budget(_In):
-    """Search budget; only the fields of the chosen method may be given."""
+def _budget_model() -> type[BaseModel]:
+    """The search budget of every registered selection method (trainer.methods): each field
+    optional, bounded as the registry says, described by the methods that take it."""
+    fields: dict[str, Any] = {}
+    for name, (p, methods) in budget_params().items():
+        desc = p.help or ", ".join(methods)
+        fields[name] = (p.type | None, Field(default=None, description=desc, ge=p.ge, gt=p.gt,
+                                             le=p.le))
+    model: type[BaseModel] = create_model(
+        "Budget", __base__=_In, __doc__="Search budget; only the fields of the chosen method "
+        "may be given.", __module__=__name__, **fields)
+    return model
 
-    n_candidates: int | None = Field(default=None, ge=1, le=100_000, description="random")
-    iterations: int | None = Field(default=None, ge=1, le=50, description="cem")
-    samples: int | None = Field(default=None, ge=2, le=20_000, description="cem")
-    elites: int | None = Field(default=None, ge=1, le=20_000, description="cem (<= samples)")
-    steps: int | None = Field(default=None, ge=1, le=5_000, description="gd")
-    lr: float | None = Field(default=None, gt=0.0, le=1.0, description="gd")
-    restarts: int | None = Field(default=None, ge=1, le=64, description="gd")
-    n_points: int | None = Field(default=None, ge=2, le=10_000, description="grid")
 
-
-Method = Literal["cem", "random", "gd", "grid"]
-Metric = Literal["epic", "l1", "l2", "l1_scale", "l2_scale"]
+if TYPE_CHECKING:
+    Budget = BaseModel
+    Method = str
+    Metric = str
+    Variant = str
+else:
+    Budget = _budget_model()
+    Method = Literal[METHOD_NAMES]
+    Metric = Literal[METRICS]
+    Variant = Literal[SEQUENCE_VARIANTS]
 
 
 class SelectRequest(_In):
@@ -179,12 +197,12 @@ class SelectRequest(_In):
         description="A task in the spec language: {'reward': expr} | {'goal': {...}} | "
                     "{'waypoints': [{'reward'|'goal': ..., 'steps': n}, ...]}.",
         examples=[{"reward": "-dist(pos, [50, -30])"}])
-    method: Method = "cem"
-    metric: Metric = "epic"
+    method: Method = DEFAULT_METHOD
+    metric: Metric = DEFAULT_METRIC
     sampling: SamplingOverrides | None = None
     budget: Budget | None = None
     seed: int = Field(default=0, ge=0, le=MAX_INT, description="Seed of the search method.")
-    variant: Literal["offline", "rollout"] = Field(
+    variant: Variant = Field(
         default="offline", description="Sequencing variant for waypoint tasks.")
 
 

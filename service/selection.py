@@ -1,9 +1,9 @@
-"""``POST /select`` and its records (DESIGN.md section 2), and the loss landscape plot."""
+"""``POST /select`` and its records (docs/architecture.md), and the loss landscape of a record
+(drawn by ``service.plots``)."""
 
 from __future__ import annotations
 
 import datetime as dt
-import io
 import logging
 import time
 import uuid
@@ -14,11 +14,11 @@ import torch
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service import registry
+from service import plots, registry
 from service.db.models import LibraryVersion, Selection
 from service.errors import Invalid, NotFound
 from service.jsonsafe import json_safe
-from service.pagination import decode_cursor, encode_cursor
+from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
@@ -29,39 +29,24 @@ from trainer.matching import (
     check_offsets_available,
     check_skill_reward,
     merge_sampling,
+    segment_loss_fn,
     select_for_task,
 )
+from trainer.methods import BudgetError, get_method
 from trainer.spec import CompiledTask, SpecError, compile_task
 
 log = logging.getLogger(__name__)
 
-# Budget fields each method accepts (trainer.select's keyword arguments).
-METHOD_BUDGET = {
-    "random": {"n_candidates"},
-    "cem": {"iterations", "samples", "elites"},
-    "gd": {"steps", "lr", "restarts"},
-    "grid": {"n_points"},
-}
 MAX_CONTEXT_PAIRS = 1 << 22  # n_pearson * n_canonical: bounds the cost of one context build
-MAX_GD_EVALS = 100_000  # steps * restarts
 
 
 def check_budget(method: str, budget: Budget | None) -> dict[str, Any]:
+    """The request's budget for its method, checked by the method registry (422)."""
     given = budget.model_dump(exclude_none=True) if budget is not None else {}
-    wrong = sorted(set(given) - METHOD_BUDGET[method])
-    if wrong:
-        raise Invalid(f"budget field(s) {', '.join(wrong)} do not apply to method {method!r} "
-                      f"(it takes {', '.join(sorted(METHOD_BUDGET[method]))})",
-                      code="invalid_budget", detail={"fields": wrong})
-    if method == "cem":
-        samples, elites = given.get("samples", 1000), given.get("elites", 100)
-        if elites > samples:
-            raise Invalid(f"budget.elites ({elites}) must not exceed budget.samples ({samples})",
-                          code="invalid_budget")
-    if method == "gd" and given.get("steps", 500) * given.get("restarts", 1) > MAX_GD_EVALS:
-        raise Invalid(f"budget.steps * budget.restarts must be at most {MAX_GD_EVALS}",
-                      code="invalid_budget")
-    return given
+    try:
+        return get_method(method).check_budget(given)
+    except BudgetError as e:
+        raise Invalid(str(e), code="invalid_budget", detail={"fields": e.fields}) from None
 
 
 def compile_checked(task: dict[str, Any], schema: Mapping[str, int]) -> CompiledTask:
@@ -193,25 +178,18 @@ def read_selection(session: Session, selection_id: str) -> SelectionRead:
     return selection_read(row, row.version.library.name, row.version)
 
 
+# Newest first; a cursor holds [created_at (ISO 8601), id] of a page's last selection.
+SELECTIONS_NEWEST_FIRST = Keyset(
+    (Selection.created_at, Selection.id), descending=True, kind=list,
+    dump=lambda key: [key[0].isoformat(), key[1]],
+    load=lambda value: (aware_datetime(value[0]), str(value[1])))
+
+
 def list_selections(session: Session, limit: int, cursor: str | None) -> Page[SelectionRead]:
     """Selections, newest first."""
-    before = decode_cursor(cursor, list)
-    q = select(Selection).order_by(Selection.created_at.desc(), Selection.id.desc()).limit(limit + 1)
-    if before is not None:
-        try:
-            ts, sid = dt.datetime.fromisoformat(before[0]), str(before[1])
-        except (TypeError, ValueError, IndexError, KeyError):
-            raise Invalid("the cursor is not valid for this list", code="invalid_cursor") from None
-        if ts.tzinfo is None:
-            raise Invalid("the cursor is not valid for this list", code="invalid_cursor")
-        q = q.where((Selection.created_at < ts)
-                    | ((Selection.created_at == ts) & (Selection.id < sid)))
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
+    rows, nxt = paginate(session, select(Selection), SELECTIONS_NEWEST_FIRST, cursor, limit)
     return Page(items=[selection_read(r, r.version.library.name, r.version) for r in rows],
-                next_cursor=encode_cursor([rows[-1].created_at.isoformat(), rows[-1].id])
-                if more else None)
+                next_cursor=nxt)
 
 
 # --- landscape -----------------------------------------------------------------------------
@@ -231,30 +209,8 @@ def landscape_png(state: ServiceState, selection_id: str, segment: int,
     return png
 
 
-def _segment_loss(state: ServiceState, row: Selection, library: SkillLibrary, digest: str,
-                  compiled: CompiledTask, segment: int, skills: list[list[float]]) -> Any:
-    sampling = SamplingConfig.from_dict(row.sampling)
-    matching, _ = matching_for(state, digest, library, sampling)
-    reward = compiled.segments[segment].reward
-    if row.variant == "rollout" and segment > 0:
-        # As in trainer.matching.select_for_task: the previous segment's latter half of states.
-        from trainer.rollout import rollout_sequence
-
-        steps = [int(s.steps or 0) for s in compiled.segments[:segment]]
-        z = torch.tensor(skills[:segment], dtype=torch.float32)[None]
-        states = rollout_sequence(library.actor, library.env, z, steps)[0][-steps[-1]:]
-        states = states[states.shape[0] // 2:]
-        m = Matching.build(library, matching.sampling,
-                           pearson_states=library.env.disc_state(states))
-        return m.loss_fn(reward, row.metric)
-    return matching.loss_fn(reward, row.metric)
-
-
 def _render_landscape(state: ServiceState, row: Selection, name: str, version: LibraryVersion,
                       segment: int, resolution: int) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     library = state.libraries.get(version.digest)
     compiled = _compile(row.task, library)
     n_seg = len(compiled.segments)
@@ -263,44 +219,11 @@ def _render_landscape(state: ServiceState, row: Selection, name: str, version: L
                       code="invalid_segment")
     res = row.result
     skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
-    z_star = torch.tensor(skills[segment], dtype=torch.float32)
-    loss_fn = _segment_loss(state, row, library, version.digest, compiled, segment, skills)
-    low, high = library.support
-    d = library.skill_dim
-    fig = Figure(figsize=(5.4, 4.4), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    matching, _ = matching_for(state, version.digest, library,
+                               SamplingConfig.from_dict(row.sampling))
+    loss_fn = segment_loss_fn(matching, compiled, segment, skills, row.metric, row.variant)
     title = f"{name}@{version.version} · {row.method} · segment {segment}" if n_seg > 1 \
         else f"{name}@{version.version} · {row.method}"
-    with torch.no_grad():
-        if d >= 2:
-            xs = torch.linspace(float(low[0]), float(high[0]), resolution)
-            ys = torch.linspace(float(low[1]), float(high[1]), resolution)
-            gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-            z = z_star.repeat(resolution * resolution, 1)
-            z[:, 0], z[:, 1] = gx.flatten(), gy.flatten()
-            loss = loss_fn(z).reshape(resolution, resolution).double().numpy()
-            im = ax.imshow(loss, origin="lower", aspect="auto", cmap="viridis",
-                           extent=(float(low[0]), float(high[0]), float(low[1]), float(high[1])))
-            fig.colorbar(im, ax=ax, label=f"{row.metric} loss")
-            ax.plot([float(z_star[0])], [float(z_star[1])], marker="*", markersize=14,
-                    color="red", markeredgecolor="white", linestyle="none", label="z*")
-            ax.set_xlabel("z[0]")
-            ax.set_ylabel("z[1]")
-            if d > 2:
-                rest = ", ".join(f"{v:.2f}" for v in z_star[2:].tolist())
-                ax.set_title(f"{title}\nz[2:] fixed at ({rest})", fontsize=9)
-            else:
-                ax.set_title(title, fontsize=9)
-        else:
-            xs = torch.linspace(float(low[0]), float(high[0]), resolution)
-            loss = loss_fn(xs[:, None]).double().numpy()
-            ax.plot(xs.numpy(), loss)
-            ax.axvline(float(z_star[0]), color="red", label="z*")
-            ax.set_xlabel("z[0]")
-            ax.set_ylabel(f"{row.metric} loss")
-            ax.set_title(title, fontsize=9)
-        ax.legend(loc="upper right", fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+    low, high = library.support
+    return plots.landscape_png(loss_fn, torch.tensor(skills[segment], dtype=torch.float32),
+                               low, high, resolution, title, row.metric)

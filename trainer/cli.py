@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METHOD_NAMES, SEQUENCE_VARIANTS
+
 log = logging.getLogger("skillmatch")
 
 
@@ -88,7 +90,10 @@ def cmd_select(args: argparse.Namespace) -> int:
     task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
     sampling = json.loads(args.sampling) if args.sampling else None
     matching = Matching.build(lib, sampling_config(lib, sampling, seed=args.seed))
-    result = select_for_task(matching, task, args.method, seed=args.seed, variant=args.variant)
+    # --metric comes with the remote options (skillmatch_client.cli) and applies locally too.
+    metric = getattr(args, "metric", None) or DEFAULT_METRIC
+    result = select_for_task(matching, task, args.method, seed=args.seed, metric=metric,
+                             variant=args.variant)
     out = result.to_dict()
     out.update(library=str(args.library), library_digest=lib.digest, spec_hash=task.spec_hash,
                sampling=matching.sampling.to_dict(), context_ms=round(matching.build_ms, 1))
@@ -123,7 +128,8 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
     # Checked by make_config (not argparse choices: naming them here would import torch at parse).
-    p.add_argument("--env", default="planar", help="planar | fetch_reach | fetch_push")
+    p.add_argument("--env", default="planar",
+                   help="env id (trainer.envs.ENV_SPECS); an unknown one lists the known ones")
     p.add_argument("--algo", default="cic", help="cic | dads")
     p.add_argument("--skill-dim", type=int, default=None, help="default: the env's")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
@@ -143,8 +149,8 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p = sub.add_parser("select", help="pick the skill whose intrinsic reward best matches a task")
     p.add_argument("--library", required=True, type=Path)
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
-    p.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
-    p.add_argument("--variant", default="offline", choices=["offline", "rollout"],
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=METHOD_NAMES)
+    p.add_argument("--variant", default="offline", choices=SEQUENCE_VARIANTS,
                    help="sequencing variant for waypoint tasks")
     p.add_argument("--sampling", default=None, help="JSON overrides of the library's EPIC sampling")
     p.add_argument("--seed", type=int, default=0)

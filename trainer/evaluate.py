@@ -27,6 +27,7 @@ import torch
 
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.methods import METHODS, METRICS
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.select import select_cem
 
@@ -35,12 +36,14 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-IRM = {"irm_cem": "cem", "irm_random": "random", "irm_gd": "gd", "irm_grid": "grid"}
-ABLATIONS = {"l1": "l1", "l2": "l2", "l1_scale": "l1_scale", "l2_scale": "l2_scale"}
+# IRM methods by their table names (irm_cem -> cem), from the registry of selection methods.
+IRM = {m.eval_name: m.name for m in METHODS.values()}
+# Matching-metric ablations, each searched with CEM.
+ABLATIONS = {m: m for m in METRICS if m != "epic"}
+# Baselines that pick a skill by rolling skills out (or, Relabel, from stored transitions).
 ENV_METHODS = ("grid", "env_rollout", "env_cem", "random")
-ALL_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
-               "l1", "l2", "l1_scale", "l2_scale", "irm_grid", "relabel")
-DEFAULT_METHODS = ("irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random",
+ALL_METHODS = (*IRM, *ENV_METHODS, *ABLATIONS, "relabel")
+DEFAULT_METHODS = (*(m.eval_name for m in METHODS.values() if m.in_default_eval), *ENV_METHODS,
                    "l1", "l2")
 
 
@@ -56,12 +59,11 @@ class EvalBudget:
 
     @classmethod
     def for_env(cls, env: str) -> EvalBudget:
-        """Defaults sized to what one rollout costs: MuJoCo Fetch is ~1000x dearer than planar."""
-        if env == "fetch_reach":
-            return cls(oracle_skills=1000, env_cem_samples=20, env_cem_elites=5)
-        if env == "fetch_push":  # one push is ~20 arm steps; the sweep is halved (documented)
-            return cls(oracle_skills=500, env_cem_samples=16, env_cem_elites=4)
-        return cls()
+        """Defaults sized to what one rollout costs: the env's ``EnvSpec.eval_budget`` overrides."""
+        from trainer.envs import ENV_SPECS
+
+        spec = ENV_SPECS.get(env)
+        return cls(**spec.eval_budget) if spec is not None else cls()
 
 
 class TrajectoryCache:

@@ -45,6 +45,7 @@ from trainer.library import (
     verify_library,
     write_artifact,
 )
+from trainer.replay import ReplayBuffer
 from trainer.rollout import TaskReward, episode_returns, make_batched_env, rollout_skills
 
 log = logging.getLogger(__name__)
@@ -116,29 +117,6 @@ class FinetuneResult:
         return float(self.curve[-1]["eval_return"])
 
 
-class _Replay:
-    def __init__(self, capacity: int, obs_dim: int, action_dim: int) -> None:
-        self.capacity = capacity
-        self.obs = torch.zeros(capacity, obs_dim)
-        self.action = torch.zeros(capacity, action_dim)
-        self.next_obs = torch.zeros(capacity, obs_dim)
-        self.reward = torch.zeros(capacity)
-        self.size = 0
-        self._next = 0
-
-    def add(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
-            reward: torch.Tensor) -> None:
-        idx = (torch.arange(obs.shape[0]) + self._next) % self.capacity
-        self.obs[idx], self.action[idx], self.next_obs[idx], self.reward[idx] = (
-            obs, action, next_obs, reward)
-        self._next = (self._next + obs.shape[0]) % self.capacity
-        self.size = min(self.size + obs.shape[0], self.capacity)
-
-    def sample(self, batch: int, gen: torch.Generator) -> tuple[torch.Tensor, ...]:
-        idx = torch.randint(0, self.size, (batch,), generator=gen)
-        return self.obs[idx], self.action[idx], self.next_obs[idx], self.reward[idx]
-
-
 def task_reward_on_obs(spec: EnvSpec, reward: TaskReward) -> TaskReward:
     """A reward compiled against ``spec.matching_schema`` applied to full observations."""
     def r(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
@@ -192,7 +170,8 @@ def finetune(
     critic_t.requires_grad_(False)
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr or cfg.lr)
-    buffer = _Replay(cfg.buffer_size, spec.obs_dim, spec.action_dim)
+    buffer = ReplayBuffer(cfg.buffer_size, {"obs": spec.obs_dim, "action": spec.action_dim,
+                                            "next_obs": spec.obs_dim, "reward": ()})
 
     result = FinetuneResult(cfg, actor, [float(x) for x in z])
     t0 = time.perf_counter()
@@ -224,7 +203,7 @@ def finetune(
             noise = torch.randn(cfg.n_envs, spec.action_dim, generator=gen) * cfg.expl_std
             action = (actor(obs, zb) + noise).clamp(-1, 1)
         next_obs = env.step(action)
-        buffer.add(obs, action, next_obs, r_obs(obs, next_obs))
+        buffer.add(obs=obs, action=action, next_obs=next_obs, reward=r_obs(obs, next_obs))
         obs, t = next_obs, t + 1
         if t == spec.horizon:
             obs, t = env.reset(), 0
@@ -232,7 +211,7 @@ def finetune(
 
         if buffer.size >= min(cfg.learning_starts, cfg.buffer_size):
             if scale is None:
-                scale = max(float(buffer.reward[: buffer.size].abs().mean()), 1e-8)
+                scale = max(float(buffer.held("reward").abs().mean()), 1e-8)
             b_obs, b_act, b_next, b_rew = buffer.sample(cfg.batch_size, gen)
             bz = z.expand(b_obs.shape[0], -1)
             with torch.no_grad():

@@ -7,30 +7,42 @@ except the "rollout" sequencing variant, which says how many it used.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
-from trainer.epic_dads import DADSMatchingContext
-from trainer.epic_kernel import MAX_KERNEL_PAIRS, CICKernelContext
+from trainer.epic import (
+    MAX_KERNEL_PAIRS,
+    CICKernelContext,
+    CICMatchingContext,
+    DADSMatchingContext,
+    MatchingContext,
+    SamplingConfig,
+    make_samples,
+)
 from trainer.library import SkillLibrary
+from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METRICS, SEQUENCE_VARIANTS, get_method
 from trainer.rollout import rollout_sequence
-from trainer.select import LossFn, SelectionResult, select, select_sequence, select_sequence_rollout
+from trainer.select import (
+    LossFn,
+    SelectionResult,
+    latter_half,
+    select,
+    select_sequence,
+    select_sequence_rollout,
+)
 
 if TYPE_CHECKING:
     from trainer.spec import CompiledTask
 
 log = logging.getLogger(__name__)
 
-IRM_METHODS = ("cem", "random", "gd", "grid")
-METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale")
-SequenceVariant = Literal["offline", "rollout"]
 
 
 def merge_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -88,7 +100,7 @@ class Matching:
 
     library: SkillLibrary
     sampling: SamplingConfig
-    context: CICMatchingContext | CICKernelContext | DADSMatchingContext
+    context: MatchingContext
     build_ms: float = 0.0
 
     @classmethod
@@ -102,7 +114,7 @@ class Matching:
         with torch.no_grad():
             disc = library.discriminator
             # One interface: CIC's closed form or its vmf kernel, DADS's chunked densities.
-            ctx: CICMatchingContext | CICKernelContext | DADSMatchingContext
+            ctx: MatchingContext
             if isinstance(disc, SkillDynamics):
                 ctx = DADSMatchingContext.build(disc, samples)
             elif sampling.skill_reward == "vmf":
@@ -113,7 +125,7 @@ class Matching:
         log.info("matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms)
         return cls(library, sampling, ctx, ms)
 
-    def loss_fn(self, reward: Any, metric: str = "epic") -> LossFn:
+    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> LossFn:
         if metric == "epic":
             return self.context.task_for_reward(reward).loss
         if metric in METRICS:
@@ -162,18 +174,52 @@ class TaskSelection:
         return out
 
 
+def _loss_on(matching: Matching, reward: Any, metric: str, pearson: torch.Tensor | None) -> LossFn:
+    """The loss of ``reward`` on the context's own samples, or on these Pearson states."""
+    if pearson is None:
+        return matching.loss_fn(reward, metric)
+    lib = matching.library
+    m = Matching.build(lib, matching.sampling, pearson_states=lib.env.disc_state(pearson))
+    return m.loss_fn(reward, metric)
+
+
+def _last_segment_states(lib: SkillLibrary, skills: list[list[float]],
+                         seg_steps: list[int]) -> torch.Tensor:
+    """Roll the skills out from the initial state, one per segment; the last segment's states."""
+    z = torch.tensor(skills, dtype=torch.float32)[None]
+    return rollout_sequence(lib.actor, lib.env, z, seg_steps)[0][-seg_steps[-1]:]
+
+
+def segment_loss_fn(
+    matching: Matching,
+    task: CompiledTask,
+    segment: int,
+    skills: list[list[float]],
+    metric: str = DEFAULT_METRIC,
+    variant: str | None = "offline",
+) -> LossFn:
+    """The loss ``select_for_task`` minimised for segment ``segment`` of ``task``, given the
+    skills it picked (``skills[:segment]`` are used): for rollout sequencing, segment k >= 1
+    matches on the latter half of segment k - 1's states."""
+    reward = task.segments[segment].reward
+    if variant != "rollout" or segment == 0:
+        return matching.loss_fn(reward, metric)
+    steps = [int(s.steps or 0) for s in task.segments[:segment]]
+    states = _last_segment_states(matching.library, skills[:segment], steps)
+    return _loss_on(matching, reward, metric, latter_half(states))
+
+
 def select_for_task(
     matching: Matching,
     task: CompiledTask,
-    method: str = "cem",
+    method: str = DEFAULT_METHOD,
     seed: int = 0,
-    metric: str = "epic",
-    variant: SequenceVariant = "offline",
+    metric: str = DEFAULT_METRIC,
+    variant: str = "offline",
     **budget: Any,
 ) -> TaskSelection:
     """Pick z* (or one z per waypoint segment) for a compiled task."""
-    if method not in IRM_METHODS:
-        raise ValueError(f"unknown method {method!r}; valid: {', '.join(IRM_METHODS)}")
+    get_method(method)  # ValueError names the valid ones
     t0 = time.perf_counter()
     lib = matching.library
     low, high = lib.support
@@ -187,19 +233,13 @@ def select_for_task(
         results = select_sequence(fns, method, d, low, high, seed, **budget)
     elif variant == "rollout":
         def make_loss(k: int, pearson: torch.Tensor | None) -> LossFn:
-            if pearson is None:
-                return matching.loss_fn(rewards[k], metric)
-            m = Matching.build(lib, matching.sampling, pearson_states=lib.env.disc_state(pearson))
-            return m.loss_fn(rewards[k], metric)
+            return _loss_on(matching, rewards[k], metric, pearson)
 
-        def rollout(skills: list[list[float]], seg_steps: list[int]) -> torch.Tensor:
-            z = torch.tensor(skills, dtype=torch.float32)[None]
-            states = rollout_sequence(lib.actor, lib.env, z, seg_steps)[0]
-            return states[-seg_steps[-1]:]
-
+        rollout = functools.partial(_last_segment_states, lib)
         results = select_sequence_rollout(make_loss, rollout, [int(s or 0) for s in steps], method,
                                           d, low=low, high=high, seed=seed, **budget)
     else:
-        raise ValueError(f"unknown sequencing variant {variant!r}; valid: offline, rollout")
+        raise ValueError(f"unknown sequencing variant {variant!r}; valid: "
+                         f"{', '.join(SEQUENCE_VARIANTS)}")
     return TaskSelection(method, metric, results, steps, task.is_sequence,
                          1e3 * (time.perf_counter() - t0), variant if task.is_sequence else None)

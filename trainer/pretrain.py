@@ -26,7 +26,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
-from trainer.envs import EnvSpec, can_reset_to, get_env_spec, make_batched_env
+from trainer.envs import DEFAULT_ENV, EnvSpec, can_reset_to, get_env_spec, make_batched_env
+from trainer.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ ProgressFn = Callable[[int, int, dict[str, float]], bool]
 class PretrainConfig:
     """What every algorithm's config has: env, budget, seeding and the TD3 learner."""
 
-    env: str = "planar"
+    env: str = DEFAULT_ENV
     skill_dim: int = 4
     steps: int = 1_000_000  # env steps, summed over the parallel envs
     seed: int = 0
@@ -114,38 +115,6 @@ class PretrainResult:
     replay: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
-class ReplayBuffer:
-    """Fixed-size ring of transitions kept as preallocated tensors."""
-
-    def __init__(self, capacity: int, obs_dim: int, action_dim: int, skill_dim: int) -> None:
-        self.capacity = capacity
-        self.obs = torch.zeros(capacity, obs_dim)
-        self.action = torch.zeros(capacity, action_dim)
-        self.next_obs = torch.zeros(capacity, obs_dim)
-        self.skill = torch.zeros(capacity, skill_dim)
-        self.start = torch.zeros(capacity, obs_dim)
-        self.size = 0
-        self._next = 0
-
-    def add(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
-            skill: torch.Tensor, start: torch.Tensor) -> None:
-        n = obs.shape[0]
-        idx = (torch.arange(n) + self._next) % self.capacity
-        self.obs[idx], self.action[idx], self.next_obs[idx] = obs, action, next_obs
-        self.skill[idx], self.start[idx] = skill, start
-        self._next = (self._next + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, batch: int, gen: torch.Generator) -> tuple[torch.Tensor, ...]:
-        idx = torch.randint(0, self.size, (batch,), generator=gen)
-        return self.obs[idx], self.action[idx], self.next_obs[idx], self.skill[idx], self.start[idx]
-
-    def latest(self, n: int) -> torch.Tensor:
-        """Indices of the n most recent transitions (fewer if the buffer holds fewer)."""
-        n = min(n, self.size)
-        return (self._next - 1 - torch.arange(n)) % self.capacity
-
-
 def skill_support(skill_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.zeros(skill_dim), torch.ones(skill_dim)
 
@@ -177,7 +146,8 @@ def run_pretraining(
     objective = make_objective(spec)  # after the actor-critic: keeps the seeded init order
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
-    buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, d)
+    buffer = ReplayBuffer(cfg.buffer_size, {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim,
+                                            "skill": d, "start": obs_dim})
 
     def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
@@ -213,7 +183,7 @@ def run_pretraining(
                     noise = torch.randn(cfg.n_envs, act_dim, generator=gen) * std
                     action = (actor(obs, z) + noise).clamp(-1, 1)
             next_obs = env.step(action)
-            buffer.add(obs, action, next_obs, z, start)
+            buffer.add(obs=obs, action=action, next_obs=next_obs, skill=z, start=start)
             obs, t = next_obs, t + 1
             if t == spec.horizon:
                 obs, t = reset(), 0
@@ -272,6 +242,6 @@ def run_pretraining(
     result.wall_s = time.perf_counter() - t0
     result.env_steps = min(cfg.steps, (it + 1) * cfg.n_envs) if iters else 0
     idx = buffer.latest(REPLAY_KEEP)
-    result.replay = {"s": disc_in(buffer.obs[idx]), "s_next": disc_in(buffer.next_obs[idx]),
-                     "z": buffer.skill[idx]}
+    result.replay = {"s": disc_in(buffer["obs"][idx]), "s_next": disc_in(buffer["next_obs"][idx]),
+                     "z": buffer["skill"][idx]}
     return result

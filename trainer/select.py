@@ -1,4 +1,4 @@
-"""Skill selection: minimise a batched loss over the skill support (DESIGN.md section 5).
+"""Skill selection: minimise a batched loss over the skill support.
 
 Every method takes ``loss_fn(Z (K, d)) -> (K,)`` (e.g. ``TaskMatcher.loss``), keeps every
 candidate inside the support box [low, high] (the reference lets CEM and GD leave it), and
@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+from trainer.methods import get_method
 
 logger = logging.getLogger(__name__)
 
@@ -210,14 +212,6 @@ def select_grid(
     return _result(best, "grid", n_points, t0, None)
 
 
-METHODS: dict[str, Callable[..., SelectionResult]] = {
-    "cem": select_cem,
-    "gd": select_gd,
-    "grid": select_grid,
-    "random": select_random,
-}
-
-
 def select(
     method: str,
     loss_fn: LossFn,
@@ -227,13 +221,8 @@ def select(
     seed: Seed = 0,
     **budget: Any,
 ) -> SelectionResult:
-    """Run one selection method by name; ``budget`` goes to it (e.g. n_candidates, steps)."""
-    fn = METHODS.get(method)
-    if fn is None:
-        raise ValueError(
-            f"unknown selection method {method!r}; valid: {', '.join(sorted(METHODS))}"
-        )
-    return fn(loss_fn, skill_dim, low, high, seed, **budget)
+    """Run one registered selection method (trainer.methods) by name; ``budget`` goes to it."""
+    return get_method(method).run(loss_fn, skill_dim, low, high, seed, **budget)
 
 
 def select_sequence(
@@ -250,6 +239,13 @@ def select_sequence(
         select(method, fn, skill_dim, low, high, seed + k, **budget)
         for k, fn in enumerate(segment_loss_fns)
     ]
+
+
+def latter_half(states: Tensor) -> Tensor:
+    """The Pearson states a segment matches on: the latter half of the previous segment's."""
+    if states.ndim != 2 or states.shape[0] == 0:
+        raise ValueError(f"rollout must return states (T, d), got {tuple(states.shape)}")
+    return states[states.shape[0] // 2 :]
 
 
 def select_sequence_rollout(
@@ -286,10 +282,7 @@ def select_sequence_rollout(
         pearson: Tensor | None = None
         env_samples = 0
         if k > 0:
-            states = rollout([r.skill for r in results], steps[:k])
-            if states.ndim != 2 or states.shape[0] == 0:
-                raise ValueError(f"rollout must return states (T, d), got {tuple(states.shape)}")
-            pearson = states[states.shape[0] // 2 :]
+            pearson = latter_half(rollout([r.skill for r in results], steps[:k]))
             env_samples = sum(steps[:k])
         result = select(
             method, make_loss_for_segment(k, pearson), skill_dim, low, high, seed + k, **budget

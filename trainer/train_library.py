@@ -14,39 +14,16 @@ from trainer.pretrain_dads import DADSConfig, pretrain_dads
 
 CONFIGS: dict[str, type[PretrainConfig]] = {"cic": CICConfig, "dads": DADSConfig}
 
-# Per-env choices for local EPIC sampling, measured on that env's dev goals only
-# (docs/decisions.md): on planar, offsets drawn from the library's own stored transitions.
-# Fetch keeps the uniform cube it was measured with.
-LOCAL_MATCHING: dict[str, dict[str, Any]] = {"planar": {"offsets": "transitions"}}
-
 # DADS scores every candidate against every canonical point (no closed form): fewer samples.
 DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 
 
-# Per-env defaults sized for this 2-core CPU (docs/benchmarks.md has the wall times). MuJoCo
-# steps are dear, so the Fetch envs run fewer copies and more updates per iteration.
-ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    # Episodes start anywhere in the box: the discriminator then sees transitions from the whole
-    # box EPIC samples, and every skill heads for its end point from anywhere (docs/decisions.md).
-    "planar": {"start_states": "uniform"},
-    # At these budgets the APT term, and the positive logit on 2 of 3 seeds, drove every Reach
-    # skill into one corner of the box; the contrastive logit alone spreads them
-    # (docs/decisions.md, "No APT on Fetch; the contrastive logit").
-    "fetch_reach": {"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
-                    "buffer_size": 160_000, "learning_starts": 4_096, "expl_decay_steps": 60_000,
-                    "apt_weight": 0.0, "logit_reward": "contrastive"},
-    "fetch_push": {"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
-                   "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
-                   "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0,
-                   "logit_reward": "contrastive"},
-}
-
-
 def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
-    """The config for (algo, env): the env's defaults, then explicit overrides (None = default)."""
+    """The config for (algo, env): the env's defaults (``EnvSpec.pretrain_defaults``), then
+    explicit overrides (None = default)."""
     if algo not in CONFIGS:
         raise ValueError(f"unknown algo {algo!r}; known: {', '.join(CONFIGS)}")
-    get_env_spec(env)
+    spec = get_env_spec(env)
     cls = CONFIGS[algo]
     fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "env"}
     given = {k: v for k, v in overrides.items() if v is not None}
@@ -56,7 +33,7 @@ def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
     for name, value in given.items():
         _check_type(name, value, fields[name].default)
     # An env default that the algorithm does not have (apt_weight for DADS) does not apply.
-    defaults = {k: v for k, v in ENV_DEFAULTS.get(env, {}).items() if k in fields}
+    defaults = {k: v for k, v in spec.pretrain_defaults.items() if k in fields}
     return cls(env=env, **{**defaults, **given})
 
 
@@ -83,9 +60,10 @@ def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:
     if cfg.pair_mode == "step":
         # One step moves a feature by at most the env's step_scale per axis: local pairs on that
         # scale, canonical samples of both terms centred on the first state (near
-        # shaping-invariant; docs/decisions.md).
-        out: dict[str, Any] = {"kind": "local", "local_scale": get_env_spec(cfg.env).step_scale,
-                               "anchor": "first", **LOCAL_MATCHING.get(cfg.env, {})}
+        # shaping-invariant; docs/decisions.md), plus the env's own local-matching choices.
+        spec = get_env_spec(cfg.env)
+        out: dict[str, Any] = {"kind": "local", "local_scale": spec.step_scale,
+                               "anchor": "first", **spec.local_matching}
     else:
         out = {"kind": "workspace"}
     if cfg.algo == "dads":

@@ -1,4 +1,4 @@
-"""Jobs (DESIGN.md section 9): a table-backed queue with leases, and the trainer worker.
+"""Jobs (docs/architecture.md): a table-backed queue with leases, and the trainer worker.
 
 - ``models``: the ``jobs`` and ``job_events`` tables.
 - ``schemas``: request bodies per job kind (validated, with limits) and the read models.

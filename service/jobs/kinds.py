@@ -21,21 +21,23 @@ import dataclasses
 import logging
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
+from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service import registry
 from service.db.models import Library, LibraryVersion
-from service.jobs.runner import JobBody, JobContext, JobFailed
-from service.jobs.schemas import PretrainParams
+from service.jobs.runner import JobContext, JobFailed
+from service.jobs.schemas import EvaluateParams, FinetuneParams, PretrainParams
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
 from trainer.evaluate import EvalBudget, evaluate_task
 from trainer.finetune import FinetuneConfig, finetune, write_finetuned
 from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
 from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.methods import DEFAULT_METHOD
 from trainer.spec import CompiledTask, compile_task
 from trainer.train_library import train_library
 
@@ -43,6 +45,17 @@ log = logging.getLogger(__name__)
 
 JOB_LOG_EVERY = 50  # CIC updates between progress points (cancel and metrics granularity)
 CURVE_POINTS = 20  # default finetune eval points
+PIN = "library_version"  # the library version the submit step pinned (not a param)
+
+P = TypeVar("P", bound=BaseModel)
+
+
+def parse_params(ctx: JobContext, model: type[P]) -> P:
+    """The job's stored params, validated by its kind's params model (without the pin)."""
+    try:
+        return model.model_validate({k: v for k, v in ctx.params.items() if k != PIN})
+    except ValidationError as e:
+        raise JobFailed("invalid_params", f"the job's params are not valid: {e}") from None
 
 
 def version_of_job(session: Session, job_id: str) -> tuple[str, LibraryVersion] | None:
@@ -97,8 +110,8 @@ def _version_result(name: str, version: int, digest: str, created: bool,
 
 
 def run_pretrain(ctx: JobContext) -> dict[str, Any]:
-    p = ctx.params
-    name = p["library"]
+    params = parse_params(ctx, PretrainParams)
+    name = params.library_name
     with ctx.state.sessions() as session:
         found = version_of_job(session, ctx.job_id)
         if found is not None:
@@ -110,7 +123,6 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
     if artifact is not None:
         ctx.log(f"resuming from the trained library an earlier attempt left ({artifact.parent.name})")
     else:
-        params = PretrainParams.model_validate(p)
         params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
         cfg = params.config(threads=ctx.state.settings.torch_threads)
 
@@ -134,36 +146,35 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
     ctx.check_stop()
     manifest, _ = read_manifest(artifact)
     lineage = {"job_id": ctx.job_id, "kind": "pretrain", "attempt": ctx.attempt,
-               "params": p, "training": manifest.get("training", {})}
-    reg = register_fenced(ctx, name, artifact, lineage, p.get("description", ""))
+               "params": ctx.params, "training": manifest.get("training", {})}
+    reg = register_fenced(ctx, name, artifact, lineage, params.description)
     ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
     shutil.rmtree(ctx.workdir, ignore_errors=True)
     return _version_result(reg.library, reg.version, reg.digest, reg.created, manifest)
 
 
 def _library(ctx: JobContext) -> SkillLibrary:
-    pinned = ctx.params["library_version"]
-    return ctx.state.libraries.get(pinned["digest"])
+    return ctx.state.libraries.get(ctx.params[PIN]["digest"])
 
 
-def _task(ctx: JobContext, lib: SkillLibrary) -> CompiledTask:
-    compiled = compile_task(ctx.params["task"], lib.env.matching_schema)
+def _task(task: dict[str, Any], lib: SkillLibrary) -> CompiledTask:
+    compiled = compile_task(task, lib.env.matching_schema)
     if compiled.is_sequence:
         raise JobFailed("invalid_task", "a single-reward task is needed")
     return compiled
 
 
 def run_finetune(ctx: JobContext) -> dict[str, Any]:
-    p = ctx.params
+    params = parse_params(ctx, FinetuneParams)
     lib = _library(ctx)
-    compiled = _task(ctx, lib)
+    compiled = _task(params.task, lib)
     reward = compiled.segments[0].reward
-    seed = int(p.get("seed", 0))
-    if p.get("skill") is not None:
-        skill = [float(x) for x in p["skill"]]
+    seed = params.seed
+    if params.skill is not None:
+        skill = [float(x) for x in params.skill]
         selection: dict[str, Any] = {"method": "explicit", "skill": skill}
     else:
-        method = p.get("method", "cem")
+        method = params.method or DEFAULT_METHOD
         matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
         sel = select_for_task(matching, compiled, method, seed=seed)
         skill = [float(x) for x in sel.segments[0].skill]
@@ -178,8 +189,8 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         ctx.log(f"resuming from the finetuned policy an earlier attempt left "
                 f"({artifact.parent.name})")
     else:
-        hp = dict(p.get("hyperparameters", {}))
-        steps = int(p["steps"])
+        hp = params.hyperparameters.model_dump(mode="json", exclude_none=True)
+        steps = params.steps
         hp.setdefault("eval_every", max(1, steps // CURVE_POINTS))
         cfg = FinetuneConfig(steps=steps, seed=seed, threads=ctx.state.settings.torch_threads,
                              **hp)
@@ -199,14 +210,14 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         ctx.log(f"finetuned: return {res.zero_shot_return:.2f} -> {res.final_return:.2f} "
                 f"after {res.env_steps} env steps ({res.wall_s:.1f} s)")
         artifact = write_finetuned(
-            fresh_output(ctx, "policy"), res, lib, task=p["task"],
+            fresh_output(ctx, "policy"), res, lib, task=params.task,
             extra={"job": {"id": ctx.job_id, "attempt": ctx.attempt}, "selection": selection})
     stored = ctx.state.store.put(artifact)
     m = stored.manifest
     shutil.rmtree(ctx.workdir, ignore_errors=True)
     curve = [{"step": int(pt["step"]), "eval_return": pt["eval_return"]} for pt in m["curve"]]
     return {
-        "library": p["library_version"], "skill": skill, "selection": selection,
+        "library": ctx.params[PIN], "skill": skill, "selection": selection,
         "zero_shot_return": m["zero_shot_return"], "final_return": m["final_return"],
         "improvement": m["final_return"] - m["zero_shot_return"], "curve": curve,
         "env_steps": m["training"]["env_steps"], "updates": m["training"]["updates"],
@@ -217,11 +228,12 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
 
 
 def run_evaluate(ctx: JobContext) -> dict[str, Any]:
-    p = ctx.params
+    params = parse_params(ctx, EvaluateParams)
     lib = _library(ctx)
-    compiled = _task(ctx, lib)
-    methods = list(p["methods"])
-    budget = dataclasses.replace(EvalBudget.for_env(lib.env.name), **p.get("budget", {}))
+    compiled = _task(params.task, lib)
+    methods = list(params.methods)
+    budget = dataclasses.replace(EvalBudget.for_env(lib.env.name),
+                                 **params.budget.model_dump(mode="json", exclude_none=True))
     done = [0]
     ctx.progress(0, len(methods))
 
@@ -231,14 +243,12 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
         ctx.log(f"{method} done ({done[0]}/{len(methods)})")
         ctx.check_stop()  # raises JobStopped out of the harness
 
-    res = evaluate_task(lib, compiled, methods, seeds=int(p["seeds"]),
-                        sampling=p.get("sampling"), budget=budget, progress=progress)
+    sampling = params.sampling.model_dump(mode="json", exclude_none=True) \
+        if params.sampling is not None else None
+    res = evaluate_task(lib, compiled, methods, seeds=params.seeds, sampling=sampling,
+                        budget=budget, progress=progress)
     for i, (m, v) in enumerate(res["methods"].items()):
         ctx.metric(i + 1, {"method": m, "return_mean": v["return_mean"],
                            "return_se": v["return_se"], "normalized": v["normalized"],
                            "env_steps": v["env_steps"]})
-    return {"library": p["library_version"], "task": p["task"], **json_safe(res)}
-
-
-BODIES: dict[str, JobBody] = {"pretrain": run_pretrain, "finetune": run_finetune,
-                              "evaluate": run_evaluate}
+    return {"library": ctx.params[PIN], "task": params.task, **json_safe(res)}

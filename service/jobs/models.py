@@ -33,7 +33,6 @@ FAILED = "failed"
 CANCELED = "canceled"
 STATUSES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED)
 TERMINAL = (SUCCEEDED, FAILED, CANCELED)
-KINDS = ("pretrain", "finetune", "evaluate")
 
 ID_LEN = 32
 KEY_LEN = 200
@@ -44,8 +43,7 @@ class Job(Base):
     __tablename__ = "jobs"
     __table_args__ = (
         UniqueConstraint("idempotency_scope", "idempotency_key"),
-        CheckConstraint("status IN ('queued', 'running', 'succeeded', 'failed', 'canceled')",
-                        name="status"),
+        CheckConstraint(f"status IN ({', '.join(repr(s) for s in STATUSES)})", name="status"),
         Index("ix_jobs_status_created_at", "status", "created_at"),
         Index("ix_jobs_created_at_id", "created_at", "id"),
     )

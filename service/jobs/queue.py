@@ -28,11 +28,11 @@ import hashlib
 import json
 import logging
 import uuid
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, insert, or_, select, update
+from sqlalchemy import ColumnElement, Result, Row, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -50,7 +50,7 @@ from service.jobs.models import (
 )
 from service.jobs.schemas import JobError, JobEventPage, JobEventRead, JobProgress, JobRead
 from service.jsonsafe import json_safe
-from service.pagination import decode_cursor, encode_cursor
+from service.pagination import Keyset, aware_datetime, page_after, paginate
 from service.schemas import Page
 
 log = logging.getLogger(__name__)
@@ -97,6 +97,14 @@ def _append(session: Session, job_id: str, attempt: int, events: Sequence[Event]
             now: dt.datetime) -> None:
     if events:
         session.execute(insert(JobEvent), _event_rows(job_id, attempt, events, now))
+
+
+def _update(session: Session, where: Sequence[ColumnElement[bool]], values: Mapping[str, Any],
+            *returning: Any) -> Result[Any]:
+    """``UPDATE jobs SET values WHERE where RETURNING returning`` (rows the ORM session holds
+    are not synchronised: every caller reads the returned columns, or re-reads the job)."""
+    return session.execute(update(Job).where(*where).values(**values).returning(*returning)
+                           .execution_options(synchronize_session=False))
 
 
 # --- submit and read (API side) ------------------------------------------------------------
@@ -170,44 +178,41 @@ def job_read(job: Job) -> JobRead:
         events_url=f"/jobs/{job.id}/events")
 
 
+def _job_cursor_key(value: str) -> tuple[dt.datetime, str]:
+    ts_text, last_id = value.split("|", 1)
+    return aware_datetime(ts_text), last_id
+
+
+# Newest first; a cursor holds "<created_at ISO 8601>|<id>" of a page's last job.
+JOBS_NEWEST_FIRST = Keyset((Job.created_at, Job.id), descending=True, kind=str,
+                           dump=lambda key: f"{key[0].isoformat()}|{key[1]}",
+                           load=_job_cursor_key)
+# Oldest first; the event API pages by the last event id seen (?after=), not a cursor.
+EVENTS_IN_ORDER = Keyset((JobEvent.id,), kind=int)
+
+
 def list_jobs(session: Session, limit: int, cursor: str | None, kind: str | None = None,
               status: str | None = None) -> Page[JobRead]:
     """Jobs, newest first; keyset cursor on (created_at, id)."""
-    q = select(Job).order_by(Job.created_at.desc(), Job.id.desc()).limit(limit + 1)
+    q = select(Job)
     if kind is not None:
         q = q.where(Job.kind == kind)
     if status is not None:
         q = q.where(Job.status == status)
-    after = decode_cursor(cursor, str)
-    if after is not None:
-        try:
-            ts_text, last_id = after.split("|", 1)
-            ts = dt.datetime.fromisoformat(ts_text)
-            if ts.tzinfo is None:
-                raise ValueError
-        except ValueError:
-            raise Invalid("the cursor is not valid for this list", code="invalid_cursor") from None
-        q = q.where(or_(Job.created_at < ts, and_(Job.created_at == ts, Job.id < last_id)))
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
-    nxt = encode_cursor(f"{rows[-1].created_at.isoformat()}|{rows[-1].id}") if more else None
+    rows, nxt = paginate(session, q, JOBS_NEWEST_FIRST, cursor, limit)
     return Page(items=[job_read(j) for j in rows], next_cursor=nxt)
 
 
 def list_events(session: Session, job_id: str, after: int | None, limit: int,
                 type_: str | None = None, attempt: int | None = None) -> JobEventPage:
     get_job(session, job_id)
-    q = select(JobEvent).where(JobEvent.job_id == job_id).order_by(JobEvent.id).limit(limit + 1)
-    if after is not None:
-        q = q.where(JobEvent.id > after)
+    q = select(JobEvent).where(JobEvent.job_id == job_id)
     if type_ is not None:
         q = q.where(JobEvent.type == type_)
     if attempt is not None:
         q = q.where(JobEvent.attempt == attempt)
-    rows = list(session.scalars(q))
-    more = len(rows) > limit
-    rows = rows[:limit]
+    rows, more = page_after(session, q, EVENTS_IN_ORDER, None if after is None else (after,),
+                            limit)
     items = [JobEventRead(id=e.id, attempt=e.attempt, type=e.type,  # type: ignore[arg-type]
                           message=e.message, data=e.data, created_at=e.created_at)
              for e in rows]
@@ -218,20 +223,16 @@ def request_cancel(session: Session, job_id: str) -> Job:
     """Queued: canceled now. Running: flagged; the worker sees it at its next heartbeat and
     ends the job canceled. Already canceled: unchanged. Succeeded or failed: 409."""
     now = utcnow()
-    done = session.execute(
-        update(Job).where(Job.id == job_id, Job.status == QUEUED)
-        .values(status=CANCELED, cancel_requested=True, finished_at=now, updated_at=now,
-                lease_token=None)
-        .returning(Job.attempt).execution_options(synchronize_session=False)).one_or_none()
+    done = _update(session, (Job.id == job_id, Job.status == QUEUED),
+                   dict(status=CANCELED, cancel_requested=True, finished_at=now, updated_at=now,
+                        lease_token=None), Job.attempt).one_or_none()
     if done is not None:
         _append(session, job_id, done.attempt, [log_event("canceled before it ran")], now)
         session.commit()
         return get_job(session, job_id)
-    flagged = session.execute(
-        update(Job).where(Job.id == job_id, Job.status == RUNNING,
-                          Job.cancel_requested.is_(False))
-        .values(cancel_requested=True, updated_at=now)
-        .returning(Job.attempt).execution_options(synchronize_session=False)).one_or_none()
+    flagged = _update(session, (Job.id == job_id, Job.status == RUNNING,
+                                Job.cancel_requested.is_(False)),
+                      dict(cancel_requested=True, updated_at=now), Job.attempt).one_or_none()
     if flagged is not None:
         _append(session, job_id, flagged.attempt,
                 [log_event("cancel requested; the worker stops at its next heartbeat")], now)
@@ -272,9 +273,7 @@ def claim(sessions: Sessions, worker_id: str) -> Claimed | None:
             where: ColumnElement[bool] = Job.id == job_id
         else:
             where = Job.id == oldest.scalar_subquery()
-        row = s.execute(update(Job).where(where, Job.status == QUEUED).values(**values)
-                        .returning(*cols).execution_options(synchronize_session=False)
-                        ).one_or_none()
+        row = _update(s, (where, Job.status == QUEUED), values, *cols).one_or_none()
         if row is None:
             s.rollback()
             return None
@@ -286,8 +285,24 @@ def claim(sessions: Sessions, worker_id: str) -> Claimed | None:
                    worker_id)
 
 
-def _fenced(c: Claimed) -> tuple[ColumnElement[bool], ...]:
-    return (Job.id == c.id, Job.lease_token == c.lease_token, Job.status == RUNNING)
+def _try_fenced_update(session: Session, c: Claimed, values: Mapping[str, Any],
+                       *returning: Any, only_if: Sequence[ColumnElement[bool]] = ()
+                       ) -> Row[Any] | None:
+    """The fenced write: update the job row only while ``c`` holds its lease (same id and
+    lease token, still running) and ``only_if`` holds; the ``returning`` columns (default: the
+    id) of the updated row, or None when it did not match."""
+    fenced = (Job.id == c.id, Job.lease_token == c.lease_token, Job.status == RUNNING, *only_if)
+    return _update(session, fenced, values, *(returning or (Job.id,))).one_or_none()
+
+
+def _fenced_update(session: Session, c: Claimed, values: Mapping[str, Any],
+                   *returning: Any) -> Row[Any]:
+    """``_try_fenced_update``; no row means the lease is lost: roll back, raise LeaseLost."""
+    row = _try_fenced_update(session, c, values, *returning)
+    if row is None:
+        session.rollback()
+        raise LeaseLost(c.id)
+    return row
 
 
 def fence(session: Session, c: Claimed) -> None:
@@ -295,12 +310,8 @@ def fence(session: Session, c: Claimed) -> None:
     of the transaction commits only while this worker holds the lease (the row stays locked:
     PostgreSQL row lock, SQLite write lock). Raises LeaseLost or CancelRequested."""
     now = utcnow()
-    row = session.execute(update(Job).where(*_fenced(c)).values(heartbeat_at=now, updated_at=now)
-                          .returning(Job.cancel_requested)
-                          .execution_options(synchronize_session=False)).one_or_none()
-    if row is None:
-        session.rollback()
-        raise LeaseLost(c.id)
+    row = _fenced_update(session, c, {"heartbeat_at": now, "updated_at": now},
+                         Job.cancel_requested)
     if row.cancel_requested:
         session.rollback()
         raise CancelRequested(c.id)
@@ -314,12 +325,7 @@ def heartbeat(sessions: Sessions, c: Claimed, progress: tuple[int, int | None] |
     if progress is not None:
         values.update(progress_step=progress[0], progress_total=progress[1])
     with sessions() as s:
-        row = s.execute(update(Job).where(*_fenced(c)).values(**values)
-                        .returning(Job.cancel_requested)
-                        .execution_options(synchronize_session=False)).one_or_none()
-        if row is None:
-            s.rollback()
-            raise LeaseLost(c.id)
+        row = _fenced_update(s, c, values, Job.cancel_requested)
         _append(s, c.id, c.attempt, events, now)
         s.commit()
         return bool(row.cancel_requested)
@@ -339,11 +345,7 @@ def finish(sessions: Sessions, c: Claimed, status: str, *, result: dict[str, Any
     if progress is not None:
         values.update(progress_step=progress[0], progress_total=progress[1])
     with sessions() as s:
-        row = s.execute(update(Job).where(*_fenced(c)).values(**values).returning(Job.id)
-                        .execution_options(synchronize_session=False)).one_or_none()
-        if row is None:
-            s.rollback()
-            raise LeaseLost(c.id)
+        _fenced_update(s, c, values)
         _append(s, c.id, c.attempt, [*events, log_event(f"attempt {c.attempt} {status}")], now)
         s.commit()
 
@@ -352,13 +354,8 @@ def release(sessions: Sessions, c: Claimed, events: Sequence[Event] = ()) -> Non
     """Hand the job back (worker shutting down): queued again, this attempt not counted."""
     now = utcnow()
     with sessions() as s:
-        row = s.execute(update(Job).where(*_fenced(c))
-                        .values(status=QUEUED, lease_token=None, attempt=Job.attempt - 1,
-                                updated_at=now).returning(Job.id)
-                        .execution_options(synchronize_session=False)).one_or_none()
-        if row is None:
-            s.rollback()
-            raise LeaseLost(c.id)
+        _fenced_update(s, c, dict(status=QUEUED, lease_token=None, attempt=Job.attempt - 1,
+                                  updated_at=now))
         _append(s, c.id, c.attempt,
                 [*events, log_event(f"worker {c.worker_id} shut down; job re-queued")], now)
         s.commit()
@@ -369,10 +366,8 @@ def retry_or_fail(sessions: Sessions, c: Claimed, error: JobError,
     """After an unexpected error: re-queue while attempts remain, else fail. Fenced."""
     now = utcnow()
     with sessions() as s:
-        row = s.execute(update(Job).where(*_fenced(c), Job.attempt < Job.max_attempts)
-                        .values(status=QUEUED, lease_token=None, updated_at=now)
-                        .returning(Job.id)
-                        .execution_options(synchronize_session=False)).one_or_none()
+        row = _try_fenced_update(s, c, dict(status=QUEUED, lease_token=None, updated_at=now),
+                                 only_if=(Job.attempt < Job.max_attempts,))
         if row is not None:
             _append(s, c.id, c.attempt, [*events, log_event(
                 f"attempt {c.attempt} failed ({error.code}: {error.message}); re-queued",
@@ -393,20 +388,17 @@ def reap(sessions: Sessions, lease_seconds: float) -> list[tuple[str, str]]:
             return []
         s.rollback()
         out: list[tuple[str, str]] = []
-        opts = {"synchronize_session": False}
-        canceled = s.execute(update(Job).where(*stale, Job.cancel_requested.is_(True))
-                             .values(status=CANCELED, lease_token=None, finished_at=now,
-                                     updated_at=now)
-                             .returning(Job.id, Job.attempt).execution_options(**opts)).all()
+        canceled = _update(s, (*stale, Job.cancel_requested.is_(True)),
+                           dict(status=CANCELED, lease_token=None, finished_at=now,
+                                updated_at=now), Job.id, Job.attempt).all()
         for r in canceled:
             _append(s, r.id, r.attempt, [log_event(
                 "the worker stopped heartbeating after a cancel request; canceled",
                 level="warning")], now)
             out.append((r.id, CANCELED))
-        requeued = s.execute(update(Job).where(*stale, Job.attempt < Job.max_attempts)
-                             .values(status=QUEUED, lease_token=None, updated_at=now)
-                             .returning(Job.id, Job.attempt, Job.worker_id)
-                             .execution_options(**opts)).all()
+        requeued = _update(s, (*stale, Job.attempt < Job.max_attempts),
+                           dict(status=QUEUED, lease_token=None, updated_at=now),
+                           Job.id, Job.attempt, Job.worker_id).all()
         for q in requeued:
             _append(s, q.id, q.attempt, [log_event(
                 f"attempt {q.attempt} lost its lease (no heartbeat from {q.worker_id} for "
@@ -414,11 +406,10 @@ def reap(sessions: Sessions, lease_seconds: float) -> list[tuple[str, str]]:
             out.append((q.id, QUEUED))
         message = (f"the worker stopped heartbeating (lease of {lease_seconds:g} s expired) "
                    "and no attempts are left")
-        failed = s.execute(update(Job).where(*stale)
-                           .values(status=FAILED, lease_token=None, finished_at=now,
-                                   updated_at=now,
-                                   error={"code": "lease_expired", "message": message})
-                           .returning(Job.id, Job.attempt).execution_options(**opts)).all()
+        failed = _update(s, stale, dict(status=FAILED, lease_token=None, finished_at=now,
+                                        updated_at=now,
+                                        error={"code": "lease_expired", "message": message}),
+                         Job.id, Job.attempt).all()
         for f in failed:
             _append(s, f.id, f.attempt, [log_event(message, level="error")], now)
             out.append((f.id, FAILED))

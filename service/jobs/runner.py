@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from service.errors import ServiceError
 from service.jobs import queue
 from service.jobs.models import CANCELED, FAILED, SUCCEEDED
 from service.jobs.queue import CancelRequested, Claimed, Event, LeaseLost
-from service.jobs.schemas import JobError
+from service.jobs.schemas import JOB_KINDS, JobError
 from service.state import ServiceState
 from trainer.spec import SpecError
 
@@ -179,8 +179,14 @@ class _Heartbeat(threading.Thread):
 JobBody = Callable[[JobContext], dict[str, Any]]
 
 
-def run_job(ctx: JobContext, bodies: dict[str, JobBody]) -> str:
-    """Run ``ctx``'s job to an outcome; returns the status it ended in (or 'lost')."""
+def job_bodies() -> dict[str, JobBody]:
+    """The body of every job kind (``JOB_KINDS``), imported."""
+    return {name: kind.load_body() for name, kind in JOB_KINDS.items()}
+
+
+def run_job(ctx: JobContext, bodies: Mapping[str, JobBody]) -> str:
+    """Run ``ctx``'s job to an outcome with ``bodies[kind]``; returns the status it ended in
+    (or 'lost')."""
     c = ctx.claimed
     hb = _Heartbeat(ctx, heartbeat_interval(ctx.state.settings.lease_seconds))
     hb.start()

@@ -1,4 +1,5 @@
-"""Request bodies of ``POST /jobs`` (one per kind, with limits) and the job read models.
+"""Request bodies of ``POST /jobs`` (one per kind, with limits), the table of job kinds
+(``JOB_KINDS``) and the job read models.
 
 Limits keep one request from asking for unbounded work: pretraining at most
 ``MAX_PRETRAIN_STEPS`` env steps, finetuning at most ``MAX_FINETUNE_STEPS``, evaluation at most
@@ -8,17 +9,22 @@ Limits keep one request from asking for unbounded work: pretraining at most
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Any, Literal, cast
+import importlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, cast
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from service.jobs.models import KEY_LEN
-from service.schemas import MAX_INT, LibraryName, SamplingOverrides
+from service.schemas import MAX_INT, LibraryName, Method, SamplingOverrides
 from trainer.envs import ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
 from trainer.pretrain import PretrainConfig
 from trainer.pretrain_cic import CICConfig
 from trainer.train_library import make_config
+
+if TYPE_CHECKING:
+    from service.jobs.runner import JobBody
 
 MAX_PRETRAIN_STEPS = 5_000_000
 MAX_FINETUNE_STEPS = 1_000_000
@@ -27,11 +33,11 @@ MAX_SKILL_DIM = 64
 MAX_EVAL_SEEDS = 10
 MAX_ATTEMPTS = 10
 
-JobKind = Literal["pretrain", "finetune", "evaluate"]
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
-SelectMethod = Literal["cem", "random", "gd", "grid"]
-EvalMethod = Literal["irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem",
-                     "random", "l1", "l2", "l1_scale", "l2_scale", "irm_grid", "relabel"]
+if TYPE_CHECKING:
+    EvalMethod = str
+else:
+    EvalMethod = Literal[ALL_METHODS]
 Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
 LibraryRefStr = Annotated[str, Field(min_length=1, max_length=200,
                                      description="'name' (latest), 'name@3' or 'name:alias'; "
@@ -41,8 +47,6 @@ TaskBody = Annotated[dict[str, Any], Field(
     description="A single-reward task in the spec language: {'reward': expr} | {'goal': {...}}.",
     examples=[{"goal": {"feature": "pos", "target": [60, 60]}}])]
 
-assert set(ALL_METHODS) == set(EvalMethod.__args__)  # type: ignore[attr-defined]
-
 
 class _In(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -51,9 +55,11 @@ class _In(BaseModel):
 # --- pretrain ------------------------------------------------------------------------------
 
 
-class CICHyperparameters(_In):
-    """Overrides of ``trainer.pretrain_cic.CICConfig`` (defaults: the CICConfig defaults,
-    except ``log_every`` = 50 updates, so progress, metrics and cancel are seen often)."""
+class PretrainHyperparameters(_In):
+    """Overrides of the pretraining config, ``trainer.pretrain_cic.CICConfig`` or
+    ``trainer.pretrain_dads.DADSConfig`` (the CIC-only fields are refused for DADS). Defaults:
+    the env's and the config's, except ``log_every`` = 50 updates, so progress, metrics and
+    cancel are seen often."""
 
     n_envs: int | None = Field(default=None, ge=1, le=1024)
     batch_size: int | None = Field(default=None, ge=2, le=4096)
@@ -101,7 +107,7 @@ class PretrainParams(_In):
                               description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}); "
                                           "default: the env's.")
     seed: Seed = 0
-    hyperparameters: CICHyperparameters = Field(default_factory=CICHyperparameters)
+    hyperparameters: PretrainHyperparameters = Field(default_factory=PretrainHyperparameters)
     library: LibraryName | None = Field(
         default=None, description="Register the result as a new version of this library "
                                   "(default '<env>-<algo>').")
@@ -182,7 +188,7 @@ class FinetuneParams(_In):
 
     library: LibraryRefStr
     task: TaskBody
-    method: SelectMethod | None = Field(
+    method: Method | None = Field(
         default=None, description="Selection method for z* (default 'cem' unless skill is "
                                   "given).")
     skill: list[float] | None = Field(default=None, min_length=1, max_length=MAX_SKILL_DIM,
@@ -253,26 +259,79 @@ Attempts = Annotated[int, Field(ge=1, le=MAX_ATTEMPTS,
                                 description="Attempts before the job fails for good.")]
 
 
-class PretrainJobCreate(_In):
-    kind: Literal["pretrain"]
-    params: PretrainParams = Field(default_factory=PretrainParams)
-    max_attempts: Attempts = 3
 
 
-class FinetuneJobCreate(_In):
-    kind: Literal["finetune"]
-    params: FinetuneParams
-    max_attempts: Attempts = 3
+@dataclass(frozen=True)
+class JobKindSpec:
+    """One kind of job. ``JOB_KINDS`` is the one place that names them: ``JobKind``, the
+    ``POST /jobs`` body ``JobCreate`` (one ``<Kind>JobCreate`` model per kind), its OpenAPI
+    examples and the worker's dispatch all derive from it.
+
+    ``params``: the kind's parameters (validated, with limits; the first of its JSON-schema
+    ``examples`` is the kind's example request). ``body``: the worker function that runs it
+    (``JobContext -> result dict``, see ``service.jobs.kinds``), as ``"module:function"``,
+    imported on first use so the API's schemas do not load the training code. ``summary``:
+    the title of its example. To add a kind: write its params model and its body, add one
+    entry here, and any submit-time checks to ``service.jobs.submit.prepare_params``.
+    """
+
+    name: str
+    params: type[_In]
+    body: str
+    summary: str
+
+    @property
+    def params_optional(self) -> bool:
+        """Every param has a default, so a request may leave ``params`` out."""
+        return not any(f.is_required() for f in self.params.model_fields.values())
+
+    @property
+    def example(self) -> dict[str, Any]:
+        """The first of the params model's JSON-schema examples ({} if it has none)."""
+        extra = self.params.model_config.get("json_schema_extra")
+        examples = extra.get("examples") if isinstance(extra, dict) else None
+        return cast(dict[str, Any], examples[0]) if isinstance(examples, list) and examples else {}
+
+    def load_body(self) -> JobBody:
+        module, _, name = self.body.partition(":")
+        body: JobBody = getattr(importlib.import_module(module), name)
+        return body
 
 
-class EvaluateJobCreate(_In):
-    kind: Literal["evaluate"]
-    params: EvaluateParams
-    max_attempts: Attempts = 3
+JOB_KINDS: dict[str, JobKindSpec] = {k.name: k for k in (
+    JobKindSpec("pretrain", PretrainParams, "service.jobs.kinds:run_pretrain",
+                "Pretrain a CIC library and register it"),
+    JobKindSpec("finetune", FinetuneParams, "service.jobs.kinds:run_finetune",
+                "Finetune the IRM-selected skill on a goal"),
+    JobKindSpec("evaluate", EvaluateParams, "service.jobs.kinds:run_evaluate",
+                "The zero-shot comparison table"),
+)}
 
 
-JobCreate = Annotated[PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate,
-                      Field(discriminator="kind")]
+def _job_create(spec: JobKindSpec) -> type[_In]:
+    """The ``POST /jobs`` body of one kind: ``{"kind", "params", "max_attempts"}``."""
+    params: Any = Field(default_factory=spec.params) if spec.params_optional else ...
+    model: type[_In] = create_model(
+        "".join(w.capitalize() for w in spec.name.split("_")) + "JobCreate", __base__=_In,
+        __module__=__name__, kind=(Literal[spec.name], ...),  # type: ignore[arg-type]
+        params=(spec.params, params), max_attempts=(Attempts, 3))
+    return model
+
+
+JOB_CREATE: dict[str, type[_In]] = {name: _job_create(k) for name, k in JOB_KINDS.items()}
+
+if TYPE_CHECKING:
+    JobKind = str
+
+    class JobCreate(_In):
+        """What every ``<Kind>JobCreate`` model has."""
+
+        kind: str
+        params: _In
+        max_attempts: int
+else:
+    JobKind = Literal[tuple(JOB_KINDS)]
+    JobCreate = Annotated[Union[tuple(JOB_CREATE.values())], Field(discriminator="kind")]  # noqa: UP007
 IdempotencyKey = Annotated[str, Field(min_length=1, max_length=KEY_LEN)]
 
 

@@ -13,16 +13,17 @@ from service.db.models import LibraryVersion
 from service.errors import Invalid
 from service.jobs import queue
 from service.jobs.schemas import (
-    EvaluateJobCreate,
-    FinetuneJobCreate,
+    EvaluateParams,
+    FinetuneParams,
+    JobCreate,
     JobRead,
-    PretrainJobCreate,
+    PretrainParams,
 )
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.methods import DEFAULT_METHOD
 from trainer.spec import CompiledTask
 
-AnyJobCreate = PretrainJobCreate | FinetuneJobCreate | EvaluateJobCreate
 ANONYMOUS = "anonymous"
 
 
@@ -70,32 +71,32 @@ def _check_skill(skill: list[float], row: LibraryVersion) -> None:
                       code="invalid_skill", detail={"low": low, "high": high})
 
 
-def prepare_params(session: Session, body: AnyJobCreate) -> dict[str, Any]:
+def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
     """The params stored with the job: validated, library pinned. Raises 404 / 422."""
-    params = body.params.model_dump(mode="json", exclude_none=True)
-    if isinstance(body, PretrainJobCreate):
+    p = body.params
+    params = p.model_dump(mode="json", exclude_none=True)
+    if isinstance(p, PretrainParams):
         # The env was checked by the schema; every env in trainer.envs can be pretrained on.
-        p = body.params
         registry.check_name(p.library_name)
         params["library"] = p.library_name
         return params
-    row = registry.resolve(session, body.params.library)
-    env = _env(row.env)
-    _compile(body.params.task, env, body.kind)
+    if not isinstance(p, FinetuneParams | EvaluateParams):
+        return params  # a kind without submit-time checks
+    row = registry.resolve(session, p.library)
+    _compile(p.task, _env(row.env), body.kind)
     params["library_version"] = _pin(row)
-    if isinstance(body, FinetuneJobCreate):
-        if body.params.skill is not None:
-            _check_skill(body.params.skill, row)
+    if isinstance(p, FinetuneParams):
+        if p.skill is not None:
+            _check_skill(p.skill, row)
         else:
-            params["method"] = body.params.method or "cem"
+            params["method"] = p.method or DEFAULT_METHOD
     else:
-        overrides = body.params.sampling.model_dump(exclude_none=True) \
-            if body.params.sampling else {}
-        checked_sampling(row.manifest, overrides)
+        checked_sampling(row.manifest, p.sampling.model_dump(exclude_none=True)
+                         if p.sampling else {})
     return params
 
 
-def submit_job(session: Session, body: AnyJobCreate, key: str | None,
+def submit_job(session: Session, body: JobCreate, key: str | None,
                scope: str) -> tuple[JobRead, bool]:
     digest = queue.request_hash(body.model_dump(mode="json"))
     if key is not None:  # a replay must not depend on the registry's current state

@@ -23,8 +23,7 @@ import torch
 from sqlalchemy.exc import SQLAlchemyError
 
 from service.jobs import queue
-from service.jobs.kinds import BODIES
-from service.jobs.runner import SHUTDOWN, JobBody, JobContext, run_job
+from service.jobs.runner import SHUTDOWN, JobBody, JobContext, job_bodies, run_job
 from service.state import ServiceState
 
 log = logging.getLogger(__name__)
@@ -43,7 +42,7 @@ class Worker:
         self.state = state
         self.worker_id = worker_id or default_worker_id()
         self.poll_interval = poll_interval
-        self.bodies = bodies or BODIES
+        self.bodies = bodies or job_bodies()
         self.jobs_run = 0
         self._stop = threading.Event()
         self._lock = threading.Lock()

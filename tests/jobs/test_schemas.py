@@ -10,10 +10,10 @@ from pydantic import TypeAdapter, ValidationError
 from service.jobs.schemas import (
     MAX_FINETUNE_STEPS,
     MAX_PRETRAIN_STEPS,
-    CICHyperparameters,
     EvalBudgetBody,
     FinetuneHyperparameters,
     JobCreate,
+    PretrainHyperparameters,
 )
 from trainer.evaluate import EvalBudget
 from trainer.finetune import FinetuneConfig
@@ -21,7 +21,7 @@ from trainer.pretrain_cic import CICConfig
 
 
 @pytest.mark.parametrize(("model", "config", "top_level"), [
-    (CICHyperparameters, CICConfig, {"env", "skill_dim", "steps", "seed", "threads"}),
+    (PretrainHyperparameters, CICConfig, {"env", "skill_dim", "steps", "seed", "threads"}),
     (FinetuneHyperparameters, FinetuneConfig, {"steps", "seed", "threads"}),
     (EvalBudgetBody, EvalBudget, set()),
 ])

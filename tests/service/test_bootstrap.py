@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from service import registry
-from service.bootstrap import EXTRA_DEFAULTS, register_default_library
+from service.bootstrap import extra_defaults, register_default_library
 from service.config import Settings
 from service.state import ServiceState
 from tests.service.support import Databases, migrated
@@ -29,7 +29,7 @@ def test_shipped_defaults_are_registered_once_with_a_stable_alias(state: Service
     again = register_default_library(state)
     assert first is not None and first.created and again is not None and not again.created
     with state.sessions() as session:
-        for name in ("planar-default", *EXTRA_DEFAULTS.values()):
+        for name in ("planar-default", *(n for n, _ in extra_defaults().values())):
             ref = registry.parse_ref(f"{name}:stable")
             row = registry.resolve(session, ref)
             assert row.version == 1

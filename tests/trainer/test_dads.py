@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
 
+from tests.trainer.epic_reference import epic_distance_reference
 from trainer.agents.dads_dynamics import (
     LOG_STD_MAX,
     LOG_STD_MIN,
@@ -18,10 +19,9 @@ from trainer.agents.dads_dynamics import (
 from trainer.epic import (
     SamplingConfig,
     canonicalize,
-    epic_distance_reference,
     make_samples,
 )
-from trainer.epic_dads import DADSAblationMatcher, DADSMatchingContext, DADSTaskMatcher
+from trainer.epic.dads import DADSAblationMatcher, DADSMatchingContext, DADSTaskMatcher
 
 LOW = torch.tensor([-10.0, -10.0, -10.0])
 HIGH = torch.tensor([10.0, 10.0, 10.0])

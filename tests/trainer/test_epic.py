@@ -12,22 +12,24 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
+from tests.trainer.epic_reference import (
+    GenericMatcher,
+    canonicalize_reference,
+    cic_loss_reference,
+    epic_distance_reference,
+    pearson_distance_reference,
+)
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.epic import (
     CICMatchingContext,
     EpicSamples,
-    GenericMatcher,
     SamplingConfig,
     batched_pearson_rho,
     canonicalize,
-    canonicalize_reference,
-    cic_loss_reference,
     epic_distance,
-    epic_distance_reference,
     make_samples,
     pearson_distance,
     pearson_distance_batched,
-    pearson_distance_reference,
     rho_to_distance,
 )
 

@@ -1,4 +1,4 @@
-"""The vmf skill reward: exact per-candidate EPIC on cached pair embeddings (trainer.epic_kernel)."""
+"""The vmf skill reward: exact per-candidate EPIC on cached pair embeddings (trainer.epic.kernel)."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
+from tests.trainer.epic_reference import epic_distance_reference
 from tests.trainer.test_epic import HIGH, LOW, make_disc, r_goal, shaped, small_cfg
 from trainer.epic import (
     CICMatchingContext,
     SamplingConfig,
-    epic_distance_reference,
     make_samples,
 )
-from trainer.epic_kernel import CICKernelContext, vmf
+from trainer.epic.kernel import CICKernelContext, vmf
 from trainer.matching import check_skill_reward
 
 
@@ -41,7 +41,7 @@ def test_kernel_loss_matches_slow_reference(kind: str, anchor: str, tau: float) 
 
 
 def test_kernel_loss_chunks_candidates(monkeypatch: pytest.MonkeyPatch) -> None:
-    import trainer.epic_kernel as ek
+    import trainer.epic.kernel as ek
 
     disc = make_disc(seed=2)
     smp = make_samples(LOW, HIGH, small_cfg("local", anchor="first"), dtype=torch.float64)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from trainer.epic import CICMatchingContext
-from trainer.epic_kernel import CICKernelContext
+from trainer.epic.kernel import CICKernelContext
 from trainer.evaluate import EvalBudget, evaluate_task, spearman
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task

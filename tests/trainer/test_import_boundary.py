@@ -1,4 +1,4 @@
-"""trainer/ is pure science: it must never import service/ (DESIGN.md section 1)."""
+"""trainer/ is pure science: it must never import service/ (docs/architecture.md, "The layers")."""
 
 from __future__ import annotations
 

@@ -7,8 +7,8 @@ import torch
 
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
+from trainer.methods import METHODS
 from trainer.select import (
-    METHODS,
     select,
     select_cem,
     select_gd,
@@ -142,7 +142,7 @@ def test_gd_does_not_touch_loss_parameters() -> None:
 
 
 def test_dispatcher_rejects_unknown_method_and_budget() -> None:
-    with pytest.raises(ValueError, match="cem, gd, grid, random"):
+    with pytest.raises(ValueError, match="cem, random, gd, grid"):
         select("bayesopt", quadratic(Z0), 3)
     with pytest.raises(TypeError):
         select("grid", quadratic(Z0), 3, n_candidates=5)

@@ -4,7 +4,7 @@ The intrinsic reward of a transition under skill z is the discriminator logit
     r_int(s, s', z) = <g(s, s'), h(z)> / T,
 with g = normalize(pred_net([state_net(s), next_state_net(s')])) and
 h = normalize(skill_net(z)). It is linear in h(z), which is what makes batched
-EPIC exact (DESIGN.md section 4).
+EPIC exact (docs/architecture.md, "The math of batched EPIC").
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ sum(log delta_scale): a constant, which EPIC (Pearson) and the DADS ratio ignore
 
 As in the CIC discriminator, the first layer on [normalize(s), center_skill(z)] is split into a
 state part and a skill part (the same function as one Linear on the concatenation), so batched
-EPIC encodes every state once and shares it across all candidate skills (trainer.epic_dads).
+EPIC encodes every state once and shares it across all candidate skills (trainer.epic.dads).
 """
 
 from __future__ import annotations

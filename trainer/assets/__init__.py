@@ -1,17 +1,27 @@
-"""Files shipped inside the package: the default skill libraries."""
+"""Files shipped inside the package: the default skill libraries (``EnvSpec.shipped_library``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 LIBRARIES_DIR = Path(__file__).parent / "libraries"
-# env name -> directory name of the shipped default library for that env
-DEFAULT_LIBRARIES = {"planar": "planar-cic", "fetch_reach": "fetch-reach-cic"}
 
 
-def default_library_path(env: str = "planar") -> Path:
-    """Path of the shipped default library for ``env`` (trained by the command in docs/benchmarks.md)."""
+def shipped_libraries() -> dict[str, tuple[str, Path]]:
+    """env name -> (registry name, path) of every env's shipped default library."""
+    from trainer.envs import ENV_SPECS  # lazy: importing trainer.assets stays torch-free
+
+    return {name: (spec.shipped_library.name, LIBRARIES_DIR / spec.shipped_library.dir)
+            for name, spec in ENV_SPECS.items() if spec.shipped_library is not None}
+
+
+def default_library_path(env: str | None = None) -> Path:
+    """Path of the shipped default library for ``env`` (default: the default env), trained by
+    the command in docs/benchmarks.md."""
+    from trainer.envs import DEFAULT_ENV
+
+    env = DEFAULT_ENV if env is None else env
     try:
-        return LIBRARIES_DIR / DEFAULT_LIBRARIES[env]
+        return shipped_libraries()[env][1]
     except KeyError:
         raise ValueError(f"no default library is shipped for env {env!r}") from None

@@ -1,12 +1,12 @@
-"""Environments: each declares its features, bounds and horizon (an EnvSpec)."""
+"""Environments: each declares its features, bounds, horizon and the rest of its facts (an EnvSpec).
+
+Adding an env: its module (an ``EnvSpec`` with its batched factory, defaults and budgets) plus
+its spec in the tuple that builds ``ENV_SPECS`` below. Nothing else switches on an env's name.
+"""
 
 from __future__ import annotations
 
-from typing import Protocol
-
-import torch
-
-from trainer.envs.base import EnvSpec, Feature, TaskReward
+from trainer.envs.base import BatchedEnv, EnvSpec, Feature, ShippedLibrary, TaskReward
 from trainer.envs.planar import PLANAR, BatchedPlanar, PlanarEnv
 
 from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
@@ -14,16 +14,9 @@ from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
 )
 
 ENV_SPECS: dict[str, EnvSpec] = {s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH)}
-
-
-class BatchedEnv(Protocol):
-    """n envs as one: reset() -> (n, obs_dim), step(actions) -> (n, obs_dim); no auto-reset."""
-
-    n_envs: int
-
-    def reset(self) -> torch.Tensor: ...
-    def step(self, action: torch.Tensor) -> torch.Tensor: ...
-    def close(self) -> None: ...
+# The env that commands and the service use when none is named (its shipped library is the
+# service's main default).
+DEFAULT_ENV = PLANAR.name
 
 
 def get_env_spec(name: str) -> EnvSpec:
@@ -35,29 +28,43 @@ def get_env_spec(name: str) -> EnvSpec:
 
 def can_reset_to(spec: EnvSpec) -> bool:
     """Whether the env's batched form can start episodes at given states (``reset_to``)."""
-    return spec.name == PLANAR.name
+    return spec.can_reset_to
 
 
 def batch_limit(spec: EnvSpec) -> int:
     """Most envs one batched env should hold: torch batches are free, MuJoCo copies are not."""
-    from trainer.envs.batched import LockstepEnvs
-
-    return 1 << 20 if spec.name == PLANAR.name else LockstepEnvs.max_batch
+    return spec.batch_limit
 
 
 def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
-    """The fastest batched implementation of an env: torch for planar, lockstep MuJoCo for Fetch."""
-    from trainer.envs.batched import LockstepEnvs
-
-    if spec.name == PLANAR.name:
-        return BatchedPlanar(n)
-    if spec.name == FETCH_REACH.name:
-        return LockstepEnvs(spec.name, FetchReachEnv, n)
-    if spec.name == FETCH_PUSH.name:
-        return LockstepEnvs(spec.name, FetchPushPrimitivesEnv, n)
-    raise ValueError(f"no batched implementation of env {spec.name!r}")
+    """The env's fastest batched implementation (its spec's ``make_batched``)."""
+    if spec.make_batched is None:
+        raise ValueError(f"no batched implementation of env {spec.name!r}")
+    return spec.make_batched(n)
 
 
-__all__ = ["ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH", "Feature", "PLANAR",
-           "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv", "PlanarEnv", "TaskReward",
-           "batch_limit", "can_reset_to", "get_env_spec", "make_batched_env"]
+def feature_table(specs: tuple[EnvSpec, ...] | None = None) -> str:
+    """The Markdown table of every env's features (docs/spec.md section 3 is this table)."""
+    rows = ["| Env | Feature | Dim | Range | Tasks |", "|---|---|---|---|---|"]
+    for spec in specs if specs is not None else tuple(ENV_SPECS.values()):
+        for i, f in enumerate(sorted(spec.features, key=lambda f: f.start)):
+            env = f"`{spec.name}`" if i == 0 else ""
+            tasks = "yes" if f.name in spec.disc_features else ""
+            rows.append(f"| {env} | `{f.name}` | {f.dim} | {_box(f)} | {tasks} |")
+    return "\n".join(rows) + "\n"
+
+
+def _box(f: Feature) -> str:
+    def num(x: float) -> str:
+        return f"{x:g}"
+
+    if len(set(f.low)) == 1 and len(set(f.high)) == 1:
+        power = "" if f.dim == 1 else {2: "²", 3: "³"}.get(f.dim, f"^{f.dim}")
+        return f"[{num(f.low[0])}, {num(f.high[0])}]{power}"
+    return " × ".join(f"[{num(lo)}, {num(hi)}]" for lo, hi in zip(f.low, f.high, strict=True))
+
+
+__all__ = ["DEFAULT_ENV", "ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH",
+           "Feature", "PLANAR", "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv",
+           "PlanarEnv", "ShippedLibrary", "TaskReward", "batch_limit", "can_reset_to",
+           "feature_table", "get_env_spec", "make_batched_env"]

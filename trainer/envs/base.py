@@ -1,14 +1,35 @@
-"""What every environment declares: named features, workspace bounds, horizon."""
+"""What every environment declares: named features, workspace bounds, horizon, and the facts
+the rest of the code asks about it (batched form, pretraining defaults, matching and evaluation
+choices, shipped library), so that nothing outside an env's own module switches on its name."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import torch
 
 # A batched task reward r(s, s') over (B, d) tensors of discriminator-space states.
 TaskReward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class BatchedEnv(Protocol):
+    """n envs as one: reset() -> (n, obs_dim), step(actions) -> (n, obs_dim); no auto-reset."""
+
+    n_envs: int
+
+    def reset(self) -> torch.Tensor: ...
+    def step(self, action: torch.Tensor) -> torch.Tensor: ...
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class ShippedLibrary:
+    """A default skill library shipped inside the package for one env."""
+
+    dir: str  # directory under trainer/assets/libraries/
+    name: str  # the registry name the service registers it as on first start
 
 
 @dataclass(frozen=True)
@@ -32,6 +53,10 @@ class EnvSpec:
 
     ``disc_features`` are the features the skill discriminator sees; EPIC samples
     states in that reduced space, so tasks are compiled against ``matching_schema``.
+
+    Everything else that depends on the env lives here too: adding an env is its module plus
+    its spec in the tuple that builds ``trainer.envs.ENV_SPECS``. The mapping fields are
+    left out of the hash (so a spec is hashable) and are not to be mutated.
     """
 
     name: str
@@ -45,7 +70,23 @@ class EnvSpec:
     # and of DADS's modelled deltas.
     step_scale: float = 1.0
     notes: str = ""
-    extra: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, float] = field(default_factory=dict, hash=False)
+    # The fastest batched form of the env: n -> BatchedEnv (None: the env has none).
+    make_batched: Callable[[int], BatchedEnv] | None = None
+    # Whether the batched form can start episodes at given states (``reset_to``).
+    can_reset_to: bool = False
+    # Most envs one batched env should hold (torch batches are free, MuJoCo copies are not);
+    # the default is LockstepEnvs.max_batch.
+    batch_limit: int = 64
+    # Pretraining defaults (PretrainConfig fields), under explicit overrides; a field the
+    # algorithm lacks (apt_weight for DADS) does not apply.
+    pretrain_defaults: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    # SamplingConfig entries recommended with local EPIC sampling (pair_mode "step").
+    local_matching: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    # EvalBudget fields that differ from its defaults (sized to what one rollout costs).
+    eval_budget: Mapping[str, int] = field(default_factory=dict, hash=False)
+    # The default library shipped for this env, if any.
+    shipped_library: ShippedLibrary | None = None
 
     def feature(self, name: str) -> Feature:
         for f in self.features:

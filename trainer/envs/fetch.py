@@ -32,11 +32,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from trainer.envs.base import EnvSpec, Feature, TaskReward
+from trainer.envs.base import EnvSpec, Feature, ShippedLibrary, TaskReward
+from trainer.envs.batched import LockstepEnvs
 
 REACH_HORIZON = 50
 PUSH_HORIZON = 10
-# Push primitive geometry (PAPER.md, "Environments (ref)").
+# Push primitive geometry (the paper's reference code).
 PUSH_X = (1.1, 1.5)
 PUSH_Y = (0.4, 1.0)
 PUSH_OFFSET = 0.10  # a push starts this far before the block and ends this far past it
@@ -46,6 +47,18 @@ _LOW_STEP = 0.05  # metres per unit action per low-level step (FetchEnv's mocap 
 _PUSH_SPEED = 0.03  # metres per low-level step while in contact: slow enough not to fling the block
 _CONTACT = 0.035  # gripper centre to block centre when touching (block half-size + finger)
 
+
+def _batched_reach(n: int) -> LockstepEnvs:
+    return LockstepEnvs(FETCH_REACH.name, FetchReachEnv, n)
+
+
+def _batched_push(n: int) -> LockstepEnvs:
+    return LockstepEnvs(FETCH_PUSH.name, FetchPushPrimitivesEnv, n)
+
+
+# Pretraining defaults are sized for a 2-core CPU (docs/benchmarks.md has the wall times). MuJoCo
+# steps are dear, so the Fetch envs run fewer copies and more updates per iteration. Local EPIC
+# sampling keeps the uniform cube it was measured with (no local_matching entries).
 FETCH_REACH = EnvSpec(
     name="fetch_reach",
     gym_id="skillmatch/FetchReach-v0",
@@ -62,6 +75,18 @@ FETCH_REACH = EnvSpec(
     skill_steps=REACH_HORIZON,
     step_scale=_LOW_STEP,
     notes="FetchReach-v4, native 4-D action, 50 steps, discriminator on gripper xyz",
+    make_batched=_batched_reach,
+    batch_limit=LockstepEnvs.max_batch,
+    # At these budgets the APT term, and the positive logit on 2 of 3 seeds, drove every Reach
+    # skill into one corner of the box; the contrastive logit alone spreads them
+    # (docs/decisions.md, "No APT on Fetch; the contrastive logit").
+    pretrain_defaults={"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
+                       "buffer_size": 160_000, "learning_starts": 4_096,
+                       "expl_decay_steps": 60_000, "apt_weight": 0.0,
+                       "logit_reward": "contrastive"},
+    # One rollout is MuJoCo: ~1000x dearer than planar's.
+    eval_budget={"oracle_skills": 1000, "env_cem_samples": 20, "env_cem_elites": 5},
+    shipped_library=ShippedLibrary(dir="fetch-reach-cic", name="fetch-reach-default"),
 )
 
 _REACH_LOW = np.array(FETCH_REACH.feature("grip").low)
@@ -84,6 +109,14 @@ FETCH_PUSH = EnvSpec(
     skill_steps=PUSH_HORIZON,
     step_scale=PUSH_OFFSET + _CONTACT + 0.015,  # one push moves the block ~0.14 m
     notes="FetchPush-v4 with 4 scripted pushes (+-x, +-y), 10 pushes, discriminator on block xy",
+    make_batched=_batched_push,
+    batch_limit=LockstepEnvs.max_batch,
+    pretrain_defaults={"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
+                       "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
+                       "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0,
+                       "logit_reward": "contrastive"},
+    # One push is ~20 arm steps; the sweep is halved (documented).
+    eval_budget={"oracle_skills": 500, "env_cem_samples": 16, "env_cem_elites": 4},
 )
 
 

@@ -12,11 +12,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from trainer.envs.base import EnvSpec, Feature, TaskReward
+from trainer.envs.base import EnvSpec, Feature, ShippedLibrary, TaskReward
 
 BOUND = 128.0
 ACTION_SCALE = 10.0
 HORIZON = 200
+
+
+def _batched(n: int) -> BatchedPlanar:
+    return BatchedPlanar(n)
+
 
 PLANAR = EnvSpec(
     name="planar",
@@ -28,6 +33,16 @@ PLANAR = EnvSpec(
     skill_steps=50,
     step_scale=ACTION_SCALE,
     notes="2-D point, start (0, 0), actions in [-1, 1]^2 scaled by 10, position clipped",
+    make_batched=_batched,
+    can_reset_to=True,
+    batch_limit=1 << 20,  # a torch batch: no copies to bound
+    # Episodes start anywhere in the box: the discriminator then sees transitions from the whole
+    # box EPIC samples, and every skill heads for its end point from anywhere (docs/decisions.md).
+    pretrain_defaults={"start_states": "uniform"},
+    # Local EPIC sampling, measured on this env's dev goals only (docs/decisions.md): offsets
+    # drawn from the library's own stored transitions.
+    local_matching={"offsets": "transitions"},
+    shipped_library=ShippedLibrary(dir="planar-cic", name="planar-default"),
 )
 
 def planar_step(pos: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

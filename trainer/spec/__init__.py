@@ -23,7 +23,7 @@ from trainer.spec.compiler import (
 from trainer.spec.errors import ERROR_CODES, SpecError
 from trainer.spec.interpret import CompiledReward
 from trainer.spec.parser import parse_expression
-from trainer.spec.schema import FETCH_SCHEMA, PLANAR_SCHEMA, FeatureSchema
+from trainer.spec.schema import FeatureSchema
 from trainer.spec.task import (
     GoalSpec,
     GoalTask,
@@ -41,9 +41,7 @@ from trainer.spec.typecheck import FUNCTIONS, SCALAR, ValueType, typecheck
 
 __all__ = [
     "ERROR_CODES",
-    "FETCH_SCHEMA",
     "FUNCTIONS",
-    "PLANAR_SCHEMA",
     "SCALAR",
     "CompiledReward",
     "CompiledSegment",

@@ -86,10 +86,3 @@ class FeatureSchema(Mapping[str, int]):
 
     def __repr__(self) -> str:
         return f"FeatureSchema({self._dims!r})"
-
-
-#: The planar point env: position in [-128, 128]^2.
-PLANAR_SCHEMA = FeatureSchema({"pos": 2})
-
-#: Fetch Reach / Push (gripper and block positions, gripper velocity, block relative to gripper).
-FETCH_SCHEMA = FeatureSchema({"grip": 3, "grip_vel": 3, "block": 3, "block_rel": 3})

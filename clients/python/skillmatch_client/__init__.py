@@ -5,8 +5,9 @@
     ...     sel = client.select(library="planar-default:stable",
     ...                         task=Goal(feature="pos", target=[20, 40]))
 
-The names below are loaded on first use, so ``import skillmatch_client`` itself costs
-next to nothing (httpx and pydantic are imported when a client or model is first touched).
+The names below are loaded on first use (but the exceptions, which import nothing), so
+``import skillmatch_client`` itself costs next to nothing (httpx and pydantic are imported when
+a client or model is first touched).
 """
 
 from __future__ import annotations
@@ -14,30 +15,30 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from skillmatch_client._exceptions import (
+    APIConnectionError,
+    APIError,
+    APIResponseValidationError,
+    APIStatusError,
+    APITimeoutError,
+    AuthenticationError,
+    BadRequestError,
+    ConflictError,
+    InternalServerError,
+    NotFoundError,
+    PayloadTooLargeError,
+    PermissionDeniedError,
+    RateLimitError,
+    SkillmatchError,
+    SpecError,
+    UnprocessableEntityError,
+    WaitTimeoutError,
+)
 from skillmatch_client._version import __version__
 
 if TYPE_CHECKING:
     from skillmatch_client._base import NOT_GIVEN, NotGiven
     from skillmatch_client._client import AsyncClient, Client
-    from skillmatch_client._exceptions import (
-        APIConnectionError,
-        APIError,
-        APIResponseValidationError,
-        APIStatusError,
-        APITimeoutError,
-        AuthenticationError,
-        BadRequestError,
-        ConflictError,
-        InternalServerError,
-        NotFoundError,
-        PayloadTooLargeError,
-        PermissionDeniedError,
-        RateLimitError,
-        SkillmatchError,
-        SpecError,
-        UnprocessableEntityError,
-        WaitTimeoutError,
-    )
     from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
     from skillmatch_client.tasks import Goal, Reward, Segment, Waypoints
     from skillmatch_client.types import (
@@ -55,20 +56,13 @@ if TYPE_CHECKING:
         Verification,
     )
 
+#: The submodule of each lazily loaded name; the rest of ``__all__`` (not imported above) are
+#: the response models of ``types``.
 _LAZY: dict[str, str] = {
     "Client": "_client", "AsyncClient": "_client",
     "NOT_GIVEN": "_base", "NotGiven": "_base",
     "SyncPage": "_pagination", "AsyncPage": "_pagination", "AsyncPaginator": "_pagination",
     "Goal": "tasks", "Reward": "tasks", "Segment": "tasks", "Waypoints": "tasks",
-    **dict.fromkeys([
-        "SkillmatchError", "APIError", "APIConnectionError", "APITimeoutError",
-        "APIResponseValidationError", "APIStatusError", "BadRequestError",
-        "AuthenticationError", "PermissionDeniedError", "NotFoundError", "ConflictError",
-        "PayloadTooLargeError", "UnprocessableEntityError", "SpecError", "RateLimitError",
-        "InternalServerError", "WaitTimeoutError"], "_exceptions"),
-    **dict.fromkeys([
-        "Library", "LibraryVersion", "Alias", "AliasEvent", "Verification", "LibraryRef",
-        "SegmentSkill", "Selection", "Job", "JobError", "JobEvent", "JobProgress"], "types"),
 }
 
 __all__ = [
@@ -117,13 +111,13 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
+    if name not in __all__:
         raise AttributeError(f"module 'skillmatch_client' has no attribute {name!r}")
+    module = _LAZY.get(name, "types")
     value = getattr(importlib.import_module(f"skillmatch_client.{module}"), name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(__all__))

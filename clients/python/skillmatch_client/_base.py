@@ -8,18 +8,24 @@ import os
 import random
 import time
 from collections.abc import Mapping
-from typing import Any, Self, TypeVar
+from typing import Any, Generic, Self, TypeVar
 from urllib.parse import quote
 
 import httpx
 from pydantic import BaseModel, ValidationError
 
-from skillmatch_client._exceptions import APIResponseValidationError
+from skillmatch_client._exceptions import (
+    APIConnectionError,
+    APIResponseValidationError,
+    APITimeoutError,
+    status_error,
+)
 from skillmatch_client._version import __version__
 
 log = logging.getLogger("skillmatch_client")
 
 M = TypeVar("M", bound=BaseModel)
+HttpT = TypeVar("HttpT", httpx.Client, httpx.AsyncClient)
 
 ENV_URL = "SKILLMATCH_URL"
 ENV_TOKEN = "SKILLMATCH_TOKEN"
@@ -108,24 +114,35 @@ def error_code(response: httpx.Response) -> str | None:
     return code if isinstance(code, str) else None
 
 
-class BaseClient:
-    """Configuration and policy; subclasses own the transport (sync or async httpx)."""
+class BaseClient(Generic[HttpT]):
+    """Configuration and policy; subclasses own the transport (a sync or async httpx client)
+    and drive the request loop."""
 
     initial_retry_delay: float = INITIAL_RETRY_DELAY
     max_retry_delay: float = MAX_RETRY_DELAY
+    _http_class: type[HttpT]  # made when no http_client is passed
+    _http: HttpT
     _owns_http: bool  # whether close() closes the httpx client
 
-    def __init__(self, *, base_url: str | httpx.URL | None, token: str | None,
-                 timeout: Timeout | NotGiven, max_retries: int,
-                 default_headers: Mapping[str, str] | None) -> None:
+    def __init__(self, base_url: str | httpx.URL | None = None, token: str | None = None, *,
+                 timeout: Timeout | NotGiven = NOT_GIVEN,
+                 max_retries: int = DEFAULT_MAX_RETRIES,
+                 http_client: HttpT | None = None,
+                 default_headers: Mapping[str, str] | None = None) -> None:
         if max_retries < 0:
             raise ValueError("max_retries must be >= 0")
         self.base_url = resolve_url(base_url)
         self.token = resolve_token(token)
+        if isinstance(timeout, NotGiven) and http_client is not None \
+                and http_client.timeout != httpx.Timeout(5.0):
+            timeout = http_client.timeout  # a custom httpx client's own timeout wins
         self.timeout: httpx.Timeout = DEFAULT_TIMEOUT if isinstance(timeout, NotGiven) \
             else as_timeout(timeout)
         self.max_retries = max_retries
         self._default_headers = dict(default_headers or {})
+        self._owns_http = http_client is None
+        self._http = http_client if http_client is not None else self._http_class()
+        self._attach_resources()
 
     # --- requests --------------------------------------------------------------------------
 
@@ -200,21 +217,20 @@ class BaseClient:
         log.info("retrying %s %s in %.2f s (%s; retry %d of %d)", request.method, request.url,
                  delay, why, retries_done + 1, max_retries)
 
+    def _attempts(self, method: str, p: str, *, params: Mapping[str, Any] | None, json: Any,
+                  headers: Mapping[str, str] | None, timeout: Timeout | NotGiven,
+                  max_retries: int | None) -> Attempts:
+        """The attempts of one :meth:`request` (its arguments, resolved)."""
+        return Attempts(self, method, self._url(p), params=self._clean_params(params),
+                        json=json, headers=self._headers(headers),
+                        timeout=self._timeout(timeout),
+                        max_retries=self.max_retries if max_retries is None else max_retries)
+
     # --- responses -------------------------------------------------------------------------
 
-    @staticmethod
-    def _parse(response: httpx.Response, model: type[M]) -> M:
-        try:
-            body = response.json()
-        except ValueError as e:
-            raise APIResponseValidationError(f"response is not JSON: {e}", response=response,
-                                             body=response.text) from None
-        try:
-            return model.model_validate(body)
-        except ValidationError as e:
-            raise APIResponseValidationError(
-                f"response does not match {model.__name__}: {e}", response=response,
-                body=body) from None
+    @classmethod
+    def _parse(cls, response: httpx.Response, model: type[M]) -> M:
+        return cls._validate(cls._json(response), model, response)
 
     @staticmethod
     def _validate(obj: Any, model: type[M], response: httpx.Response) -> M:
@@ -227,13 +243,18 @@ class BaseClient:
 
     def _page_body(self, response: httpx.Response, model: type[M]
                    ) -> tuple[list[M], str | None]:
-        body = self._json(response)
-        if not isinstance(body, dict) or not isinstance(body.get("items"), list):
-            raise APIResponseValidationError("response is not a page ({items, next_cursor})",
-                                             response=response, body=body)
-        items = [self._validate(x, model, response) for x in body["items"]]
+        body, items = self._page_items(response, model, "a page ({items, next_cursor})")
         cursor = body.get("next_cursor")
         return items, cursor if isinstance(cursor, str) and cursor else None
+
+    def _page_items(self, response: httpx.Response, model: type[M], what: str
+                    ) -> tuple[dict[str, Any], list[M]]:
+        """The JSON object of a page and its ``items``, each validated as ``model``."""
+        body = self._json(response)
+        if not isinstance(body, dict) or not isinstance(body.get("items"), list):
+            raise APIResponseValidationError(f"response is not {what}", response=response,
+                                             body=body)
+        return body, [self._validate(x, model, response) for x in body["items"]]
 
     @staticmethod
     def _json(response: httpx.Response) -> Any:
@@ -246,3 +267,54 @@ class BaseClient:
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base_url={self.base_url!r}, " \
                f"token={'***' if self.token else None}, max_retries={self.max_retries})"
+
+
+class Attempts:
+    """The retry policy of one request, without I/O: the sync and async request loops send,
+    close and sleep; after each attempt this says what comes next.
+
+    Per attempt: send :meth:`build`'s request, then call :meth:`after_error` (in the
+    ``except`` block of an ``httpx.TransportError``) or :meth:`after_response`. Each returns
+    the seconds to sleep before the next attempt (the retry is logged), or raises the SDK's
+    exception once the retries are spent or the error is not retryable; ``after_response``
+    returns None when the response is the answer (below 400). Close a response before retrying.
+    """
+
+    def __init__(self, client: BaseClient[Any], method: str, url: str, *,
+                 params: dict[str, Any] | None, json: Any, headers: dict[str, str],
+                 timeout: httpx.Timeout, max_retries: int) -> None:
+        self._client = client
+        self._method, self._url, self._params, self._json = method, url, params, json
+        self._headers, self._timeout = headers, timeout
+        self.max_retries = max_retries
+        self.retries_done = 0
+
+    def build(self, http: httpx.Client | httpx.AsyncClient) -> httpx.Request:
+        """The request of the next attempt (a retry carries its number in a header)."""
+        if self.retries_done:
+            self._headers[RETRY_COUNT_HEADER] = str(self.retries_done)
+        return http.build_request(self._method, self._url, params=self._params, json=self._json,
+                                  headers=self._headers, timeout=self._timeout)
+
+    def after_error(self, request: httpx.Request, error: httpx.TransportError) -> float:
+        timed_out = isinstance(error, httpx.TimeoutException)
+        if self.retries_done < self.max_retries:
+            return self._retry(request, "timeout" if timed_out else type(error).__name__, None)
+        if timed_out:
+            raise APITimeoutError(f"request timed out: {self._method} {request.url}",
+                                  request=request) from error
+        raise APIConnectionError(f"connection error: {error or type(error).__name__} "
+                                 f"({self._method} {request.url})", request=request) from error
+
+    def after_response(self, request: httpx.Request, response: httpx.Response) -> float | None:
+        if response.status_code < 400:
+            return None
+        if self.retries_done < self.max_retries and self._client._should_retry(response):
+            return self._retry(request, f"status {response.status_code}", response)
+        raise status_error(response)
+
+    def _retry(self, request: httpx.Request, why: str, response: httpx.Response | None) -> float:
+        delay = self._client._retry_delay(self.retries_done, response)
+        self._client._log_retry(request, why, delay, self.retries_done, self.max_retries)
+        self.retries_done += 1
+        return delay

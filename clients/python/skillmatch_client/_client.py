@@ -10,15 +10,7 @@ from typing import Any, TypeVar
 import anyio
 import httpx
 
-from skillmatch_client._base import (
-    DEFAULT_MAX_RETRIES,
-    NOT_GIVEN,
-    RETRY_COUNT_HEADER,
-    BaseClient,
-    NotGiven,
-    Timeout,
-)
-from skillmatch_client._exceptions import APIConnectionError, APITimeoutError, status_error
+from skillmatch_client._base import NOT_GIVEN, Attempts, BaseClient, NotGiven, Timeout
 from skillmatch_client.resources.jobs import AsyncJobs, Jobs
 from skillmatch_client.resources.libraries import AsyncLibraries, Libraries
 from skillmatch_client.resources.selections import AsyncSelections, Selections
@@ -31,16 +23,7 @@ C = TypeVar("C", bound="Client")
 AC = TypeVar("AC", bound="AsyncClient")
 
 
-def _http_timeout(http_client: httpx.Client | httpx.AsyncClient | None,
-                  timeout: Timeout | NotGiven) -> Timeout | NotGiven:
-    """A custom httpx client's own timeout wins when ``timeout`` was not passed."""
-    if isinstance(timeout, NotGiven) and http_client is not None \
-            and http_client.timeout != httpx.Timeout(5.0):
-        return http_client.timeout
-    return timeout
-
-
-class Client(BaseClient):
+class Client(BaseClient[httpx.Client]):
     """Synchronous client of the skillmatch HTTP API.
 
     ``base_url`` defaults to ``$SKILLMATCH_URL`` (else ``http://127.0.0.1:8000``), ``token`` to
@@ -54,18 +37,8 @@ class Client(BaseClient):
     jobs: Jobs
     selections: Selections
 
-    def __init__(self, base_url: str | httpx.URL | None = None, token: str | None = None, *,
-                 timeout: Timeout | NotGiven = NOT_GIVEN,
-                 max_retries: int = DEFAULT_MAX_RETRIES,
-                 http_client: httpx.Client | None = None,
-                 default_headers: Mapping[str, str] | None = None) -> None:
-        super().__init__(base_url=base_url, token=token,
-                         timeout=_http_timeout(http_client, timeout), max_retries=max_retries,
-                         default_headers=default_headers)
-        self._owns_http = http_client is None
-        self._http = http_client if http_client is not None else httpx.Client()
-        self._sleep: Callable[[float], None] = time.sleep
-        self._attach_resources()
+    _http_class = httpx.Client
+    _sleep: Callable[[float], None] = staticmethod(time.sleep)
 
     # --- the one request loop --------------------------------------------------------------
 
@@ -74,47 +47,23 @@ class Client(BaseClient):
                 timeout: Timeout | NotGiven = NOT_GIVEN,
                 max_retries: int | None = None) -> httpx.Response:
         """Send one API request (with retries); the response of a 2xx/3xx, else raise."""
-        retries = self.max_retries if max_retries is None else max_retries
-        hdrs = self._headers(headers)
-        to = self._timeout(timeout)
-        done = 0
+        attempts = self._attempts(method, path, params=params, json=json, headers=headers,
+                                  timeout=timeout, max_retries=max_retries)
+        return self._send(attempts)
+
+    def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
-            if done:
-                hdrs[RETRY_COUNT_HEADER] = str(done)
-            request = self._http.build_request(method, self._url(path),
-                                               params=self._clean_params(params), json=json,
-                                               headers=hdrs, timeout=to)
+            request = attempts.build(self._http)
             try:
                 response = self._http.send(request)
-            except httpx.TimeoutException as e:
-                if done < retries:
-                    self._backoff(request, "timeout", done, retries, None)
-                    done += 1
-                    continue
-                raise APITimeoutError(f"request timed out: {method} {request.url}",
-                                      request=request) from e
             except httpx.TransportError as e:
-                if done < retries:
-                    self._backoff(request, type(e).__name__, done, retries, None)
-                    done += 1
-                    continue
-                raise APIConnectionError(f"connection error: {e or type(e).__name__} "
-                                         f"({method} {request.url})", request=request) from e
-            if response.status_code < 400:
-                return response
-            if done < retries and self._should_retry(response):
-                response.close()
-                self._backoff(request, f"status {response.status_code}", done, retries,
-                              response)
-                done += 1
+                self._sleep(attempts.after_error(request, e))
                 continue
-            raise status_error(response)
-
-    def _backoff(self, request: httpx.Request, why: str, done: int, retries: int,
-                 response: httpx.Response | None) -> None:
-        delay = self._retry_delay(done, response)
-        self._log_retry(request, why, delay, done, retries)
-        self._sleep(delay)
+            delay = attempts.after_response(request, response)
+            if delay is None:
+                return response
+            response.close()
+            self._sleep(delay)
 
     # --- top-level operations --------------------------------------------------------------
 
@@ -151,7 +100,7 @@ class Client(BaseClient):
         self.close()
 
 
-class AsyncClient(BaseClient):
+class AsyncClient(BaseClient[httpx.AsyncClient]):
     """Asynchronous client: the same surface as :class:`Client`, every call awaitable;
     ``list()`` methods return a paginator you ``await`` (first page) or ``async for`` over
     (every item)."""
@@ -160,64 +109,30 @@ class AsyncClient(BaseClient):
     jobs: AsyncJobs
     selections: AsyncSelections
 
-    def __init__(self, base_url: str | httpx.URL | None = None, token: str | None = None, *,
-                 timeout: Timeout | NotGiven = NOT_GIVEN,
-                 max_retries: int = DEFAULT_MAX_RETRIES,
-                 http_client: httpx.AsyncClient | None = None,
-                 default_headers: Mapping[str, str] | None = None) -> None:
-        super().__init__(base_url=base_url, token=token,
-                         timeout=_http_timeout(http_client, timeout), max_retries=max_retries,
-                         default_headers=default_headers)
-        self._owns_http = http_client is None
-        self._http = http_client if http_client is not None else httpx.AsyncClient()
-        self._sleep: Callable[[float], Awaitable[None]] = anyio.sleep
-        self._attach_resources()
+    _http_class = httpx.AsyncClient
+    _sleep: Callable[[float], Awaitable[None]] = staticmethod(anyio.sleep)
 
     async def request(self, method: str, path: str, *, params: Mapping[str, Any] | None = None,
                       json: Any = None, headers: Mapping[str, str] | None = None,
                       timeout: Timeout | NotGiven = NOT_GIVEN,
                       max_retries: int | None = None) -> httpx.Response:
-        retries = self.max_retries if max_retries is None else max_retries
-        hdrs = self._headers(headers)
-        to = self._timeout(timeout)
-        done = 0
+        attempts = self._attempts(method, path, params=params, json=json, headers=headers,
+                                  timeout=timeout, max_retries=max_retries)
+        return await self._send(attempts)
+
+    async def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
-            if done:
-                hdrs[RETRY_COUNT_HEADER] = str(done)
-            request = self._http.build_request(method, self._url(path),
-                                               params=self._clean_params(params), json=json,
-                                               headers=hdrs, timeout=to)
+            request = attempts.build(self._http)
             try:
                 response = await self._http.send(request)
-            except httpx.TimeoutException as e:
-                if done < retries:
-                    await self._backoff(request, "timeout", done, retries, None)
-                    done += 1
-                    continue
-                raise APITimeoutError(f"request timed out: {method} {request.url}",
-                                      request=request) from e
             except httpx.TransportError as e:
-                if done < retries:
-                    await self._backoff(request, type(e).__name__, done, retries, None)
-                    done += 1
-                    continue
-                raise APIConnectionError(f"connection error: {e or type(e).__name__} "
-                                         f"({method} {request.url})", request=request) from e
-            if response.status_code < 400:
-                return response
-            if done < retries and self._should_retry(response):
-                await response.aclose()
-                await self._backoff(request, f"status {response.status_code}", done, retries,
-                                    response)
-                done += 1
+                await self._sleep(attempts.after_error(request, e))
                 continue
-            raise status_error(response)
-
-    async def _backoff(self, request: httpx.Request, why: str, done: int, retries: int,
-                       response: httpx.Response | None) -> None:
-        delay = self._retry_delay(done, response)
-        self._log_retry(request, why, delay, done, retries)
-        await self._sleep(delay)
+            delay = attempts.after_response(request, response)
+            if delay is None:
+                return response
+            await response.aclose()
+            await self._sleep(delay)
 
     async def select(self, library: str, task: TaskLike, method: str = "cem", *,
                      metric: str | None = None, variant: str | None = None,

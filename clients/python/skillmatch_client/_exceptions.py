@@ -12,27 +12,6 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import httpx
 
-__all__ = [
-    "SkillmatchError",
-    "APIError",
-    "APIConnectionError",
-    "APITimeoutError",
-    "APIResponseValidationError",
-    "APIStatusError",
-    "BadRequestError",
-    "AuthenticationError",
-    "PermissionDeniedError",
-    "NotFoundError",
-    "ConflictError",
-    "PayloadTooLargeError",
-    "UnprocessableEntityError",
-    "SpecError",
-    "RateLimitError",
-    "InternalServerError",
-    "WaitTimeoutError",
-    "status_error",
-]
-
 
 class SkillmatchError(Exception):
     """Base class of every exception this SDK raises."""
@@ -214,3 +193,8 @@ def status_error(response: httpx.Response) -> APIStatusError:
     else:
         cls = _BY_STATUS.get(response.status_code, APIStatusError)
     return cls(message, response=response, body=body)
+
+
+#: Every exception class above, in the order defined, and :func:`status_error`.
+__all__ = [name for name, obj in list(globals().items())
+           if isinstance(obj, type) and issubclass(obj, SkillmatchError)] + ["status_error"]

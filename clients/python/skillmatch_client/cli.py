@@ -31,6 +31,12 @@ Command = Callable[[argparse.Namespace], int]
 EXIT_ERROR = 1
 EXIT_WAIT_TIMEOUT = 124
 
+# The server's /select enums, as plain strings (the SDK never imports the server; a test checks
+# these against its OpenAPI document).
+METHODS = ("cem", "random", "gd", "grid")
+METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale")
+VARIANTS = ("offline", "rollout")
+
 
 # --- helpers -------------------------------------------------------------------------------
 
@@ -143,14 +149,19 @@ def _guard(fn: Command) -> Command:
     return run
 
 
+def _add_server_args(g: argparse._ArgumentGroup, *, url_help: str, timeout_help: str) -> None:
+    """``--url``, ``--token``, ``--timeout``, ``--max-retries``: what :func:`_client` reads."""
+    g.add_argument("--url", default=None, help=url_help)
+    g.add_argument("--token", default=None, help="bearer token (default $SKILLMATCH_TOKEN)")
+    g.add_argument("--timeout", type=float, default=None, help=timeout_help)
+    g.add_argument("--max-retries", type=int, default=None)
+
+
 def _remote_parent() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
-    g = p.add_argument_group("server")
-    g.add_argument("--url", default=None,
-                   help="server URL (default $SKILLMATCH_URL, else http://127.0.0.1:8000)")
-    g.add_argument("--token", default=None, help="bearer token (default $SKILLMATCH_TOKEN)")
-    g.add_argument("--timeout", type=float, default=None, help="per-request timeout, seconds")
-    g.add_argument("--max-retries", type=int, default=None)
+    _add_server_args(p.add_argument_group("server"),
+                     url_help="server URL (default $SKILLMATCH_URL, else http://127.0.0.1:8000)",
+                     timeout_help="per-request timeout, seconds")
     p.add_argument("--json", action="store_true", help="machine-readable: one JSON document")
     return p
 
@@ -183,13 +194,9 @@ def cmd_select(args: argparse.Namespace) -> int:
 
 def _add_select_remote_args(p: argparse.ArgumentParser, *, standalone: bool) -> None:
     g = p.add_argument_group("remote (with --url or $SKILLMATCH_URL)")
-    g.add_argument("--url", default=None,
-                   help="run on this server instead of locally (default $SKILLMATCH_URL)")
-    g.add_argument("--token", default=None, help="bearer token (default $SKILLMATCH_TOKEN)")
-    g.add_argument("--timeout", type=float, default=None, help="request timeout, seconds")
-    g.add_argument("--max-retries", type=int, default=None)
-    g.add_argument("--metric", default=None,
-                   choices=["epic", "l1", "l2", "l1_scale", "l2_scale"])
+    _add_server_args(g, url_help="run on this server instead of locally (default $SKILLMATCH_URL)",
+                     timeout_help="request timeout, seconds")
+    g.add_argument("--metric", default=None, choices=METRICS)
     g.add_argument("--budget", default=None, help="JSON search budget of the method")
     if not standalone:
         g.add_argument("--local", action="store_true",
@@ -218,8 +225,8 @@ def _add_select(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p.add_argument("--library", required=True,
                    help="registry reference: name (latest), name@3 or name:alias")
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
-    p.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
-    p.add_argument("--variant", default=None, choices=["offline", "rollout"])
+    p.add_argument("--method", default="cem", choices=METHODS)
+    p.add_argument("--variant", default=None, choices=VARIANTS)
     p.add_argument("--sampling", default=None, help="JSON overrides of the EPIC sampling")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--json", action="store_true", help="one JSON line")

@@ -10,6 +10,7 @@ from service.api.deps import SessionDep, WriteAuth
 from service.api.routes import errors
 from service.jobs import queue
 from service.jobs.schemas import (
+    JOB_KINDS,
     IdempotencyKey,
     JobCreate,
     JobEventPage,
@@ -26,26 +27,15 @@ router = APIRouter(prefix="/jobs", tags=["jobs"], responses=errors(400, 404, 413
 JobId = Annotated[str, Path(max_length=64, description="Job id.")]
 MAX_EVENTS = 1000
 
-_EXAMPLES = {
-    "pretrain": {"summary": "Pretrain a CIC library and register it",
-                 "value": {"kind": "pretrain", "params": {
-                     "env": "planar", "skill_dim": 4, "steps": 200_000, "seed": 0,
-                     "library": "my-planar"}}},
-    "finetune": {"summary": "Finetune the IRM-selected skill on a goal",
-                 "value": {"kind": "finetune", "params": {
-                     "library": "planar-default:stable",
-                     "task": {"goal": {"feature": "pos", "target": [60, 60]}},
-                     "method": "cem", "steps": 20_000, "seed": 0}}},
-    "evaluate": {"summary": "The zero-shot comparison table",
-                 "value": {"kind": "evaluate", "params": {
-                     "library": "planar-default", "task": {"reward": "-dist(pos, [50, -30])"},
-                     "methods": ["irm_cem", "irm_random", "grid", "random"], "seeds": 3}}},
-}
+# One example request per kind (JOB_KINDS): its summary and its params model's example.
+_EXAMPLES = {k.name: {"summary": k.summary, "value": {"kind": k.name, "params": k.example}}
+             for k in JOB_KINDS.values()}
+_KINDS = [*JOB_KINDS]
 
 
 @router.post("", response_model=JobRead, status_code=202, dependencies=[WriteAuth],
              responses=errors(401, 409),
-             summary="Submit a pretrain, finetune or evaluate job (queued; 202)")
+             summary=f"Submit a {', '.join(_KINDS[:-1])} or {_KINDS[-1]} job (queued; 202)")
 def submit(session: SessionDep, response: Response,
            body: Annotated[JobCreate, Body(openapi_examples=_EXAMPLES)],
            idempotency_key: Annotated[IdempotencyKey | None, Header(

@@ -17,7 +17,7 @@ from skillmatch_client._base import (
     Timeout,
     path,
 )
-from skillmatch_client._exceptions import APIResponseValidationError, WaitTimeoutError
+from skillmatch_client._exceptions import WaitTimeoutError
 from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
 from skillmatch_client.resources._resource import AsyncResource, SyncResource
 from skillmatch_client.types import Job, JobEvent
@@ -74,27 +74,35 @@ class _Watcher:
             self.bar.close()
 
 
-def _next_sleep(deadline: float | None, interval: float) -> float:
-    if deadline is None:
-        return interval
-    return max(0.0, min(interval, deadline - time.monotonic()))
+class _Deadline:
+    """The clock of a polling loop (``follow``, ``wait``): ``timeout`` seconds from now, or
+    none."""
+
+    def __init__(self, job_id: str, timeout: float | None) -> None:
+        self.job_id = job_id
+        self.timeout = timeout
+        self.at = None if timeout is None else time.monotonic() + timeout
+
+    def next_sleep(self, interval: float, job: Job | None = None) -> float:
+        """Seconds to sleep before the next poll; past the deadline, raise
+        :class:`WaitTimeoutError` (with the last polled ``job``, when given)."""
+        if self.at is None:
+            return interval
+        if time.monotonic() >= self.at:
+            if job is None:
+                raise WaitTimeoutError(f"job {self.job_id} is still running after {self.timeout} s")
+            raise WaitTimeoutError(f"job {job.id} is still {job.status} after {self.timeout} s",
+                                   job=job)
+        return max(0.0, min(interval, self.at - time.monotonic()))
 
 
-def _event_page(client: BaseClient, response: httpx.Response
+def _event_page(client: BaseClient[Any], response: httpx.Response
                 ) -> tuple[list[JobEvent], str | None]:
     """``{items, next_after, has_more}``: the cursor is ``next_after`` while ``has_more``."""
-    body = client._json(response)
-    if not isinstance(body, dict) or not isinstance(body.get("items"), list):
-        raise APIResponseValidationError("response is not an event page", response=response,
-                                         body=body)
-    items = [client._validate(x, JobEvent, response) for x in body["items"]]
+    body, items = client._page_items(response, JobEvent, "an event page")
     nxt = body.get("next_after")
     more = bool(body.get("has_more")) and nxt is not None and bool(items)
     return items, str(nxt) if more else None
-
-
-def _timed_out(job: Job, timeout: float | None) -> WaitTimeoutError:
-    return WaitTimeoutError(f"job {job.id} is still {job.status} after {timeout} s", job=job)
 
 
 class Jobs(SyncResource):
@@ -148,7 +156,7 @@ class Jobs(SyncResource):
                timeout: float | None = None) -> Iterator[JobEvent]:
         """Yield the job's events as they come, until the job is done (then the last ones)."""
         job_id = _job_id(job)
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = _Deadline(job_id, timeout)
         while True:
             done = self.get(job_id).done
             for event in self.events(job_id, after=after):
@@ -156,9 +164,7 @@ class Jobs(SyncResource):
                 yield event
             if done:
                 return
-            if deadline is not None and time.monotonic() >= deadline:
-                raise WaitTimeoutError(f"job {job_id} is still running after {timeout} s")
-            self._client._sleep(_next_sleep(deadline, poll_interval))
+            self._client._sleep(deadline.next_sleep(poll_interval))
 
     def wait(self, job: str | Job, *, timeout: float | None = None,
              poll_interval: float = 1.0, progress: Progress = False,
@@ -168,7 +174,7 @@ class Jobs(SyncResource):
         :class:`WaitTimeoutError`; the job goes on. ``progress=True`` draws a bar on stderr
         (tqdm when installed); a callable gets every polled :class:`Job` instead."""
         job_id = _job_id(job)
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = _Deadline(job_id, timeout)
         watcher = _Watcher(job_id, progress, file)
         try:
             while True:
@@ -176,9 +182,7 @@ class Jobs(SyncResource):
                 watcher(current)
                 if current.done:
                     return current
-                if deadline is not None and time.monotonic() >= deadline:
-                    raise _timed_out(current, timeout)
-                self._client._sleep(_next_sleep(deadline, poll_interval))
+                self._client._sleep(deadline.next_sleep(poll_interval, current))
         finally:
             watcher.close()
 
@@ -226,7 +230,7 @@ class AsyncJobs(AsyncResource):
                      poll_interval: float = 1.0, timeout: float | None = None
                      ) -> AsyncIterator[JobEvent]:
         job_id = _job_id(job)
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = _Deadline(job_id, timeout)
         while True:
             done = (await self.get(job_id)).done
             async for event in self.events(job_id, after=after):
@@ -234,15 +238,13 @@ class AsyncJobs(AsyncResource):
                 yield event
             if done:
                 return
-            if deadline is not None and time.monotonic() >= deadline:
-                raise WaitTimeoutError(f"job {job_id} is still running after {timeout} s")
-            await self._client._sleep(_next_sleep(deadline, poll_interval))
+            await self._client._sleep(deadline.next_sleep(poll_interval))
 
     async def wait(self, job: str | Job, *, timeout: float | None = None,
                    poll_interval: float = 1.0, progress: Progress = False,
                    file: TextIO | None = None) -> Job:
         job_id = _job_id(job)
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = _Deadline(job_id, timeout)
         watcher = _Watcher(job_id, progress, file)
         try:
             while True:
@@ -250,8 +252,6 @@ class AsyncJobs(AsyncResource):
                 watcher(current)
                 if current.done:
                     return current
-                if deadline is not None and time.monotonic() >= deadline:
-                    raise _timed_out(current, timeout)
-                await self._client._sleep(_next_sleep(deadline, poll_interval))
+                await self._client._sleep(deadline.next_sleep(poll_interval, current))
         finally:
             watcher.close()

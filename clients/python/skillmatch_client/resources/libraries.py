@@ -46,6 +46,12 @@ def _register_body(artifact_path: str, lineage: dict[str, Any] | None,
     return body
 
 
+def _alias_history_path(name: str, alias: str | None) -> str:
+    if alias is None:
+        return path("libraries", name, "alias-history")
+    return path("libraries", name, "aliases", alias, "history")
+
+
 class Libraries(SyncResource):
     def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> SyncPage[Library]:
         """Libraries by name; iterate the page for all of them."""
@@ -114,9 +120,8 @@ class Libraries(SyncResource):
                       limit: int | None = None, timeout: T = NOT_GIVEN
                       ) -> SyncPage[AliasEvent]:
         """Alias moves, newest first: of one alias, or of every alias of the library."""
-        p = path("libraries", name, "aliases", alias, "history") if alias is not None \
-            else path("libraries", name, "alias-history")
-        return self._page(p, AliasEvent, {"limit": limit}, timeout)
+        return self._page(_alias_history_path(name, alias), AliasEvent, {"limit": limit},
+                          timeout)
 
 
 class AsyncLibraries(AsyncResource):
@@ -182,6 +187,5 @@ class AsyncLibraries(AsyncResource):
     def alias_history(self, name: str, alias: str | None = None, *,
                       limit: int | None = None, timeout: T = NOT_GIVEN
                       ) -> AsyncPaginator[AliasEvent]:
-        p = path("libraries", name, "aliases", alias, "history") if alias is not None \
-            else path("libraries", name, "alias-history")
-        return self._page(p, AliasEvent, {"limit": limit}, timeout)
+        return self._page(_alias_history_path(name, alias), AliasEvent, {"limit": limit},
+                          timeout)

@@ -1,7 +1,7 @@
-"""Batched EPIC matching for DADS skill dynamics (DESIGN.md section 4, last paragraph).
+"""Batched EPIC matching for DADS skill dynamics (docs/architecture.md, "The math of batched EPIC").
 
 The DADS intrinsic reward r(x, y, z) = log q_n((y - x) / delta_scale | x, z) is not linear in a
-skill embedding, so the CIC trick (trainer.epic.CICMatchingContext) does not apply. What is
+skill embedding, so the CIC trick (trainer.epic.cic.CICMatchingContext) does not apply. What is
 shared is the structure of the canonicalisation
 
     C(r)(z)_i = r(s_i, s'_i, z) + gamma mean_j r(s'_i, X_j(a_i), z) - mean_j r(s_i, X_j(s_i), z):
@@ -20,9 +20,9 @@ O(K N M C) exps, done in float64 (so the expansion's cancellation is harmless), 
 descent on z) each block is checkpointed: only z's embedding is kept, the block is recomputed in
 the backward pass.
 
-The states, canonical points and anchors are exactly trainer.epic.canonicalize's
+The states, canonical points and anchors are exactly trainer.epic.distance.canonicalize's
 (``samples.canonical_for``, ``samples.next_anchor``), so "shared" and "offset" (clipped or not)
-canonical sets agree with the slow reference ``trainer.epic.epic_distance_reference``.
+canonical sets agree with the slow reference ``epic_distance_reference`` (tests/trainer).
 """
 
 from __future__ import annotations
@@ -37,16 +37,15 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
-from trainer.epic import (
-    AblationMatcher,
-    AblationMetric,
-    EpicSamples,
+from trainer.epic.cic import AblationMatcher, AblationMetric, _param_dtype
+from trainer.epic.distance import (
     RewardFn,
-    _eval_reward,
+    _pairs_reward,
     batched_pearson_rho,
     canonicalize,
     rho_to_distance,
 )
+from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
 
@@ -54,10 +53,6 @@ logger = logging.getLogger(__name__)
 # enough to stay near the caches; larger blocks measured no faster on one CPU thread.
 DEFAULT_MAX_FLOATS = 1 << 22
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-def _param_dtype(dynamics: SkillDynamics) -> torch.dtype:
-    return next(iter(dynamics.parameters())).dtype
 
 
 def _to64(p: MixtureParams) -> MixtureParams:
@@ -159,7 +154,7 @@ class DADSAblationMatcher(AblationMatcher):
 class DADSMatchingContext:
     """A SkillDynamics on fixed EPIC samples: the z-independent state encodings, computed once.
 
-    Same interface as trainer.epic.CICMatchingContext (``build``, ``task``, ``task_for_reward``,
+    Same interface as trainer.epic.cic.CICMatchingContext (``build``, ``task``, ``task_for_reward``,
     ``ablation``, ``samples``, ``disc``), so callers can swap them. Building is cheap (2 N state
     encodings); the work is per candidate, see the module docstring. The encodings are a
     snapshot of the weights: rebuild after training the dynamics further.
@@ -318,9 +313,7 @@ class DADSMatchingContext:
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> DADSAblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""
-        with torch.no_grad():
-            r_ext = _eval_reward(reward_fn, self.samples.s, self.samples.s_next)
-        return DADSAblationMatcher(self, r_ext, metric)
+        return DADSAblationMatcher(self, _pairs_reward(reward_fn, self.samples), metric)
 
     # ----------------------------------------------------------------------------- storage
 

@@ -2,10 +2,10 @@
 
 CIC's discriminator scores a transition against a skill by the cosine between the pair embedding
 g(s, s') and the skill embedding h(z). The paper's intrinsic reward is the logit cos / T, linear in
-h(z), which gives the O(K e^2) closed form of ``trainer.epic.CICMatchingContext``. As a function of
-the state that logit is the cosine of an angle on the embedding sphere: flat near the skill's end
-point and flat again far from it. Pearson against a distance-shaped task reward then favours
-skills whose profile is broad over ones that end at the goal (measured on planar).
+h(z), which gives the O(K e^2) closed form of ``trainer.epic.cic.CICMatchingContext``. As a
+function of the state that logit is the cosine of an angle on the embedding sphere: flat near the
+skill's end point and flat again far from it. Pearson against a distance-shaped task reward then
+favours skills whose profile is broad over ones that end at the goal (measured on planar).
 
 The "vmf" reward is the von Mises-Fisher kernel of the same two embeddings,
 
@@ -26,18 +26,14 @@ import time
 import torch
 from torch import Tensor
 
-from trainer.epic import (
-    AblationMatcher,
-    AblationMetric,
-    CICLike,
-    EpicSamples,
+from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, _embed, _param_dtype
+from trainer.epic.distance import (
     RewardFn,
-    _embed,
-    _eval_reward,
-    _param_dtype,
+    _pairs_reward,
     canonicalize,
     pearson_distance_batched,
 )
+from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
 
@@ -95,7 +91,7 @@ class CICKernelContext:
 
     g_direct (N, e) for the Pearson pairs; g_next and g_s (N M, e) for the canonical pairs
     (s'_i, X_j) and (s_i, X_j), X_j around the anchor of each term as in ``canonicalize``.
-    Same interface as ``trainer.epic.CICMatchingContext``.
+    Same interface as ``trainer.epic.cic.CICMatchingContext`` (trainer.epic.MatchingContext).
     """
 
     def __init__(self, disc: CICLike, samples: EpicSamples, tau: float,
@@ -139,6 +135,4 @@ class CICKernelContext:
             return self.task(canonicalize(reward_fn, self.samples))
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> KernelAblationMatcher:
-        with torch.no_grad():
-            r_ext = _eval_reward(reward_fn, self.samples.s, self.samples.s_next)
-        return KernelAblationMatcher(self, r_ext, metric)
+        return KernelAblationMatcher(self, _pairs_reward(reward_fn, self.samples), metric)

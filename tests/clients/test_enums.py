@@ -1,0 +1,16 @@
+"""The SDK's CLI offers exactly the choices the server's OpenAPI document declares."""
+
+from __future__ import annotations
+
+import httpx
+from skillmatch_client import cli
+
+from tests.service.support import LiveServer
+
+
+def test_cli_choices_equal_the_server_enums(server: LiveServer) -> None:
+    doc = httpx.get(f"{server.url}/openapi.json", timeout=30).json()
+    props = doc["components"]["schemas"]["SelectRequest"]["properties"]
+    assert tuple(props["method"]["enum"]) == cli.METHODS
+    assert tuple(props["metric"]["enum"]) == cli.METRICS
+    assert tuple(props["variant"]["enum"]) == cli.VARIANTS

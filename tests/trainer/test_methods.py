@@ -1,0 +1,87 @@
+"""The registry of selection methods: what it declares is what runs and what is served."""
+
+from __future__ import annotations
+
+import inspect
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from trainer.epic import ABLATION_METRICS
+from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS, IRM
+from trainer.methods import (
+    METHOD_NAMES,
+    METHODS,
+    METRICS,
+    BudgetError,
+    budget_params,
+    get_method,
+)
+from trainer.select import select
+
+
+def _bowl(z: torch.Tensor) -> torch.Tensor:
+    return ((z - 0.3) ** 2).sum(dim=-1)
+
+
+@pytest.mark.parametrize("name", METHOD_NAMES)
+def test_every_method_runs_by_name_and_stays_in_the_support(name: str) -> None:
+    res = select(name, _bowl, 3, low=0.0, high=1.0, seed=0)
+    assert res.method == name and res.env_samples == 0
+    assert all(0.0 <= x <= 1.0 for x in res.skill)
+    assert res.loss == pytest.approx(float(_bowl(torch.tensor([res.skill]))[0]), abs=1e-9)
+
+
+@pytest.mark.parametrize("name", METHOD_NAMES)
+def test_budget_names_are_keywords_of_the_search_function(name: str) -> None:
+    m = METHODS[name]
+    params = inspect.signature(m.search).parameters
+    assert set(m.budget_names) <= set(params)
+    assert m.defaults() == {n: params[n].default for n in m.budget_names}
+
+
+def test_defaults_are_the_papers() -> None:
+    assert METHODS["cem"].defaults() == {"iterations": 5, "samples": 1000, "elites": 100}
+    assert METHODS["gd"].defaults()["lr"] == 5e-3
+
+
+def test_budget_checks_name_the_fields() -> None:
+    with pytest.raises(BudgetError, match="do not apply to method 'cem'") as e:
+        METHODS["cem"].check_budget({"n_points": 3})
+    assert e.value.fields == ["n_points"]
+    with pytest.raises(BudgetError, match="must not exceed") as e:
+        METHODS["cem"].check_budget({"samples": 10})  # the default 100 elites > 10 samples
+    assert e.value.fields == ["elites", "samples"]
+    with pytest.raises(BudgetError, match="at most"):
+        METHODS["gd"].check_budget({"steps": 5000, "restarts": 64})
+    with pytest.raises(BudgetError, match="must be int"):
+        METHODS["random"].check_budget({"n_candidates": 2.5})
+    with pytest.raises(BudgetError, match=r">= 1 and <= 100000"):
+        METHODS["random"].check_budget({"n_candidates": 0})
+    assert METHODS["gd"].check_budget({"lr": 1}) == {"lr": 1}
+    with pytest.raises(ValueError, match="valid: cem, random, gd, grid"):
+        get_method("annealing")
+
+
+def test_everything_else_derives_from_the_registry() -> None:
+    from service.jobs.schemas import EvaluateParams, FinetuneParams
+    from service.schemas import Budget, SelectRequest
+
+    assert METRICS[1:] == ABLATION_METRICS
+    assert set(IRM) == {m.eval_name for m in METHODS.values()} <= set(ALL_METHODS)
+    assert {m.eval_name for m in METHODS.values() if m.in_default_eval} <= set(DEFAULT_METHODS)
+    req = SelectRequest.model_json_schema()["properties"]
+    assert tuple(req["method"]["enum"]) == METHOD_NAMES
+    assert tuple(req["metric"]["enum"]) == METRICS
+    assert set(Budget.model_fields) == set(budget_params())
+    fin = FinetuneParams.model_json_schema()["properties"]["method"]["anyOf"][0]
+    assert tuple(fin["enum"]) == METHOD_NAMES
+    ev = EvaluateParams.model_json_schema()["properties"]["methods"]["items"]
+    assert set(ev["enum"]) == set(ALL_METHODS)
+
+
+def test_the_registry_imports_no_torch() -> None:
+    code = "import sys, trainer.methods; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

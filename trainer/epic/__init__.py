@@ -1,0 +1,76 @@
+"""EPIC distance between rewards and the batched skill matching losses built on it.
+
+``sampling`` draws the EPIC samples, ``distance`` canonicalises rewards and compares them by
+Pearson distance, ``cic`` is the CIC closed form, ``kernel`` the vmf skill reward, ``dads`` the
+DADS skill dynamics; ``context`` is the interface the three matching contexts share.
+"""
+
+from trainer.epic.cic import (
+    ABLATION_METRICS,
+    AblationMatcher,
+    AblationMetric,
+    CICLike,
+    CICMatchingContext,
+    TaskMatcher,
+)
+from trainer.epic.context import Matcher, MatchingContext
+from trainer.epic.dads import DADSMatchingContext
+from trainer.epic.distance import (
+    DEFAULT_MAX_PAIRS,
+    RewardFn,
+    batched_pearson_rho,
+    canonicalize,
+    epic_distance,
+    pearson_distance,
+    pearson_distance_batched,
+    rho_to_distance,
+)
+from trainer.epic.kernel import MAX_KERNEL_PAIRS, CICKernelContext
+from trainer.epic.sampling import (
+    ANCHORS,
+    OFFSETS,
+    SAMPLING_KINDS,
+    SAMPLING_VERSION,
+    SKILL_REWARDS,
+    Anchor,
+    EpicSamples,
+    Offsets,
+    SamplingConfig,
+    SamplingKind,
+    SkillReward,
+    make_samples,
+)
+
+__all__ = [
+    "ABLATION_METRICS",
+    "ANCHORS",
+    "DEFAULT_MAX_PAIRS",
+    "MAX_KERNEL_PAIRS",
+    "OFFSETS",
+    "SAMPLING_KINDS",
+    "SAMPLING_VERSION",
+    "SKILL_REWARDS",
+    "AblationMatcher",
+    "AblationMetric",
+    "Anchor",
+    "CICKernelContext",
+    "CICLike",
+    "CICMatchingContext",
+    "DADSMatchingContext",
+    "EpicSamples",
+    "Matcher",
+    "MatchingContext",
+    "Offsets",
+    "RewardFn",
+    "SamplingConfig",
+    "SamplingKind",
+    "SkillReward",
+    "TaskMatcher",
+    "batched_pearson_rho",
+    "canonicalize",
+    "epic_distance",
+    "make_samples",
+    "pearson_distance",
+    "pearson_distance_batched",
+    "rho_to_distance",
+]

@@ -1,0 +1,43 @@
+"""The interface shared by the matching contexts, so callers (trainer.matching) can swap them.
+
+A context holds a skill discriminator's z-independent work on fixed EPIC samples, and builds, per
+external reward, a matcher whose ``loss`` scores candidate skills. Three satisfy it:
+``CICMatchingContext`` (the CIC closed form, trainer.epic.cic), ``CICKernelContext`` (the vmf
+skill reward, trainer.epic.kernel) and ``DADSMatchingContext`` (DADS skill dynamics,
+trainer.epic.dads).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from torch import Tensor
+
+from trainer.epic.cic import AblationMetric
+from trainer.epic.distance import RewardFn
+from trainer.epic.sampling import EpicSamples
+
+
+class Matcher(Protocol):
+    """Scores candidate skills against one external reward (lower is a better match)."""
+
+    def loss(self, z: Tensor) -> Tensor:
+        """Loss per candidate, z (K, skill_dim) -> (K,) float64."""
+        ...
+
+
+class MatchingContext(Protocol):
+    """What trainer.matching needs from a context (all three contexts satisfy it)."""
+
+    @property
+    def samples(self) -> EpicSamples:
+        """The EPIC samples (Pearson pairs, canonical states) the context was built on."""
+        ...
+
+    def task_for_reward(self, reward_fn: RewardFn) -> Matcher:
+        """EPIC matcher: canonicalise reward_fn on the samples, compare by Pearson distance."""
+        ...
+
+    def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> Matcher:
+        """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs, no canonicalisation."""
+        ...

@@ -1,0 +1,181 @@
+"""The registry of skill-selection methods: the one place that names them.
+
+Each entry says which search function runs it, which budget parameters it takes (with their
+bounds; the defaults are the function's own keyword defaults), which matching metrics it can
+score and whether it draws environment samples. The CLI, the evaluation harness, the service's
+request schemas, its budget checks and the job schemas all derive from ``METHODS``. To add a
+method: write its search function (``loss_fn, skill_dim, low, high, seed, **budget`` ->
+``SelectionResult``, like those in ``trainer.select``) and add one ``SelectionMethod`` here.
+
+This module imports no torch: the search functions are named by dotted path and imported on
+first use, so argument parsers can offer the method names without loading the science stack.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from trainer.select import LossFn, SelectionResult
+
+# What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
+# (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
+METRICS: tuple[str, ...] = ("epic", "l1", "l2", "l1_scale", "l2_scale")
+DEFAULT_METRIC = "epic"
+SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")
+
+
+class BudgetError(ValueError):
+    """A budget a method cannot run; ``fields`` names the budget fields at fault."""
+
+    def __init__(self, message: str, fields: list[str]) -> None:
+        super().__init__(message)
+        self.fields = fields
+
+
+@dataclass(frozen=True)
+class BudgetParam:
+    """One search-budget keyword of a method, with the bounds a request may ask for."""
+
+    name: str
+    type: type[int] | type[float]
+    le: float
+    ge: float | None = None
+    gt: float | None = None
+    help: str = ""
+
+    def check(self, value: Any) -> None:
+        """ValueError unless ``value`` has the right type and lies within the bounds."""
+        number = not isinstance(value, bool)
+        ok = number and (isinstance(value, int) if self.type is int else
+                         isinstance(value, int | float))
+        if not ok:
+            raise BudgetError(f"budget.{self.name} must be {self.type.__name__}, got {value!r}",
+                              [self.name])
+        if (self.ge is not None and value < self.ge) or (self.gt is not None and value <= self.gt) \
+                or value > self.le:
+            low = f">= {self.ge}" if self.ge is not None else f"> {self.gt}"
+            raise BudgetError(f"budget.{self.name} must be {low} and <= {self.le}, got {value!r}",
+                              [self.name])
+
+
+# Checks across budget fields, given the method's defaults merged with the request.
+BudgetCheck = Callable[[Mapping[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class SelectionMethod:
+    name: str
+    search_path: str  # "module:function", imported on first use
+    budget: tuple[BudgetParam, ...]
+    summary: str
+    metrics: tuple[str, ...] = METRICS
+    env_samples: bool = False  # every IRM method picks z with no environment samples
+    in_default_eval: bool = True  # part of `skillmatch evaluate`'s default comparison
+    cross_check: BudgetCheck | None = None
+
+    @property
+    def eval_name(self) -> str:
+        """Its name in the evaluation harness's table (``irm_cem``)."""
+        return f"irm_{self.name}"
+
+    @property
+    def search(self) -> Callable[..., SelectionResult]:
+        module, _, attr = self.search_path.partition(":")
+        fn: Callable[..., SelectionResult] = getattr(importlib.import_module(module), attr)
+        return fn
+
+    @property
+    def budget_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.budget)
+
+    def defaults(self) -> dict[str, Any]:
+        """The budget the search function uses when a request gives none."""
+        params = inspect.signature(self.search).parameters
+        return {n: params[n].default for n in self.budget_names}
+
+    def check_budget(self, given: Mapping[str, Any]) -> dict[str, Any]:
+        """The given budget, checked (BudgetError names the first problem)."""
+        wrong = sorted(set(given) - set(self.budget_names))
+        if wrong:
+            raise BudgetError(f"budget field(s) {', '.join(wrong)} do not apply to method "
+                              f"{self.name!r} (it takes {', '.join(sorted(self.budget_names))})",
+                              wrong)
+        by_name = {p.name: p for p in self.budget}
+        for name, value in given.items():
+            by_name[name].check(value)
+        if self.cross_check is not None:
+            self.cross_check({**self.defaults(), **given})
+        return dict(given)
+
+    def run(self, loss_fn: LossFn, skill_dim: int, low: Any = 0.0, high: Any = 1.0,
+            seed: Any = 0, **budget: Any) -> SelectionResult:
+        return self.search(loss_fn, skill_dim, low, high, seed, **budget)
+
+
+def _cem_elites(b: Mapping[str, Any]) -> None:
+    if b["elites"] > b["samples"]:
+        raise BudgetError(f"budget.elites ({b['elites']}) must not exceed budget.samples "
+                          f"({b['samples']})", ["elites", "samples"])
+
+
+MAX_GD_EVALS = 100_000  # steps * restarts: bounds one gradient search
+
+
+def _gd_evals(b: Mapping[str, Any]) -> None:
+    if b["steps"] * b["restarts"] > MAX_GD_EVALS:
+        raise BudgetError(f"budget.steps * budget.restarts must be at most {MAX_GD_EVALS}",
+                          ["steps", "restarts"])
+
+
+_REGISTERED: tuple[SelectionMethod, ...] = (
+    SelectionMethod(
+        "cem", "trainer.select:select_cem",
+        (BudgetParam("iterations", int, ge=1, le=50),
+         BudgetParam("samples", int, ge=2, le=20_000),
+         BudgetParam("elites", int, ge=1, le=20_000, help="cem (<= samples)")),
+        "cross-entropy method on the loss (5 x 1000 samples, 100 elites)",
+        cross_check=_cem_elites),
+    SelectionMethod(
+        "random", "trainer.select:select_random",
+        (BudgetParam("n_candidates", int, ge=1, le=100_000),),
+        "the best of n uniform candidates"),
+    SelectionMethod(
+        "gd", "trainer.select:select_gd",
+        (BudgetParam("steps", int, ge=1, le=5_000),
+         BudgetParam("lr", float, gt=0.0, le=1.0),
+         BudgetParam("restarts", int, ge=1, le=64)),
+        "projected Adam on z through the differentiable loss",
+        cross_check=_gd_evals),
+    SelectionMethod(
+        "grid", "trainer.select:select_grid",
+        (BudgetParam("n_points", int, ge=2, le=10_000),),
+        "the URLB sweep along the diagonal of the support",
+        in_default_eval=False),
+)
+
+METHODS: dict[str, SelectionMethod] = {m.name: m for m in _REGISTERED}
+METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+DEFAULT_METHOD = "cem"
+
+
+def get_method(name: str) -> SelectionMethod:
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown selection method {name!r}; valid: "
+                         f"{', '.join(METHOD_NAMES)}") from None
+
+
+def budget_params() -> dict[str, tuple[BudgetParam, list[str]]]:
+    """Every budget keyword of any method, with the methods that take it (for request schemas)."""
+    out: dict[str, tuple[BudgetParam, list[str]]] = {}
+    for m in _REGISTERED:
+        for p in m.budget:
+            out.setdefault(p.name, (p, []))[1].append(m.name)
+    return out
+
