@@ -35,18 +35,39 @@ def server_env(workdir: Path, settings: Mapping[str, str], unset: Iterable[str])
     return env
 
 
-def start_server(env: Mapping[str, str], workdir: Path, *, ready_path: str = "/readyz",
-                 uvicorn_args: Sequence[str] = ()) -> tuple[subprocess.Popen[bytes], str]:
+def start_server(
+    env: Mapping[str, str],
+    workdir: Path,
+    *,
+    ready_path: str = "/readyz",
+    uvicorn_args: Sequence[str] = (),
+) -> tuple[subprocess.Popen[bytes], str]:
     """``uvicorn service.app:create_app`` on a free port, logging to ``workdir/server.log``;
     returns once ``ready_path`` answers 200 (exits if the server dies or takes over 120 s)."""
     port = free_port()
     log_path = workdir / "server.log"
     with log_path.open("wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory", "--host",
-             "127.0.0.1", "--port", str(port), *uvicorn_args, "--log-level", "warning",
-             "--no-access-log"],
-            env=dict(env), stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "service.app:create_app",
+                "--factory",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                *uvicorn_args,
+                "--log-level",
+                "warning",
+                "--no-access-log",
+            ],
+            env=dict(env),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+        )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

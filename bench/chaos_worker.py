@@ -30,17 +30,29 @@ from typing import Any
 import _support
 import httpx
 
-TINY_HP = {"n_envs": 32, "batch_size": 128, "learning_starts": 1024, "buffer_size": 20000,
-           "hidden": 64, "log_every": 20}
+TINY_HP = {
+    "n_envs": 32,
+    "batch_size": 128,
+    "learning_starts": 1024,
+    "buffer_size": 20000,
+    "hidden": 64,
+    "log_every": 20,
+}
 LIBRARY = "chaos"
 
 
 def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str, str]:
-    env = _support.server_env(workdir, {
-        "SKILLMATCH_WORKER": "false", "SKILLMATCH_REGISTER_DEFAULT": "false",
-        "SKILLMATCH_LEASE_SECONDS": str(lease), "OMP_NUM_THREADS": "1",
-        "PYTHONUNBUFFERED": "1"},
-        unset=("SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS", "SKILLMATCH_DATABASE_URL"))
+    env = _support.server_env(
+        workdir,
+        {
+            "SKILLMATCH_WORKER": "false",
+            "SKILLMATCH_REGISTER_DEFAULT": "false",
+            "SKILLMATCH_LEASE_SECONDS": str(lease),
+            "OMP_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1",
+        },
+        unset=("SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS", "SKILLMATCH_DATABASE_URL"),
+    )
     if database_url:
         env["SKILLMATCH_DATABASE_URL"] = database_url
     return env
@@ -48,9 +60,22 @@ def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str,
 
 def start_worker(env: dict[str, str], workdir: Path, name: str) -> subprocess.Popen[bytes]:
     with (workdir / f"worker-{name}.log").open("wb") as log:
-        return subprocess.Popen([sys.executable, "-m", "service.cli", "worker",
-                                 "--poll-interval", "0.2", "--worker-id", name], env=env,
-                                stdout=log, stderr=subprocess.STDOUT, cwd=_support.ROOT)
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "service.cli",
+                "worker",
+                "--poll-interval",
+                "0.2",
+                "--worker-id",
+                name,
+            ],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=_support.ROOT,
+        )
 
 
 def kill9(proc: subprocess.Popen[bytes]) -> None:
@@ -74,9 +99,16 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
         for i in range(args.rounds):
             late = i % 4 == 3
             frac = 0.9 if late else rng.uniform(0.05, 0.95)
-            body = {"kind": "pretrain", "params": {
-                "env": "planar", "steps": args.steps, "seed": i, "library": LIBRARY,
-                "hyperparameters": TINY_HP}}
+            body = {
+                "kind": "pretrain",
+                "params": {
+                    "env": "planar",
+                    "steps": args.steps,
+                    "seed": i,
+                    "library": LIBRARY,
+                    "hyperparameters": TINY_HP,
+                },
+            }
             job_id = c.post("/jobs", json=body).json()["id"]
             t0 = time.monotonic()
             killed_at = None
@@ -85,8 +117,12 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
                 p = j["progress"] or {}
                 if j["status"] in ("succeeded", "failed", "canceled"):
                     break
-                if j["status"] == "running" and p.get("total") and \
-                        p.get("step", 0) >= frac * p["total"] and p.get("step", 0) > 0:
+                if (
+                    j["status"] == "running"
+                    and p.get("total")
+                    and p.get("step", 0) >= frac * p["total"]
+                    and p.get("step", 0) > 0
+                ):
                     killed_at = p["step"] / p["total"]
                     if late:  # somewhere in the end of training, registration, or after
                         time.sleep(rng.uniform(0.0, 1.5))
@@ -100,30 +136,52 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
                 if j["status"] in ("succeeded", "failed", "canceled"):
                     break
                 time.sleep(0.1)
-            versions = [v for v in c.get(f"/libraries/{LIBRARY}/versions",
-                                         params={"limit": 200}).json().get("items", [])
-                        if (v.get("lineage") or {}).get("job_id") == job_id]
-            ok = j["status"] == "succeeded" and len(versions) == 1 and \
-                j["result"]["version"] == versions[0]["version"]
-            rounds.append({"job": job_id, "status": j["status"], "attempt": j["attempt"],
-                           "killed_at": killed_at, "late": late, "versions": len(versions),
-                           "ok": ok, "wall_s": round(time.monotonic() - t0, 2)})
+            versions = [
+                v
+                for v in c.get(f"/libraries/{LIBRARY}/versions", params={"limit": 200})
+                .json()
+                .get("items", [])
+                if (v.get("lineage") or {}).get("job_id") == job_id
+            ]
+            ok = (
+                j["status"] == "succeeded"
+                and len(versions) == 1
+                and j["result"]["version"] == versions[0]["version"]
+            )
+            rounds.append(
+                {
+                    "job": job_id,
+                    "status": j["status"],
+                    "attempt": j["attempt"],
+                    "killed_at": killed_at,
+                    "late": late,
+                    "versions": len(versions),
+                    "ok": ok,
+                    "wall_s": round(time.monotonic() - t0, 2),
+                }
+            )
             print(json.dumps(rounds[-1]), file=sys.stderr)
     finally:
         kill9(worker)
     lost = sum(not r["ok"] for r in rounds)
     killed = [r for r in rounds if r["killed_at"] is not None and r["attempt"] >= 2]
     return {
-        "bench": "chaos_worker", "backend": "postgresql" if args.database_url else "sqlite",
-        "rounds": len(rounds), "jobs_lost": lost,
+        "bench": "chaos_worker",
+        "backend": "postgresql" if args.database_url else "sqlite",
+        "rounds": len(rounds),
+        "jobs_lost": lost,
         "duplicate_registrations": sum(r["versions"] > 1 for r in rounds),
         "killed_mid_run": len(killed),
         "finished_before_kill": sum(r["attempt"] == 1 for r in rounds),
-        "attempts": {str(a): sum(r["attempt"] == a for r in rounds)
-                     for a in sorted({r["attempt"] for r in rounds})},
+        "attempts": {
+            str(a): sum(r["attempt"] == a for r in rounds)
+            for a in sorted({r["attempt"] for r in rounds})
+        },
         "recovery_s_median": round(statistics.median([r["wall_s"] for r in rounds]), 2)
-        if rounds else None,
-        "lease_s": args.lease, "steps_per_job": args.steps,
+        if rounds
+        else None,
+        "lease_s": args.lease,
+        "steps_per_job": args.steps,
         "wall_s": round(time.monotonic() - t_start, 1),
     }
 
@@ -133,8 +191,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--steps", type=int, default=12_800, help="env steps per pretrain job")
     ap.add_argument("--lease", type=float, default=3.0, help="SKILLMATCH_LEASE_SECONDS")
-    ap.add_argument("--database-url", default=None, help="default: a temporary SQLite file "
-                    "(a PostgreSQL URL must name an empty, existing database)")
+    ap.add_argument(
+        "--database-url",
+        default=None,
+        help="default: a temporary SQLite file "
+        "(a PostgreSQL URL must name an empty, existing database)",
+    )
     ap.add_argument("--timeout", type=float, default=180.0, help="per round")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()

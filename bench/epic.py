@@ -103,8 +103,14 @@ def main() -> None:
     max_err = max(abs(a - float(b)) for a, b in zip(loop_losses, fast, strict=True))
 
     # The opt-in vmf reward: no closed form, so fewer canonical samples.
-    vmf_cfg = SamplingConfig(kind=args.kind, n_pearson=args.n, n_canonical=args.vmf_m,
-                             seed=args.seed, skill_reward="vmf", vmf_temperature=args.vmf_tau)
+    vmf_cfg = SamplingConfig(
+        kind=args.kind,
+        n_pearson=args.n,
+        n_canonical=args.vmf_m,
+        seed=args.seed,
+        skill_reward="vmf",
+        vmf_temperature=args.vmf_tau,
+    )
     vmf_samples = make_samples(low, high, vmf_cfg)
     t0 = time.perf_counter()
     vmf_ctx = CICKernelContext.build(disc, vmf_samples, args.vmf_tau)

@@ -31,15 +31,15 @@ REACH_REFERENCE = [(1.0, 1.2, 1.0), (0.0, 0.0, 0.5), (1.5, 0.3, 0.45), (1.0, 1.0
 REACH_OURS = [(1.2, 0.6, 0.6), (1.5, 0.9, 0.8), (1.1, 1.0, 0.45), (1.6, 0.5, 0.7)]
 PUSH_GOALS = [(1.2, 0.55), (1.4, 0.55), (1.2, 0.9), (1.42, 0.88)]
 TASKS = {"reach": ("grip", "fetch_reach"), "push": ("block_xy", "fetch_push")}
-METHODS = ("irm_cem", "irm_gd", "irm_random", "env_rollout", "env_cem", "grid", "relabel",
-           "random")
+METHODS = ("irm_cem", "irm_gd", "irm_random", "env_rollout", "env_cem", "grid", "relabel", "random")
 
 
 def goals_for(task: str, low: torch.Tensor, high: torch.Tensor) -> list[list[float]]:
     if task == "push":
         return [list(g) for g in PUSH_GOALS]
-    clipped = [torch.maximum(torch.minimum(torch.tensor(g), high), low).tolist()
-               for g in REACH_REFERENCE]
+    clipped = [
+        torch.maximum(torch.minimum(torch.tensor(g), high), low).tolist() for g in REACH_REFERENCE
+    ]
     return [[round(x, 3) for x in g] for g in clipped] + [list(g) for g in REACH_OURS]
 
 
@@ -55,16 +55,20 @@ def summarize(lines: list[dict]) -> dict:
     by_lib: dict[str, list[dict]] = {}
     for line in lines:
         by_lib.setdefault(line["library"], []).append(line)
-    per_lib = {m: [statistics.mean(x["normalized"][m] for x in ls) for ls in by_lib.values()]
-               for m in methods}
+    per_lib = {
+        m: [statistics.mean(x["normalized"][m] for x in ls) for ls in by_lib.values()]
+        for m in methods
+    }
     return {
-        "bench": "fetch_eval", "libraries": list(by_lib), "goals": [x["goal"] for x in lines
-                                                                    if x["library"] == lines[0]["library"]],
+        "bench": "fetch_eval",
+        "libraries": list(by_lib),
+        "goals": [x["goal"] for x in lines if x["library"] == lines[0]["library"]],
         "algo": sorted({x["algo"] for x in lines}),
         "normalized": {m: [round(v, 1) for v in mean_se(per_lib[m])] for m in methods},
         "per_library": {m: [round(v, 1) for v in per_lib[m]] for m in methods},
-        "return_mean": {m: round(statistics.mean(x["return_mean"][m] for x in lines), 3)
-                        for m in methods},
+        "return_mean": {
+            m: round(statistics.mean(x["return_mean"][m] for x in lines), 3) for m in methods
+        },
         "env_steps": {m: max(x["env_steps"][m] for x in lines) for m in methods},
         "spearman_mean": round(statistics.mean(x["spearman"] for x in lines), 3),
         "gap_median": round(statistics.median(x["gap"] for x in lines), 3),
@@ -74,8 +78,13 @@ def summarize(lines: list[dict]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("libraries", nargs="*")
-    ap.add_argument("--summarize", nargs="+", default=None, metavar="JSONL",
-                    help="summarise per-goal lines written by earlier runs instead")
+    ap.add_argument(
+        "--summarize",
+        nargs="+",
+        default=None,
+        metavar="JSONL",
+        help="summarise per-goal lines written by earlier runs instead",
+    )
     ap.add_argument("--task", choices=sorted(TASKS))
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--seeds", type=int, default=3)
@@ -83,8 +92,12 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.summarize:
-        lines = [json.loads(x) for f in args.summarize for x in Path(f).read_text().splitlines()
-                 if '"normalized"' in x and '"bench"' not in x]
+        lines = [
+            json.loads(x)
+            for f in args.summarize
+            for x in Path(f).read_text().splitlines()
+            if '"normalized"' in x and '"bench"' not in x
+        ]
         print(json.dumps(summarize(lines)))
         return
     if not args.task or not args.libraries:
@@ -101,20 +114,35 @@ def main() -> None:
         goals = goals_for(args.task, *lib.env.disc_bounds())
         cache = TrajectoryCache(lib)
         for goal in goals:
-            task = compile_task(parse_task({"goal": {"feature": feature, "target": goal}}),
-                                lib.env.matching_schema)
+            task = compile_task(
+                parse_task({"goal": {"feature": feature, "target": goal}}), lib.env.matching_schema
+            )
             res = evaluate_task(lib, task, methods, seeds=args.seeds, cache=cache)
-            line = {"library": path, "algo": lib.algo, "task": args.task, "goal": goal,
-                    "gap": round(res["gap"], 4), "spearman": round(res["spearman"], 3),
-                    "rollouts_so_far": cache.rollouts,
-                    "normalized": {m: round(res["methods"][m]["normalized"], 2) for m in methods},
-                    "return_mean": {m: round(res["methods"][m]["return_mean"], 4) for m in methods},
-                    "env_steps": {m: res["methods"][m]["env_steps"] for m in methods},
-                    "skills": {m: res["methods"][m]["skills"] for m in methods}}
+            line = {
+                "library": path,
+                "algo": lib.algo,
+                "task": args.task,
+                "goal": goal,
+                "gap": round(res["gap"], 4),
+                "spearman": round(res["spearman"], 3),
+                "rollouts_so_far": cache.rollouts,
+                "normalized": {m: round(res["methods"][m]["normalized"], 2) for m in methods},
+                "return_mean": {m: round(res["methods"][m]["return_mean"], 4) for m in methods},
+                "env_steps": {m: res["methods"][m]["env_steps"] for m in methods},
+                "skills": {m: res["methods"][m]["skills"] for m in methods},
+            }
             lines.append(line)
             print(json.dumps(line), flush=True)
-    print(json.dumps({**summarize(lines), "task": args.task, "seeds": args.seeds,
-                      "wall_s": round(time.perf_counter() - t0, 1)}))
+    print(
+        json.dumps(
+            {
+                **summarize(lines),
+                "task": args.task,
+                "seeds": args.seeds,
+                "wall_s": round(time.perf_counter() - t0, 1),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -28,17 +28,24 @@ import httpx
 
 
 def start_server(library: Path, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    env = _support.server_env(workdir, {
-        "SKILLMATCH_AUTO_MIGRATE": "true", "SKILLMATCH_WORKER": "true",
-        "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library), "OMP_NUM_THREADS": "1"},
-        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS"))
+    env = _support.server_env(
+        workdir,
+        {
+            "SKILLMATCH_AUTO_MIGRATE": "true",
+            "SKILLMATCH_WORKER": "true",
+            "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library),
+            "OMP_NUM_THREADS": "1",
+        },
+        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR", "SKILLMATCH_TOKENS"),
+    )
     return _support.start_server(env, workdir)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--library-path", type=Path, default=None,
-                    help="default: the shipped planar library")
+    ap.add_argument(
+        "--library-path", type=Path, default=None, help="default: the shipped planar library"
+    )
     ap.add_argument("--goals", default="60,60;-80,40", help="x,y;x,y;...")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=50_000)
@@ -65,12 +72,22 @@ def main() -> None:
                 task = {"goal": {"feature": "pos", "target": goal}}
                 for seed in range(args.seeds):
                     rng = random.Random(1000 + seed)
-                    arms = {"irm_cem": {"method": "cem"},
-                            "random": {"skill": [rng.random() for _ in range(skill_dim)]}}
+                    arms = {
+                        "irm_cem": {"method": "cem"},
+                        "random": {"skill": [rng.random() for _ in range(skill_dim)]},
+                    }
                     for arm, extra in arms.items():
-                        body = {"kind": "finetune", "params": {
-                            "library": "planar-default", "task": task, "steps": args.steps,
-                            "seed": seed, "hyperparameters": hp, **extra}}
+                        body = {
+                            "kind": "finetune",
+                            "params": {
+                                "library": "planar-default",
+                                "task": task,
+                                "steps": args.steps,
+                                "seed": seed,
+                                "hyperparameters": hp,
+                                **extra,
+                            },
+                        }
                         r = c.post("/jobs", json=body)
                         r.raise_for_status()
                         jobs.append((goal, seed, arm, r.json()["id"]))
@@ -80,12 +97,18 @@ def main() -> None:
                 if j["status"] != "succeeded":
                     raise SystemExit(f"job {job_id} {j['status']}: {j['error']}")
                 res = j["result"]
-                rows.append({"goal": goal, "seed": seed, "arm": arm,
-                             "skill": [round(x, 3) for x in res["skill"]],
-                             "zero_shot": round(res["zero_shot_return"], 1),
-                             "final": round(res["final_return"], 1),
-                             "curve": [round(p["eval_return"], 1) for p in res["curve"]],
-                             "wall_s": res["wall_s"]})
+                rows.append(
+                    {
+                        "goal": goal,
+                        "seed": seed,
+                        "arm": arm,
+                        "skill": [round(x, 3) for x in res["skill"]],
+                        "zero_shot": round(res["zero_shot_return"], 1),
+                        "final": round(res["final_return"], 1),
+                        "curve": [round(p["eval_return"], 1) for p in res["curve"]],
+                        "wall_s": res["wall_s"],
+                    }
+                )
                 print(json.dumps(rows[-1]), file=sys.stderr)
         finally:
             server.send_signal(signal.SIGTERM)
@@ -93,20 +116,36 @@ def main() -> None:
     summary: dict[str, Any] = {}
     for arm in ("irm_cem", "random"):
         mine = [r for r in rows if r["arm"] == arm]
-        summary[arm] = {"zero_shot_mean": round(statistics.mean(r["zero_shot"] for r in mine), 1),
-                        "final_mean": round(statistics.mean(r["final"] for r in mine), 1)}
+        summary[arm] = {
+            "zero_shot_mean": round(statistics.mean(r["zero_shot"] for r in mine), 1),
+            "final_mean": round(statistics.mean(r["final"] for r in mine), 1),
+        }
     per_goal = {}
     for goal in goals:
         key = f"{goal[0]:g},{goal[1]:g}"
-        per_goal[key] = {arm: {"zero_shot": [r["zero_shot"] for r in rows
-                                             if r["goal"] == goal and r["arm"] == arm],
-                               "final": [r["final"] for r in rows
-                                         if r["goal"] == goal and r["arm"] == arm]}
-                         for arm in ("irm_cem", "random")}
-    print(json.dumps({"bench": "finetune_irm_vs_random", "library": str(lib),
-                      "steps": args.steps, "seeds": args.seeds, "hyperparameters": hp,
-                      "summary": summary, "per_goal": per_goal,
-                      "wall_s": round(time.monotonic() - t0, 1)}))
+        per_goal[key] = {
+            arm: {
+                "zero_shot": [
+                    r["zero_shot"] for r in rows if r["goal"] == goal and r["arm"] == arm
+                ],
+                "final": [r["final"] for r in rows if r["goal"] == goal and r["arm"] == arm],
+            }
+            for arm in ("irm_cem", "random")
+        }
+    print(
+        json.dumps(
+            {
+                "bench": "finetune_irm_vs_random",
+                "library": str(lib),
+                "steps": args.steps,
+                "seeds": args.seeds,
+                "hyperparameters": hp,
+                "summary": summary,
+                "per_goal": per_goal,
+                "wall_s": round(time.monotonic() - t0, 1),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,26 @@ from trainer.library import load_library
 from trainer.spec import compile_task, parse_task
 
 GOALS = {
-    "eval": [(100, 100), (100, -100), (-100, 100), (-100, -100), (100, 0), (-100, 0), (0, 100), (0, -100)],
-    "dev": [(60, 25), (-75, 45), (25, -85), (-45, -55), (115, -35), (-115, 75), (85, 115), (-20, 120)],
+    "eval": [
+        (100, 100),
+        (100, -100),
+        (-100, 100),
+        (-100, -100),
+        (100, 0),
+        (-100, 0),
+        (0, 100),
+        (0, -100),
+    ],
+    "dev": [
+        (60, 25),
+        (-75, 45),
+        (25, -85),
+        (-45, -55),
+        (115, -35),
+        (-115, 75),
+        (85, 115),
+        (-20, 120),
+    ],
 }
 
 
@@ -45,22 +63,37 @@ def main() -> None:
     for path in args.libraries:
         lib = load_library(path)
         for gx, gy in GOALS[args.goals]:
-            task = compile_task(parse_task({"goal": {"feature": "pos", "target": [gx, gy]}}),
-                                lib.env.matching_schema)
+            task = compile_task(
+                parse_task({"goal": {"feature": "pos", "target": [gx, gy]}}),
+                lib.env.matching_schema,
+            )
             res = evaluate_task(lib, task, methods, seeds=args.seeds, sampling=sampling)
             for m in methods:
                 table[m].append(res["methods"][m]["normalized"])
             spear.append(res["spearman"])
             gaps.append(res["gap"])
-            print(json.dumps({"library": path, "goal": [gx, gy], "gap": round(res["gap"], 1),
-                              "spearman": round(res["spearman"], 3),
-                              **{m: round(res["methods"][m]["normalized"], 1) for m in methods}}),
-                  flush=True)
-    summary = {"bench": "planar_eval", "goals": args.goals, "libraries": args.libraries,
-               "sampling": sampling, "seeds": args.seeds,
-               "normalized_mean": {m: round(statistics.mean(v), 1) for m, v in table.items()},
-               "spearman_mean": round(statistics.mean(spear), 3),
-               "gap_median": round(statistics.median(gaps), 1)}
+            print(
+                json.dumps(
+                    {
+                        "library": path,
+                        "goal": [gx, gy],
+                        "gap": round(res["gap"], 1),
+                        "spearman": round(res["spearman"], 3),
+                        **{m: round(res["methods"][m]["normalized"], 1) for m in methods},
+                    }
+                ),
+                flush=True,
+            )
+    summary = {
+        "bench": "planar_eval",
+        "goals": args.goals,
+        "libraries": args.libraries,
+        "sampling": sampling,
+        "seeds": args.seeds,
+        "normalized_mean": {m: round(statistics.mean(v), 1) for m, v in table.items()},
+        "spearman_mean": round(statistics.mean(spear), 3),
+        "gap_median": round(statistics.median(gaps), 1),
+    }
     print(json.dumps(summary))
 
 

@@ -48,8 +48,12 @@ def main() -> None:
         lib = load_library(path)
         picked, random_mean = [], []
         for goals in TASKS:
-            spec = {"waypoints": [{"goal": {"feature": "pos", "target": list(g)},
-                                   "steps": SEGMENT_STEPS} for g in goals]}
+            spec = {
+                "waypoints": [
+                    {"goal": {"feature": "pos", "target": list(g)}, "steps": SEGMENT_STEPS}
+                    for g in goals
+                ]
+            }
             task = compile_task(parse_task(spec), lib.env.matching_schema)
             for seed in range(args.seeds):
                 m = Matching.build(lib, sampling_config(lib, overrides, seed=seed))
@@ -59,10 +63,20 @@ def main() -> None:
             gen = torch.Generator().manual_seed(0)
             rand = torch.rand(500, len(goals), lib.skill_dim, generator=gen)
             random_mean.append(float(sequence_returns(lib, task, rand).mean()))
-        print(json.dumps({"bench": "planar_waypoints", "library": path, "sampling": overrides,
-                          "irm_cem_return_mean": round(sum(picked) / len(picked), 1),
-                          "random_return_mean": round(sum(random_mean) / len(random_mean), 1),
-                          "tasks": len(TASKS), "seeds": args.seeds}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "bench": "planar_waypoints",
+                    "library": path,
+                    "sampling": overrides,
+                    "irm_cem_return_mean": round(sum(picked) / len(picked), 1),
+                    "random_return_mean": round(sum(random_mean) / len(random_mean), 1),
+                    "tasks": len(TASKS),
+                    "seeds": args.seeds,
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

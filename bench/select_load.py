@@ -39,24 +39,35 @@ def pct(values: list[float], q: float) -> float:
 
 
 def make_task(rng: random.Random) -> dict[str, Any]:
-    return {"goal": {"feature": "pos", "target": [round(rng.uniform(-120, 120), 1),
-                                                  round(rng.uniform(-120, 120), 1)]}}
+    return {
+        "goal": {
+            "feature": "pos",
+            "target": [round(rng.uniform(-120, 120), 1), round(rng.uniform(-120, 120), 1)],
+        }
+    }
 
 
-def start_server(library_path: Path, workdir: Path,
-                 workers: int = 1) -> tuple[subprocess.Popen[bytes], str]:
-    env = _support.server_env(workdir, {
-        "SKILLMATCH_AUTO_MIGRATE": "true", "SKILLMATCH_WORKER": "false",
-        "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path)},
-        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR"))
+def start_server(
+    library_path: Path, workdir: Path, workers: int = 1
+) -> tuple[subprocess.Popen[bytes], str]:
+    env = _support.server_env(
+        workdir,
+        {
+            "SKILLMATCH_AUTO_MIGRATE": "true",
+            "SKILLMATCH_WORKER": "false",
+            "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path),
+        },
+        unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR"),
+    )
     if workers > 1:
         # migrate and register the default library once, so N processes do not race on it
         first, _ = start_server(library_path, workdir, 1)
         first.terminate()
         first.wait(30)
         env["SKILLMATCH_AUTO_MIGRATE"] = "false"
-    return _support.start_server(env, workdir, ready_path="/healthz",
-                                 uvicorn_args=["--workers", str(workers)])
+    return _support.start_server(
+        env, workdir, ready_path="/healthz", uvicorn_args=["--workers", str(workers)]
+    )
 
 
 async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
@@ -66,6 +77,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
     limits = httpx.Limits(max_connections=args.clients, max_keepalive_connections=args.clients)
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
     async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60, headers=headers) as c:
+
         async def warm() -> None:
             for task in pool:
                 r = await c.post("/select", json={**base, "task": task})
@@ -87,8 +99,9 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
                 task = make_task(crng) if args.distinct else crng.choice(pool)
                 t0 = time.perf_counter()
                 try:
-                    r = await c.post("/select", json={**base, "task": task,
-                                                      "seed": crng.randrange(1 << 30)})
+                    r = await c.post(
+                        "/select", json={**base, "task": task, "seed": crng.randrange(1 << 30)}
+                    )
                 except httpx.HTTPError:
                     errors += 1
                     continue
@@ -105,16 +118,24 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         await asyncio.gather(*(client(i) for i in range(args.clients)))
         wall = time.perf_counter() - t_start
     return {
-        "bench": "select_load", "url": url, "library": args.library, "method": args.method,
+        "bench": "select_load",
+        "url": url,
+        "library": args.library,
+        "method": args.method,
         "server_workers": args.server_workers if args.url is None else None,
-        "clients": args.clients, "duration_s": round(wall, 2), "tasks": "distinct" if args.distinct
-        else args.tasks, "requests": len(latencies), "errors": errors,
+        "clients": args.clients,
+        "duration_s": round(wall, 2),
+        "tasks": "distinct" if args.distinct else args.tasks,
+        "requests": len(latencies),
+        "errors": errors,
         "req_per_s": round(len(latencies) / wall, 1),
-        "p50_ms": round(pct(latencies, 50), 2), "p99_ms": round(pct(latencies, 99), 2),
+        "p50_ms": round(pct(latencies, 50), 2),
+        "p99_ms": round(pct(latencies, 99), 2),
         "server_matching_p50_ms": round(statistics.median(matching), 2) if matching else None,
         "server_matching_p99_ms": round(pct(matching, 99), 2),
         "server_total_p50_ms": round(statistics.median(server_total), 2) if server_total else None,
-        "cpu_count": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
+        "cpu_count": os.cpu_count(),
+        "loadavg_1m": round(os.getloadavg()[0], 2),
     }
 
 
@@ -129,8 +150,12 @@ def main() -> None:
     ap.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
     ap.add_argument("--tasks", type=int, default=32, help="size of the task pool")
     ap.add_argument("--distinct", action="store_true", help="a new task for every request")
-    ap.add_argument("--server-workers", type=int, default=2,
-                    help="uvicorn processes when the bench starts its own server")
+    ap.add_argument(
+        "--server-workers",
+        type=int,
+        default=2,
+        help="uvicorn processes when the bench starts its own server",
+    )
     args = ap.parse_args()
     proc = None
     tmp = None

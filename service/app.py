@@ -23,6 +23,7 @@ from trainer import __version__
 
 log = logging.getLogger(__name__)
 
+
 def prepare(state: ServiceState) -> None:
     """Start-up work that needs the DB: migration check, store clean-up, default library."""
     if state.settings.auto_migrate:
@@ -51,9 +52,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         stop: Callable[[], None] | None = None
         if settings.worker:
             stop = start_in_process_worker(state)
-        log.info("skillmatch %s ready (db %s, artifacts %s, auth %s)", __version__,
-                 state.engine.url.render_as_string(hide_password=True), state.store.root,
-                 "on" if settings.auth_enabled else "off")
+        log.info(
+            "skillmatch %s ready (db %s, artifacts %s, auth %s)",
+            __version__,
+            state.engine.url.render_as_string(hide_password=True),
+            state.store.root,
+            "on" if settings.auth_enabled else "off",
+        )
         try:
             yield
         finally:

@@ -72,8 +72,9 @@ class ArtifactStore:
             raise ValueError(f"not a sha256 digest: {digest!r}")
         return self.root / digest
 
-    def put(self, src: Path, *, before_rename: Callable[[Path], None] | None = None,
-            ) -> StoredArtifact:
+    def put(
+        self, src: Path, *, before_rename: Callable[[Path], None] | None = None
+    ) -> StoredArtifact:
         """Verify ``src`` and copy it into the store (idempotent by digest).
 
         Raises ``Invalid`` when ``src`` is not a valid library (bad manifest or checksums).
@@ -126,8 +127,9 @@ class ArtifactStore:
         except LibraryError as e:
             raise _corrupted(digest, e) from None
         if actual != digest:
-            raise _corrupted(digest, LibraryIntegrityError(
-                f"{path}: manifest.json has digest {actual[:12]}…"))
+            raise _corrupted(
+                digest, LibraryIntegrityError(f"{path}: manifest.json has digest {actual[:12]}…")
+            )
         return manifest
 
     def cleanup(self, max_age_s: float = STALE_TMP_S) -> int:
@@ -153,7 +155,8 @@ def _size(path: Path, manifest: dict[str, Any]) -> int:
 def _corrupted(digest: str, err: Exception) -> ArtifactCorrupted:
     return ArtifactCorrupted(
         f"the artifact of this library version is corrupted or missing: {err}",
-        detail={"digest": digest})
+        detail={"digest": digest},
+    )
 
 
 def _signature(path: Path, files: list[str]) -> tuple[tuple[str, int, int], ...]:
@@ -173,9 +176,13 @@ class _Loaded:
 class LibraryLoader:
     """Loads verified libraries from the store, cached by digest."""
 
-    def __init__(self, store: ArtifactStore, maxsize: int,
-                 on_hit: Callable[[], None] | None = None,
-                 on_miss: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        store: ArtifactStore,
+        maxsize: int,
+        on_hit: Callable[[], None] | None = None,
+        on_miss: Callable[[], None] | None = None,
+    ) -> None:
         self.store = store
         self._cache: LRUCache[str, _Loaded] = LRUCache(maxsize, on_hit, on_miss)
 

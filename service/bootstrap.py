@@ -41,30 +41,42 @@ def register_default_library(state: ServiceState) -> registry.RegisteredVersion 
     if path is None or not (path / "manifest.json").is_file():
         log.warning("no default library at %s: %s is not registered", path, name)
         return None
-    main = _register(state, name, path,
-                     f"The default {DEFAULT_ENV} skill library shipped with skillmatch.")
+    main = _register(
+        state, name, path, f"The default {DEFAULT_ENV} skill library shipped with skillmatch."
+    )
     if settings.default_library_path is None:
         for env, (extra_name, extra) in extra_defaults().items():
             if (extra / "manifest.json").is_file():
-                _register(state, extra_name, extra,
-                          f"The default {env} skill library shipped with skillmatch.")
+                _register(
+                    state,
+                    extra_name,
+                    extra,
+                    f"The default {env} skill library shipped with skillmatch.",
+                )
     return main
 
 
-def _register(state: ServiceState, name: str, path: Path,
-              description: str) -> registry.RegisteredVersion | None:
+def _register(
+    state: ServiceState, name: str, path: Path, description: str
+) -> registry.RegisteredVersion | None:
     with state.sessions() as session:
         try:
             reg = registry.register_version(
-                session, name, path, {"source": "shipped default library", "path": str(path)},
-                store=state.store, description="")
+                session,
+                name,
+                path,
+                {"source": "shipped default library", "path": str(path)},
+                store=state.store,
+                description="",
+            )
         except ServiceError as e:
             log.error("cannot register the default library from %s: %s", path, e.message)
             return None
         lib = session.scalar(select(Library).where(Library.name == name))
         assert lib is not None
-        has_alias = session.scalar(select(Alias.id).where(Alias.library_id == lib.id,
-                                                          Alias.name == DEFAULT_ALIAS))
+        has_alias = session.scalar(
+            select(Alias.id).where(Alias.library_id == lib.id, Alias.name == DEFAULT_ALIAS)
+        )
         if has_alias is None:
             registry.set_alias(session, name, DEFAULT_ALIAS, reg.version)
         if reg.created and not lib.description:

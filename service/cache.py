@@ -16,8 +16,12 @@ V = TypeVar("V")
 
 
 class LRUCache(Generic[K, V]):
-    def __init__(self, maxsize: int, on_hit: Callable[[], None] | None = None,
-                 on_miss: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        maxsize: int,
+        on_hit: Callable[[], None] | None = None,
+        on_miss: Callable[[], None] | None = None,
+    ) -> None:
         if maxsize < 1:
             raise ValueError("maxsize must be >= 1")
         self.maxsize = maxsize

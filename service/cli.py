@@ -34,8 +34,12 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     if before.current == after.current:
         log.info("%s is up to date (%s)", url, ", ".join(sorted(after.current)) or "empty")
     else:
-        log.info("migrated %s: %s -> %s", url, ", ".join(sorted(before.current)) or "empty",
-                 ", ".join(sorted(after.current)))
+        log.info(
+            "migrated %s: %s -> %s",
+            url,
+            ", ".join(sorted(before.current)) or "empty",
+            ", ".join(sorted(after.current)),
+        )
     return 0
 
 
@@ -61,16 +65,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
         finally:
             engine.dispose()
     if args.host not in LOOPBACK and not settings.tokens:
-        log.warning("serving on %s without SKILLMATCH_TOKENS: write endpoints are open",
-                    args.host)
+        log.warning("serving on %s without SKILLMATCH_TOKENS: write endpoints are open", args.host)
     if args.workers > 1 and args.migrate:
         log.error("--migrate with --workers > 1 would race; run `skillmatch migrate` first")
         return 2
     # Each process is one Python interpreter: /select is CPU-bound Python glue around small
     # torch ops, so one process tops out near one core (docs/benchmarks.md, /select under load).
-    uvicorn.run("service.app:create_app", factory=True, host=args.host, port=args.port,
-                workers=args.workers, log_level="debug" if args.verbose else "info",
-                access_log=args.access_log)
+    uvicorn.run(
+        "service.app:create_app",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        log_level="debug" if args.verbose else "info",
+        access_log=args.access_log,
+    )
     return 0
 
 
@@ -81,10 +90,14 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
 
 def add_worker_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("worker", help="run a job worker (pretrain / finetune / evaluate jobs) "
-                                      "against the configured database")
-    p.add_argument("--poll-interval", type=float, default=1.0,
-                   help="seconds between queue polls when idle")
+    p = sub.add_parser(
+        "worker",
+        help="run a job worker (pretrain / finetune / evaluate jobs) "
+        "against the configured database",
+    )
+    p.add_argument(
+        "--poll-interval", type=float, default=1.0, help="seconds between queue polls when idle"
+    )
     p.add_argument("--worker-id", default=None, help="name in job records (default host:pid)")
     p.set_defaults(func=cmd_worker)
 
@@ -93,14 +106,24 @@ def add_service_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run the HTTP API (uvicorn)")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--no-worker", action="store_true",
-                   help="do not run the in-process job worker (SKILLMATCH_WORKER=false)")
-    p.add_argument("--migrate", action="store_true",
-                   help="apply pending migrations at start (SKILLMATCH_AUTO_MIGRATE=true)")
+    p.add_argument(
+        "--no-worker",
+        action="store_true",
+        help="do not run the in-process job worker (SKILLMATCH_WORKER=false)",
+    )
+    p.add_argument(
+        "--migrate",
+        action="store_true",
+        help="apply pending migrations at start (SKILLMATCH_AUTO_MIGRATE=true)",
+    )
     p.add_argument("--access-log", action="store_true", help="log every request")
-    p.add_argument("--workers", type=int, default=1,
-                   help="HTTP worker processes (each keeps its own matching cache and, unless "
-                        "--no-worker, its own in-process job worker)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="HTTP worker processes (each keeps its own matching cache and, unless "
+        "--no-worker, its own in-process job worker)",
+    )
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("migrate", help="create or upgrade the database schema (alembic)")
@@ -111,7 +134,9 @@ def add_service_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="skillmatch", description="Skill selection by intrinsic reward matching")
+    parser = argparse.ArgumentParser(
+        prog="skillmatch", description="Skill selection by intrinsic reward matching"
+    )
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True)
     trainer_cli.add_commands(sub)

@@ -10,22 +10,38 @@ LATENCY_BUCKETS = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0,
 class Metrics:
     def __init__(self) -> None:
         r = self.registry = CollectorRegistry()
-        self.requests = Counter("skillmatch_http_requests_total", "HTTP requests answered",
-                                ["method", "route", "status"], registry=r)
-        self.latency = Histogram("skillmatch_http_request_duration_seconds",
-                                 "HTTP request latency", ["method", "route"],
-                                 buckets=LATENCY_BUCKETS, registry=r)
-        self.in_flight = Gauge("skillmatch_http_requests_in_flight", "HTTP requests in progress",
-                               registry=r)
-        self.selections = Counter("skillmatch_selections_total", "Selections answered",
-                                  ["method"], registry=r)
-        self.matching_seconds = Histogram("skillmatch_matching_duration_seconds",
-                                          "Server-side matching time of one selection",
-                                          ["method"], buckets=LATENCY_BUCKETS, registry=r)
-        self.cache_hits = Counter("skillmatch_cache_hits_total", "Cache hits", ["cache"],
-                                  registry=r)
-        self.cache_misses = Counter("skillmatch_cache_misses_total", "Cache misses", ["cache"],
-                                    registry=r)
+        self.requests = Counter(
+            "skillmatch_http_requests_total",
+            "HTTP requests answered",
+            ["method", "route", "status"],
+            registry=r,
+        )
+        self.latency = Histogram(
+            "skillmatch_http_request_duration_seconds",
+            "HTTP request latency",
+            ["method", "route"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.in_flight = Gauge(
+            "skillmatch_http_requests_in_flight", "HTTP requests in progress", registry=r
+        )
+        self.selections = Counter(
+            "skillmatch_selections_total", "Selections answered", ["method"], registry=r
+        )
+        self.matching_seconds = Histogram(
+            "skillmatch_matching_duration_seconds",
+            "Server-side matching time of one selection",
+            ["method"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.cache_hits = Counter(
+            "skillmatch_cache_hits_total", "Cache hits", ["cache"], registry=r
+        )
+        self.cache_misses = Counter(
+            "skillmatch_cache_misses_total", "Cache misses", ["cache"], registry=r
+        )
         for cache in ("library", "context", "task", "landscape"):
             self.cache_hits.labels(cache)
             self.cache_misses.labels(cache)

@@ -30,7 +30,8 @@ class BodyLimitMiddleware:
                 declared = int(length)
             except ValueError:
                 await error_response(400, "bad_request", "invalid Content-Length header")(
-                    scope, receive, send)
+                    scope, receive, send
+                )
                 return
             if declared > self.max_bytes:
                 await self._too_large(scope, receive, send)
@@ -62,9 +63,12 @@ class BodyLimitMiddleware:
 
     async def _too_large(self, scope: Scope, receive: Receive, send: Send) -> None:
         response = error_response(
-            413, "payload_too_large",
+            413,
+            "payload_too_large",
             f"the request body exceeds the limit of {self.max_bytes} bytes",
-            {"max_bytes": self.max_bytes}, headers={"Connection": "close"})
+            {"max_bytes": self.max_bytes},
+            headers={"Connection": "close"},
+        )
         await response(scope, receive, send)
 
 

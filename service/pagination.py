@@ -102,8 +102,9 @@ class Keyset:
         return tuple(getattr(row, c.key) for c in self.columns)
 
 
-def page_after(session: Session, query: Select[T], keyset: Keyset, after: Key | None,
-               limit: int) -> tuple[list[T], bool]:
+def page_after(
+    session: Session, query: Select[T], keyset: Keyset, after: Key | None, limit: int
+) -> tuple[list[T], bool]:
     """At most ``limit`` rows of ``query`` after the key ``after`` (None: from the start) in
     ``keyset``'s order, and whether more follow."""
     q = query.order_by(*keyset.order()).limit(limit + 1)
@@ -113,8 +114,9 @@ def page_after(session: Session, query: Select[T], keyset: Keyset, after: Key | 
     return rows[:limit], len(rows) > limit
 
 
-def paginate(session: Session, query: Select[T], keyset: Keyset, cursor: str | None,
-             limit: int) -> tuple[list[T], str | None]:
+def paginate(
+    session: Session, query: Select[T], keyset: Keyset, cursor: str | None, limit: int
+) -> tuple[list[T], str | None]:
     """One page of ``query`` after ``cursor`` and the cursor of the next page (None on the
     last). A cursor this list did not make is a 422 ``invalid_cursor``."""
     payload = decode_cursor(cursor, keyset.kind)

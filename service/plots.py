@@ -9,8 +9,15 @@ import torch
 from trainer.select import LossFn
 
 
-def landscape_png(loss_fn: LossFn, z_star: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
-                  resolution: int, title: str, metric: str) -> bytes:
+def landscape_png(
+    loss_fn: LossFn,
+    z_star: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    resolution: int,
+    title: str,
+    metric: str,
+) -> bytes:
     """``loss_fn`` over a 2-D slice of skill space through ``z_star`` (dims 0 and 1 swept over
     [low, high] on a ``resolution``-point grid, the others fixed at ``z_star``); a line over
     dim 0 for one-dimensional skills."""
@@ -29,11 +36,24 @@ def landscape_png(loss_fn: LossFn, z_star: torch.Tensor, low: torch.Tensor, high
             z = z_star.repeat(resolution * resolution, 1)
             z[:, 0], z[:, 1] = gx.flatten(), gy.flatten()
             loss = loss_fn(z).reshape(resolution, resolution).double().numpy()
-            im = ax.imshow(loss, origin="lower", aspect="auto", cmap="viridis",
-                           extent=(float(low[0]), float(high[0]), float(low[1]), float(high[1])))
+            im = ax.imshow(
+                loss,
+                origin="lower",
+                aspect="auto",
+                cmap="viridis",
+                extent=(float(low[0]), float(high[0]), float(low[1]), float(high[1])),
+            )
             fig.colorbar(im, ax=ax, label=f"{metric} loss")
-            ax.plot([float(z_star[0])], [float(z_star[1])], marker="*", markersize=14,
-                    color="red", markeredgecolor="white", linestyle="none", label="z*")
+            ax.plot(
+                [float(z_star[0])],
+                [float(z_star[1])],
+                marker="*",
+                markersize=14,
+                color="red",
+                markeredgecolor="white",
+                linestyle="none",
+                label="z*",
+            )
             ax.set_xlabel("z[0]")
             ax.set_ylabel("z[1]")
             if d > 2:

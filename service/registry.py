@@ -53,18 +53,24 @@ ALIAS_EVENTS_NEWEST_FIRST = Keyset((AliasEvent.id,), descending=True, kind=int)
 
 def check_name(name: str) -> str:
     if not _NAME.match(name):
-        raise Invalid(f"invalid library name {name!r}: use 1-64 of a-z 0-9 . _ - "
-                      "(starting with a letter or digit)", code="invalid_name")
+        raise Invalid(
+            f"invalid library name {name!r}: use 1-64 of a-z 0-9 . _ - "
+            "(starting with a letter or digit)",
+            code="invalid_name",
+        )
     return name
 
 
 def check_alias(alias: str) -> str:
     if not _ALIAS.match(alias):
-        raise Invalid(f"invalid alias {alias!r}: use 1-32 of a-z 0-9 . _ - (starting with a "
-                      "letter)", code="invalid_alias")
+        raise Invalid(
+            f"invalid alias {alias!r}: use 1-32 of a-z 0-9 . _ - (starting with a letter)",
+            code="invalid_alias",
+        )
     if alias == LATEST:
-        raise Invalid("'latest' is reserved: it always means the newest version",
-                      code="invalid_alias")
+        raise Invalid(
+            "'latest' is reserved: it always means the newest version", code="invalid_alias"
+        )
     return alias
 
 
@@ -85,8 +91,10 @@ class Ref:
 def parse_ref(ref: str) -> Ref:
     m = _REF.match(ref.strip())
     if not m or not _NAME.match(m["name"]) or (m["alias"] and not _ALIAS.match(m["alias"])):
-        raise Invalid(f"invalid library reference {ref!r}: use 'name', 'name@3' or 'name:alias'",
-                      code="invalid_reference")
+        raise Invalid(
+            f"invalid library reference {ref!r}: use 'name', 'name@3' or 'name:alias'",
+            code="invalid_reference",
+        )
     return Ref(m["name"], int(m["version"]) if m["version"] else None, m["alias"])
 
 
@@ -101,16 +109,23 @@ def get_library(session: Session, name: str) -> Library:
 
 
 def get_version(session: Session, lib: Library, version: int) -> LibraryVersion:
-    row = session.scalar(select(LibraryVersion).where(
-        LibraryVersion.library_id == lib.id, LibraryVersion.version == version))
+    row = session.scalar(
+        select(LibraryVersion).where(
+            LibraryVersion.library_id == lib.id, LibraryVersion.version == version
+        )
+    )
     if row is None:
         raise NotFound(f"library {lib.name!r} has no version {version}", code="version_not_found")
     return row
 
 
 def latest_version(session: Session, lib: Library) -> LibraryVersion:
-    row = session.scalar(select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
-                         .order_by(LibraryVersion.version.desc()).limit(1))
+    row = session.scalar(
+        select(LibraryVersion)
+        .where(LibraryVersion.library_id == lib.id)
+        .order_by(LibraryVersion.version.desc())
+        .limit(1)
+    )
     if row is None:
         raise NotFound(f"library {lib.name!r} has no versions", code="version_not_found")
     return row
@@ -146,20 +161,33 @@ def library_reads(session: Session, libs: list[Library]) -> list[LibraryRead]:
     stats: dict[int, tuple[int, int]] = {}
     aliases: dict[int, dict[str, int]] = {i: {} for i in ids}
     if ids:
-        q = (select(LibraryVersion.library_id, func.max(LibraryVersion.version), func.count())
-             .where(LibraryVersion.library_id.in_(ids)).group_by(LibraryVersion.library_id))
+        q = (
+            select(LibraryVersion.library_id, func.max(LibraryVersion.version), func.count())
+            .where(LibraryVersion.library_id.in_(ids))
+            .group_by(LibraryVersion.library_id)
+        )
         for lib_id, latest, count in session.execute(q):
             stats[lib_id] = (latest, count)
-        aq = (select(Alias.library_id, Alias.name, LibraryVersion.version)
-              .join(LibraryVersion, Alias.version_id == LibraryVersion.id)
-              .where(Alias.library_id.in_(ids)).order_by(Alias.name))
+        aq = (
+            select(Alias.library_id, Alias.name, LibraryVersion.version)
+            .join(LibraryVersion, Alias.version_id == LibraryVersion.id)
+            .where(Alias.library_id.in_(ids))
+            .order_by(Alias.name)
+        )
         for lib_id, alias, version in session.execute(aq):
             aliases[lib_id][alias] = version
-    return [LibraryRead(name=lib.name, description=lib.description,
-                        latest_version=stats.get(lib.id, (None, 0))[0],
-                        version_count=stats.get(lib.id, (None, 0))[1],
-                        aliases=aliases[lib.id], created_at=lib.created_at,
-                        updated_at=lib.updated_at) for lib in libs]
+    return [
+        LibraryRead(
+            name=lib.name,
+            description=lib.description,
+            latest_version=stats.get(lib.id, (None, 0))[0],
+            version_count=stats.get(lib.id, (None, 0))[1],
+            aliases=aliases[lib.id],
+            created_at=lib.created_at,
+            updated_at=lib.updated_at,
+        )
+        for lib in libs
+    ]
 
 
 def read_library(session: Session, name: str) -> LibraryRead:
@@ -172,13 +200,25 @@ def list_libraries(session: Session, limit: int, cursor: str | None) -> Page[Lib
 
 
 def version_read(session: Session, lib: Library, row: LibraryVersion) -> VersionRead:
-    names = list(session.scalars(select(Alias.name).where(Alias.version_id == row.id)
-                                 .order_by(Alias.name)))
-    return VersionRead(library=lib.name, version=row.version, ref=f"{lib.name}@{row.version}",
-                       digest=row.digest, env=row.env, algo=row.algo, skill_dim=row.skill_dim,
-                       size_bytes=row.size_bytes, tags=list(row.tags),
-                       description=row.description, aliases=names, lineage=row.lineage,
-                       manifest=row.manifest, created_at=row.created_at)
+    names = list(
+        session.scalars(select(Alias.name).where(Alias.version_id == row.id).order_by(Alias.name))
+    )
+    return VersionRead(
+        library=lib.name,
+        version=row.version,
+        ref=f"{lib.name}@{row.version}",
+        digest=row.digest,
+        env=row.env,
+        algo=row.algo,
+        skill_dim=row.skill_dim,
+        size_bytes=row.size_bytes,
+        tags=list(row.tags),
+        description=row.description,
+        aliases=names,
+        lineage=row.lineage,
+        manifest=row.manifest,
+        created_at=row.created_at,
+    )
 
 
 def read_version(session: Session, name: str, version: int) -> VersionRead:
@@ -186,8 +226,7 @@ def read_version(session: Session, name: str, version: int) -> VersionRead:
     return version_read(session, lib, get_version(session, lib, version))
 
 
-def list_versions(session: Session, name: str, limit: int,
-                  cursor: str | None) -> Page[VersionRead]:
+def list_versions(session: Session, name: str, limit: int, cursor: str | None) -> Page[VersionRead]:
     """Versions of a library, newest first."""
     lib = get_library(session, name)
     q = select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
@@ -197,14 +236,20 @@ def list_versions(session: Session, name: str, limit: int,
 
 def _alias_read(lib: Library, alias: Alias, version: int | None = None) -> AliasRead:
     v = alias.version.version if version is None else version
-    return AliasRead(library=lib.name, alias=alias.name, version=v,
-                     ref=f"{lib.name}:{alias.name}", updated_at=alias.updated_at)
+    return AliasRead(
+        library=lib.name,
+        alias=alias.name,
+        version=v,
+        ref=f"{lib.name}:{alias.name}",
+        updated_at=alias.updated_at,
+    )
 
 
 def list_aliases(session: Session, name: str, limit: int, cursor: str | None) -> Page[AliasRead]:
     lib = get_library(session, name)
-    rows, nxt = paginate(session, select(Alias).where(Alias.library_id == lib.id),
-                         ALIASES_BY_NAME, cursor, limit)
+    rows, nxt = paginate(
+        session, select(Alias).where(Alias.library_id == lib.id), ALIASES_BY_NAME, cursor, limit
+    )
     return Page(items=[_alias_read(lib, a) for a in rows], next_cursor=nxt)
 
 
@@ -213,17 +258,27 @@ def read_alias(session: Session, name: str, alias: str) -> AliasRead:
     return _alias_read(lib, get_alias(session, lib, alias))
 
 
-def alias_history(session: Session, name: str, alias: str | None, limit: int,
-                  cursor: str | None) -> Page[AliasEventRead]:
+def alias_history(
+    session: Session, name: str, alias: str | None, limit: int, cursor: str | None
+) -> Page[AliasEventRead]:
     """Alias moves, newest first (all aliases of the library when ``alias`` is None)."""
     lib = get_library(session, name)
     q = select(AliasEvent).where(AliasEvent.library_id == lib.id)
     if alias is not None:
         q = q.where(AliasEvent.alias == alias)
     rows, nxt = paginate(session, q, ALIAS_EVENTS_NEWEST_FIRST, cursor, limit)
-    return Page(items=[AliasEventRead(alias=e.alias, from_version=e.from_version,
-                                      to_version=e.to_version, created_at=e.created_at)
-                       for e in rows], next_cursor=nxt)
+    return Page(
+        items=[
+            AliasEventRead(
+                alias=e.alias,
+                from_version=e.from_version,
+                to_version=e.to_version,
+                created_at=e.created_at,
+            )
+            for e in rows
+        ],
+        next_cursor=nxt,
+    )
 
 
 # --- writes --------------------------------------------------------------------------------
@@ -236,9 +291,16 @@ def update_library(session: Session, name: str, description: str) -> LibraryRead
     return read_library(session, name)
 
 
-def update_version(session: Session, name: str, version: int, *, tags: list[str] | None = None,
-                   add_tags: list[str] | None = None, remove_tags: list[str] | None = None,
-                   description: str | None = None) -> VersionRead:
+def update_version(
+    session: Session,
+    name: str,
+    version: int,
+    *,
+    tags: list[str] | None = None,
+    add_tags: list[str] | None = None,
+    remove_tags: list[str] | None = None,
+    description: str | None = None,
+) -> VersionRead:
     """Tags and description are the only mutable parts of a version."""
     lib = get_library(session, name)
     row = get_version(session, lib, version)
@@ -272,8 +334,11 @@ def set_alias(session: Session, name: str, alias: str, version: int) -> AliasRea
             session.add(row)
         else:
             row.version_id = target.id
-        session.add(AliasEvent(library_id=lib.id, alias=alias, from_version=previous,
-                               to_version=target.version))
+        session.add(
+            AliasEvent(
+                library_id=lib.id, alias=alias, from_version=previous, to_version=target.version
+            )
+        )
         try:
             session.commit()
         except IntegrityError:
@@ -300,10 +365,17 @@ def default_store() -> ArtifactStore:
     return ArtifactStore(Settings().resolved_artifact_dir)
 
 
-def register_version(session: Session, name: str, artifact_dir: str | Path,
-                     lineage: dict[str, Any] | None = None, *, store: ArtifactStore | None = None,
-                     tags: list[str] | None = None, description: str = "",
-                     alias: str | None = None) -> RegisteredVersion:
+def register_version(
+    session: Session,
+    name: str,
+    artifact_dir: str | Path,
+    lineage: dict[str, Any] | None = None,
+    *,
+    store: ArtifactStore | None = None,
+    tags: list[str] | None = None,
+    description: str = "",
+    alias: str | None = None,
+) -> RegisteredVersion:
     """Register the library directory ``artifact_dir`` as the next version of ``name``.
 
     Verifies every checksum, copies the artifact into the content-addressed store (atomic),
@@ -324,8 +396,16 @@ def register_version(session: Session, name: str, artifact_dir: str | Path,
     result: RegisteredVersion | None = None
     for attempt in range(5):
         try:
-            result = _insert_version(session, name, stored.digest, manifest, stored.size_bytes,
-                                     lineage, tags or [], description)
+            result = _insert_version(
+                session,
+                name,
+                stored.digest,
+                manifest,
+                stored.size_bytes,
+                lineage,
+                tags or [],
+                description,
+            )
             break
         except IntegrityError:
             session.rollback()  # a concurrent registration won a race; look again
@@ -339,9 +419,16 @@ def register_version(session: Session, name: str, artifact_dir: str | Path,
     return result
 
 
-def _insert_version(session: Session, name: str, digest: str, manifest: dict[str, Any],
-                    size: int, lineage: dict[str, Any] | None, tags: list[str],
-                    description: str) -> RegisteredVersion:
+def _insert_version(
+    session: Session,
+    name: str,
+    digest: str,
+    manifest: dict[str, Any],
+    size: int,
+    lineage: dict[str, Any] | None,
+    tags: list[str],
+    description: str,
+) -> RegisteredVersion:
     lib = session.scalar(select(Library).where(Library.name == name))
     if lib is None:
         lib = Library(name=name, description="")
@@ -350,19 +437,33 @@ def _insert_version(session: Session, name: str, digest: str, manifest: dict[str
     else:
         if session.get_bind().dialect.name == "postgresql":
             session.execute(select(Library.id).where(Library.id == lib.id).with_for_update())
-    existing = session.scalar(select(LibraryVersion).where(
-        LibraryVersion.library_id == lib.id, LibraryVersion.digest == digest))
+    existing = session.scalar(
+        select(LibraryVersion).where(
+            LibraryVersion.library_id == lib.id, LibraryVersion.digest == digest
+        )
+    )
     if existing is not None:
         session.commit()
         return RegisteredVersion(name, existing.version, digest, False, existing.id)
-    latest = session.scalar(select(func.max(LibraryVersion.version))
-                            .where(LibraryVersion.library_id == lib.id)) or 0
+    latest = (
+        session.scalar(
+            select(func.max(LibraryVersion.version)).where(LibraryVersion.library_id == lib.id)
+        )
+        or 0
+    )
     row = LibraryVersion(
-        library_id=lib.id, version=latest + 1, digest=digest, env=str(manifest.get("env", "")),
-        algo=str(manifest.get("algo", "")), skill_dim=int(manifest.get("skill_dim", 0)),
-        size_bytes=size, manifest=json_safe(manifest),
+        library_id=lib.id,
+        version=latest + 1,
+        digest=digest,
+        env=str(manifest.get("env", "")),
+        algo=str(manifest.get("algo", "")),
+        skill_dim=int(manifest.get("skill_dim", 0)),
+        size_bytes=size,
+        manifest=json_safe(manifest),
         lineage=json_safe(lineage) if lineage is not None else None,
-        tags=list(dict.fromkeys(tags))[:MAX_TAGS], description=description)
+        tags=list(dict.fromkeys(tags))[:MAX_TAGS],
+        description=description,
+    )
     session.add(row)
     session.commit()
     return RegisteredVersion(name, row.version, digest, True, row.id)

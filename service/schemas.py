@@ -50,7 +50,8 @@ class ErrorResponse(BaseModel):
 class Page(BaseModel, Generic[T]):
     items: list[T]
     next_cursor: str | None = Field(
-        default=None, description="Pass as ?cursor= for the next page; null on the last page.")
+        default=None, description="Pass as ?cursor= for the next page; null on the last page."
+    )
 
 
 # --- libraries -----------------------------------------------------------------------------
@@ -88,8 +89,9 @@ class VersionRead(BaseModel):
 
 
 class VersionCreate(_In):
-    artifact_path: str = Field(min_length=1, max_length=4096,
-                               description="A library directory readable by the server.")
+    artifact_path: str = Field(
+        min_length=1, max_length=4096, description="A library directory readable by the server."
+    )
     lineage: dict[str, Any] | None = None
     tags: list[Tag] = Field(default_factory=list, max_length=32)
     description: Description = ""
@@ -145,11 +147,15 @@ class SamplingOverrides(_In):
     local_scale: float | None = Field(default=None, gt=0.0, le=1e6)
     gaussian_sigma: float | None = Field(default=None, gt=0.0, le=1e6)
     offsets: Literal["cube", "transitions"] | None = Field(
-        default=None, description="local offsets: uniform in the cube, or the displacements of "
-                                  "the library's stored pretraining transitions")
+        default=None,
+        description="local offsets: uniform in the cube, or the displacements of "
+        "the library's stored pretraining transitions",
+    )
     skill_reward: Literal["logit", "vmf"] | None = Field(
-        default=None, description="CIC reward EPIC scores: the logit cos/T, or the sharper "
-                                  "exp((cos - 1) / vmf_temperature)")
+        default=None,
+        description="CIC reward EPIC scores: the logit cos/T, or the sharper "
+        "exp((cos - 1) / vmf_temperature)",
+    )
     vmf_temperature: float | None = Field(default=None, ge=0.02, le=10.0)
     seed: int | None = Field(default=None, ge=0, le=MAX_INT)
 
@@ -160,11 +166,17 @@ def _budget_model() -> type[BaseModel]:
     fields: dict[str, Any] = {}
     for name, (p, methods) in budget_params().items():
         desc = p.help or ", ".join(methods)
-        fields[name] = (p.type | None, Field(default=None, description=desc, ge=p.ge, gt=p.gt,
-                                             le=p.le))
+        fields[name] = (
+            p.type | None,
+            Field(default=None, description=desc, ge=p.ge, gt=p.gt, le=p.le),
+        )
     model: type[BaseModel] = create_model(
-        "Budget", __base__=_In, __doc__="Search budget; only the fields of the chosen method "
-        "may be given.", __module__=__name__, **fields)
+        "Budget",
+        __base__=_In,
+        __doc__="Search budget; only the fields of the chosen method may be given.",
+        __module__=__name__,
+        **fields,
+    )
     return model
 
 
@@ -181,29 +193,50 @@ else:
 
 
 class SelectRequest(_In):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"library": "planar-default:stable", "task": {"reward": "-dist(pos, [50, -30])"}},
-        {"library": "planar-default", "method": "random", "seed": 3,
-         "task": {"goal": {"feature": "pos", "target": [20, 40]}}},
-        {"library": "planar-default@1", "method": "cem",
-         "task": {"waypoints": [{"reward": "-dist(pos, [50, 0])", "steps": 100},
-                                {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 100}]}},
-    ]})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"library": "planar-default:stable", "task": {"reward": "-dist(pos, [50, -30])"}},
+                {
+                    "library": "planar-default",
+                    "method": "random",
+                    "seed": 3,
+                    "task": {"goal": {"feature": "pos", "target": [20, 40]}},
+                },
+                {
+                    "library": "planar-default@1",
+                    "method": "cem",
+                    "task": {
+                        "waypoints": [
+                            {"reward": "-dist(pos, [50, 0])", "steps": 100},
+                            {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 100},
+                        ]
+                    },
+                },
+            ]
+        },
+    )
 
-    library: str = Field(min_length=1, max_length=200,
-                         description="'name' (latest), 'name@3' (pinned) or 'name:alias'.",
-                         examples=["planar-default:stable"])
+    library: str = Field(
+        min_length=1,
+        max_length=200,
+        description="'name' (latest), 'name@3' (pinned) or 'name:alias'.",
+        examples=["planar-default:stable"],
+    )
     task: dict[str, Any] = Field(
         description="A task in the spec language: {'reward': expr} | {'goal': {...}} | "
-                    "{'waypoints': [{'reward'|'goal': ..., 'steps': n}, ...]}.",
-        examples=[{"reward": "-dist(pos, [50, -30])"}])
+        "{'waypoints': [{'reward'|'goal': ..., 'steps': n}, ...]}.",
+        examples=[{"reward": "-dist(pos, [50, -30])"}],
+    )
     method: Method = DEFAULT_METHOD
     metric: Metric = DEFAULT_METRIC
     sampling: SamplingOverrides | None = None
     budget: Budget | None = None
     seed: int = Field(default=0, ge=0, le=MAX_INT, description="Seed of the search method.")
     variant: Variant = Field(
-        default="offline", description="Sequencing variant for waypoint tasks.")
+        default="offline", description="Sequencing variant for waypoint tasks."
+    )
 
 
 class LibraryRef(BaseModel):

@@ -73,21 +73,26 @@ def checked_sampling(manifest: Mapping[str, Any], overrides: Mapping[str, Any]) 
     except (ValueError, TypeError) as e:
         raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
     if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
-        raise Invalid(f"sampling.n_pearson * sampling.n_canonical must be at most "
-                      f"{MAX_CONTEXT_PAIRS}", code="invalid_sampling")
+        raise Invalid(
+            f"sampling.n_pearson * sampling.n_canonical must be at most {MAX_CONTEXT_PAIRS}",
+            code="invalid_sampling",
+        )
     return cfg
 
 
-def matching_for(state: ServiceState, digest: str, library: SkillLibrary,
-                 sampling: SamplingConfig) -> tuple[CachedMatching, bool]:
+def matching_for(
+    state: ServiceState, digest: str, library: SkillLibrary, sampling: SamplingConfig
+) -> tuple[CachedMatching, bool]:
     """The cached matching context for (library version, sampling config)."""
     return state.matchings.get_or_create(
         (digest, sampling.key()),
-        lambda: CachedMatching.wrap(Matching.build(library, sampling), state.metrics))
+        lambda: CachedMatching.wrap(Matching.build(library, sampling), state.metrics),
+    )
 
 
-def run_selection(state: ServiceState, req: SelectRequest,
-                  session: Session | None = None) -> SelectionRead:
+def run_selection(
+    state: ServiceState, req: SelectRequest, session: Session | None = None
+) -> SelectionRead:
     """Resolve, compile, match, store. Blocking CPU work: call it from a worker thread.
     Opens its own DB session unless one is given."""
     if session is None:
@@ -102,44 +107,83 @@ def run_selection(state: ServiceState, req: SelectRequest,
     library = state.libraries.get(version.digest)
     t_load = time.perf_counter()
     compiled = _compile(req.task, library)
-    sampling = checked_sampling(library.manifest,
-                                req.sampling.model_dump(exclude_none=True) if req.sampling else {})
+    sampling = checked_sampling(
+        library.manifest, req.sampling.model_dump(exclude_none=True) if req.sampling else {}
+    )
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()
     task_keys = [(req.metric, seg.reward.spec_hash) for seg in compiled.segments]
     cache["task"] = all(matching.losses.get(k) is not None for k in task_keys)
     try:
-        result = select_for_task(matching, compiled, req.method, req.seed, req.metric,
-                                 req.variant, **budget)
+        result = select_for_task(
+            matching, compiled, req.method, req.seed, req.metric, req.variant, **budget
+        )
     except ValueError as e:
         raise Invalid(f"selection failed: {e}", code="selection_failed") from None
     t_select = time.perf_counter()
-    row = _record(session, version, req, compiled, sampling, budget, result, cache, {
-        "resolve": t_resolve - t0, "load": t_load - t_resolve, "context": t_context - t_load,
-        "select": t_select - t_context})
+    row = _record(
+        session,
+        version,
+        req,
+        compiled,
+        sampling,
+        budget,
+        result,
+        cache,
+        {
+            "resolve": t_resolve - t0,
+            "load": t_load - t_resolve,
+            "context": t_context - t_load,
+            "select": t_select - t_context,
+        },
+    )
     state.metrics.selections.labels(req.method).inc()
     state.metrics.matching_seconds.labels(req.method).observe(result.elapsed_ms / 1e3)
-    log.debug("selection %s on %s@%d: %s loss %s in %.1f ms", row.id, name, version.version,
-              req.method, row.epic_loss, result.elapsed_ms)
+    log.debug(
+        "selection %s on %s@%d: %s loss %s in %.1f ms",
+        row.id,
+        name,
+        version.version,
+        req.method,
+        row.epic_loss,
+        result.elapsed_ms,
+    )
     return selection_read(row, name, version)
 
 
-def _record(session: Session, version: LibraryVersion, req: SelectRequest,
-            compiled: CompiledTask, sampling: SamplingConfig, budget: dict[str, Any],
-            result: TaskSelection, cache: dict[str, bool],
-            timings_s: dict[str, float]) -> Selection:
+def _record(
+    session: Session,
+    version: LibraryVersion,
+    req: SelectRequest,
+    compiled: CompiledTask,
+    sampling: SamplingConfig,
+    budget: dict[str, Any],
+    result: TaskSelection,
+    cache: dict[str, bool],
+    timings_s: dict[str, float],
+) -> Selection:
     out = json_safe(result.to_dict())
     t_store = time.perf_counter()
     timings = {k: round(v * 1e3, 3) for k, v in timings_s.items()}
     out["timings_ms"] = timings  # stored as is; "store" and "total" join it only in the answer
     out["cache"] = cache
     row = Selection(
-        id=uuid.uuid4().hex, version_id=version.id, method=req.method, metric=req.metric,
-        variant=req.variant if compiled.is_sequence else None, seed=req.seed,
-        spec_hash=compiled.spec_hash, task=json_safe(req.task), sampling=sampling.to_dict(),
-        budget=budget, result=out, epic_loss=out.get("epic_loss"),
-        elapsed_ms=float(result.elapsed_ms), created_at=dt.datetime.now(dt.UTC))
+        id=uuid.uuid4().hex,
+        version_id=version.id,
+        method=req.method,
+        metric=req.metric,
+        variant=req.variant if compiled.is_sequence else None,
+        seed=req.seed,
+        spec_hash=compiled.spec_hash,
+        task=json_safe(req.task),
+        sampling=sampling.to_dict(),
+        budget=budget,
+        result=out,
+        epic_loss=out.get("epic_loss"),
+        elapsed_ms=float(result.elapsed_ms),
+        created_at=dt.datetime.now(dt.UTC),
+    )
     session.add(row)
     session.commit()
     timings["store"] = round((time.perf_counter() - t_store) * 1e3, 3)
@@ -151,19 +195,37 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
     res = row.result
     skills = None
     if "skills" in res:
-        skills = [SegmentSkill(skill=s["skill"], epic_loss=s.get("epic_loss"), steps=s.get("steps"))
-                  for s in res["skills"]]
+        skills = [
+            SegmentSkill(skill=s["skill"], epic_loss=s.get("epic_loss"), steps=s.get("steps"))
+            for s in res["skills"]
+        ]
     return SelectionRead(
-        id=row.id, created_at=row.created_at,
-        library=LibraryRef(name=library_name, version=version.version, digest=version.digest,
-                           ref=f"{library_name}@{version.version}"),
-        task=row.task, spec_hash=row.spec_hash, method=row.method, metric=row.metric,
-        variant=row.variant, seed=row.seed, sampling=row.sampling, budget=row.budget,
-        skill=res.get("skill"), skills=skills, epic_loss=row.epic_loss,
+        id=row.id,
+        created_at=row.created_at,
+        library=LibraryRef(
+            name=library_name,
+            version=version.version,
+            digest=version.digest,
+            ref=f"{library_name}@{version.version}",
+        ),
+        task=row.task,
+        spec_hash=row.spec_hash,
+        method=row.method,
+        metric=row.metric,
+        variant=row.variant,
+        seed=row.seed,
+        sampling=row.sampling,
+        budget=row.budget,
+        skill=res.get("skill"),
+        skills=skills,
+        epic_loss=row.epic_loss,
         candidates_scored=int(res.get("candidates_scored", 0)),
-        env_samples=int(res.get("env_samples", 0)), elapsed_ms=row.elapsed_ms,
-        timings_ms=res.get("timings_ms", {}), cache=res.get("cache", {}),
-        landscape_url=f"/selections/{row.id}/landscape.png")
+        env_samples=int(res.get("env_samples", 0)),
+        elapsed_ms=row.elapsed_ms,
+        timings_ms=res.get("timings_ms", {}),
+        cache=res.get("cache", {}),
+        landscape_url=f"/selections/{row.id}/landscape.png",
+    )
 
 
 def _get_row(session: Session, selection_id: str) -> Selection:
@@ -180,23 +242,26 @@ def read_selection(session: Session, selection_id: str) -> SelectionRead:
 
 # Newest first; a cursor holds [created_at (ISO 8601), id] of a page's last selection.
 SELECTIONS_NEWEST_FIRST = Keyset(
-    (Selection.created_at, Selection.id), descending=True, kind=list,
+    (Selection.created_at, Selection.id),
+    descending=True,
+    kind=list,
     dump=lambda key: [key[0].isoformat(), key[1]],
-    load=lambda value: (aware_datetime(value[0]), str(value[1])))
+    load=lambda value: (aware_datetime(value[0]), str(value[1])),
+)
 
 
 def list_selections(session: Session, limit: int, cursor: str | None) -> Page[SelectionRead]:
     """Selections, newest first."""
     rows, nxt = paginate(session, select(Selection), SELECTIONS_NEWEST_FIRST, cursor, limit)
-    return Page(items=[selection_read(r, r.version.library.name, r.version) for r in rows],
-                next_cursor=nxt)
+    return Page(
+        items=[selection_read(r, r.version.library.name, r.version) for r in rows], next_cursor=nxt
+    )
 
 
 # --- landscape -----------------------------------------------------------------------------
 
 
-def landscape_png(state: ServiceState, selection_id: str, segment: int,
-                  resolution: int) -> bytes:
+def landscape_png(state: ServiceState, selection_id: str, segment: int, resolution: int) -> bytes:
     """EPIC loss over a 2-D slice of skill space through z* (dims 0 and 1 swept over the
     support, the others fixed at z*), as a PNG. For waypoint tasks, segment ``segment``."""
     with state.sessions() as session:
@@ -205,25 +270,45 @@ def landscape_png(state: ServiceState, selection_id: str, segment: int,
         name = version.library.name
     png, _ = state.landscapes.get_or_create(
         (row.id, segment, resolution),
-        lambda: _render_landscape(state, row, name, version, segment, resolution))
+        lambda: _render_landscape(state, row, name, version, segment, resolution),
+    )
     return png
 
 
-def _render_landscape(state: ServiceState, row: Selection, name: str, version: LibraryVersion,
-                      segment: int, resolution: int) -> bytes:
+def _render_landscape(
+    state: ServiceState,
+    row: Selection,
+    name: str,
+    version: LibraryVersion,
+    segment: int,
+    resolution: int,
+) -> bytes:
     library = state.libraries.get(version.digest)
     compiled = _compile(row.task, library)
     n_seg = len(compiled.segments)
     if not 0 <= segment < n_seg:
-        raise Invalid(f"segment {segment} is out of range: this task has {n_seg} segment(s)",
-                      code="invalid_segment")
+        raise Invalid(
+            f"segment {segment} is out of range: this task has {n_seg} segment(s)",
+            code="invalid_segment",
+        )
     res = row.result
     skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
-    matching, _ = matching_for(state, version.digest, library,
-                               SamplingConfig.from_dict(row.sampling))
+    matching, _ = matching_for(
+        state, version.digest, library, SamplingConfig.from_dict(row.sampling)
+    )
     loss_fn = segment_loss_fn(matching, compiled, segment, skills, row.metric, row.variant)
-    title = f"{name}@{version.version} · {row.method} · segment {segment}" if n_seg > 1 \
+    title = (
+        f"{name}@{version.version} · {row.method} · segment {segment}"
+        if n_seg > 1
         else f"{name}@{version.version} · {row.method}"
+    )
     low, high = library.support
-    return plots.landscape_png(loss_fn, torch.tensor(skills[segment], dtype=torch.float32),
-                               low, high, resolution, title, row.metric)
+    return plots.landscape_png(
+        loss_fn,
+        torch.tensor(skills[segment], dtype=torch.float32),
+        low,
+        high,
+        resolution,
+        title,
+        row.metric,
+    )

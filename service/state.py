@@ -29,22 +29,25 @@ class CachedMatching(Matching):
     """
 
     losses: LRUCache[tuple[str, str], Any] = field(
-        default_factory=lambda: LRUCache(TASK_CACHE_SIZE))
+        default_factory=lambda: LRUCache(TASK_CACHE_SIZE)
+    )
 
     @classmethod
     def wrap(cls, m: Matching, metrics: Metrics | None = None) -> CachedMatching:
         hooks: dict[str, Any] = {}
         if metrics is not None:
             hooks = {"on_hit": lambda: metrics.hit("task"), "on_miss": lambda: metrics.miss("task")}
-        return cls(m.library, m.sampling, m.context, m.build_ms,
-                   losses=LRUCache(TASK_CACHE_SIZE, **hooks))
+        return cls(
+            m.library, m.sampling, m.context, m.build_ms, losses=LRUCache(TASK_CACHE_SIZE, **hooks)
+        )
 
     def loss_fn(self, reward: Any, metric: str = "epic") -> Any:
         key = getattr(reward, "spec_hash", None)
         if not isinstance(key, str):
             return Matching.loss_fn(self, reward, metric)
-        fn, _ = self.losses.get_or_create((metric, key),
-                                          lambda: Matching.loss_fn(self, reward, metric))
+        fn, _ = self.losses.get_or_create(
+            (metric, key), lambda: Matching.loss_fn(self, reward, metric)
+        )
         return fn
 
 
@@ -71,13 +74,22 @@ class ServiceState:
             engine=engine,
             sessions=make_sessionmaker(engine),
             store=store,
-            libraries=LibraryLoader(store, settings.library_cache_size,
-                                    lambda: metrics.hit("library"),
-                                    lambda: metrics.miss("library")),
-            matchings=LRUCache(settings.matching_cache_size, lambda: metrics.hit("context"),
-                               lambda: metrics.miss("context")),
-            landscapes=LRUCache(LANDSCAPE_CACHE_SIZE, lambda: metrics.hit("landscape"),
-                                lambda: metrics.miss("landscape")),
+            libraries=LibraryLoader(
+                store,
+                settings.library_cache_size,
+                lambda: metrics.hit("library"),
+                lambda: metrics.miss("library"),
+            ),
+            matchings=LRUCache(
+                settings.matching_cache_size,
+                lambda: metrics.hit("context"),
+                lambda: metrics.miss("context"),
+            ),
+            landscapes=LRUCache(
+                LANDSCAPE_CACHE_SIZE,
+                lambda: metrics.hit("landscape"),
+                lambda: metrics.miss("landscape"),
+            ),
             metrics=metrics,
         )
 

@@ -45,8 +45,14 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     from trainer.train_library import make_config, train_library
 
-    named = {"skill_dim": args.skill_dim, "seed": args.seed, "pair_mode": args.pair_mode,
-             "start_states": args.start_states, "threads": args.threads, "steps": args.steps}
+    named = {
+        "skill_dim": args.skill_dim,
+        "seed": args.seed,
+        "pair_mode": args.pair_mode,
+        "start_states": args.start_states,
+        "threads": args.threads,
+        "steps": args.steps,
+    }
     settings = parse_settings(args.set)
     clash = sorted(set(settings) & set(named))
     if clash:
@@ -66,8 +72,13 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     path, result = train_library(cfg, args.out, progress)
     bar.close()
-    log.info("wrote %s (%d env steps, %d updates, %.0f s)", path, result.env_steps,
-             result.updates, result.wall_s)
+    log.info(
+        "wrote %s (%d env steps, %d updates, %.0f s)",
+        path,
+        result.env_steps,
+        result.updates,
+        result.wall_s,
+    )
     return 0
 
 
@@ -92,11 +103,17 @@ def cmd_select(args: argparse.Namespace) -> int:
     matching = Matching.build(lib, sampling_config(lib, sampling, seed=args.seed))
     # --metric comes with the remote options (skillmatch_client.cli) and applies locally too.
     metric = getattr(args, "metric", None) or DEFAULT_METRIC
-    result = select_for_task(matching, task, args.method, seed=args.seed, metric=metric,
-                             variant=args.variant)
+    result = select_for_task(
+        matching, task, args.method, seed=args.seed, metric=metric, variant=args.variant
+    )
     out = result.to_dict()
-    out.update(library=str(args.library), library_digest=lib.digest, spec_hash=task.spec_hash,
-               sampling=matching.sampling.to_dict(), context_ms=round(matching.build_ms, 1))
+    out.update(
+        library=str(args.library),
+        library_digest=lib.digest,
+        spec_hash=task.spec_hash,
+        sampling=matching.sampling.to_dict(),
+        context_ms=round(matching.build_ms, 1),
+    )
     _emit(out, args.json)
     return 0
 
@@ -112,8 +129,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     with tqdm(total=len(methods), unit="method", disable=args.no_progress) as bar:
-        res = evaluate_task(lib, task, methods, seeds=args.seeds, sampling=sampling,
-                            progress=lambda m: bar.update(1))
+        res = evaluate_task(
+            lib,
+            task,
+            methods,
+            seeds=args.seeds,
+            sampling=sampling,
+            progress=lambda m: bar.update(1),
+        )
     _emit(res, args.json)
     return 0
 
@@ -128,19 +151,35 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("pretrain", help="pretrain a skill library without reward")
     # Checked by make_config (not argparse choices: naming them here would import torch at parse).
-    p.add_argument("--env", default="planar",
-                   help="env id (trainer.envs.ENV_SPECS); an unknown one lists the known ones")
+    p.add_argument(
+        "--env",
+        default="planar",
+        help="env id (trainer.envs.ENV_SPECS); an unknown one lists the known ones",
+    )
     p.add_argument("--algo", default="cic", help="cic | dads")
     p.add_argument("--skill-dim", type=int, default=None, help="default: the env's")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the env's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pair-mode", choices=["step", "start"], default=None,
-                   help="discriminator pairs (default: step)")
-    p.add_argument("--start-states", choices=["fixed", "uniform"], default=None,
-                   help="where pretraining episodes start (default: the env's)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override any other hyperparameter of the algo's config (repeatable), "
-                        "e.g. --set temperature=0.1")
+    p.add_argument(
+        "--pair-mode",
+        choices=["step", "start"],
+        default=None,
+        help="discriminator pairs (default: step)",
+    )
+    p.add_argument(
+        "--start-states",
+        choices=["fixed", "uniform"],
+        default=None,
+        help="where pretraining episodes start (default: the env's)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any other hyperparameter of the algo's config (repeatable), "
+        "e.g. --set temperature=0.1",
+    )
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
@@ -150,8 +189,12 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--library", required=True, type=Path)
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
     p.add_argument("--method", default=DEFAULT_METHOD, choices=METHOD_NAMES)
-    p.add_argument("--variant", default="offline", choices=SEQUENCE_VARIANTS,
-                   help="sequencing variant for waypoint tasks")
+    p.add_argument(
+        "--variant",
+        default="offline",
+        choices=SEQUENCE_VARIANTS,
+        help="sequencing variant for waypoint tasks",
+    )
     p.add_argument("--sampling", default=None, help="JSON overrides of the library's EPIC sampling")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="one JSON line")
@@ -178,8 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     return int(args.func(args))
 
 

@@ -43,8 +43,12 @@ ABLATIONS = {m: m for m in METRICS if m != "epic"}
 # Baselines that pick a skill by rolling skills out (or, Relabel, from stored transitions).
 ENV_METHODS = ("grid", "env_rollout", "env_cem", "random")
 ALL_METHODS = (*IRM, *ENV_METHODS, *ABLATIONS, "relabel")
-DEFAULT_METHODS = (*(m.eval_name for m in METHODS.values() if m.in_default_eval), *ENV_METHODS,
-                   "l1", "l2")
+DEFAULT_METHODS = (
+    *(m.eval_name for m in METHODS.values() if m.in_default_eval),
+    *ENV_METHODS,
+    "l1",
+    "l2",
+)
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,9 @@ class TrajectoryCache:
         missing = [i for i, k in enumerate(keys) if k not in self._store]
         if missing:
             lib = self.library
-            states = lib.env.disc_state(rollout_skills(lib.actor, lib.env, z[missing], self.horizon))
+            states = lib.env.disc_state(
+                rollout_skills(lib.actor, lib.env, z[missing], self.horizon)
+            )
             for i, traj in zip(missing, states, strict=True):
                 self._store[keys[i]] = traj
             self.rollouts += len(missing)
@@ -117,6 +123,7 @@ def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
 
 def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
     """Spearman rank correlation (average ranks for ties)."""
+
     def rank(x: torch.Tensor) -> torch.Tensor:
         x = x.double()
         order = torch.argsort(x)
@@ -126,7 +133,9 @@ def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
         uniq, inv = torch.unique(x, return_inverse=True)
         if len(uniq) < len(x):
             sums = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, r)
-            counts = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, torch.ones_like(r))
+            counts = torch.zeros(len(uniq), dtype=torch.float64).index_add_(
+                0, inv, torch.ones_like(r)
+            )
             r = (sums / counts)[inv]
         return r
 
@@ -139,8 +148,9 @@ def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
 class ReturnOracle:
     """Episode returns of skills held for the whole horizon, batched (rollouts cached)."""
 
-    def __init__(self, library: SkillLibrary, task: CompiledTask,
-                 cache: TrajectoryCache | None = None) -> None:
+    def __init__(
+        self, library: SkillLibrary, task: CompiledTask, cache: TrajectoryCache | None = None
+    ) -> None:
         if task.is_sequence:
             raise ValueError("the zero-shot harness evaluates single-reward tasks")
         self.library = library
@@ -179,7 +189,9 @@ def evaluate_task(
     r_random = float(sweep_returns.mean())
 
     per_method: dict[str, dict[str, Any]] = {}
-    matchings = [Matching.build(library, sampling_config(library, sampling, seed=s)) for s in range(seeds)]
+    matchings = [
+        Matching.build(library, sampling_config(library, sampling, seed=s)) for s in range(seeds)
+    ]
     for m in methods:
         rets: list[float] = []
         skills: list[list[float]] = []
@@ -189,8 +201,13 @@ def evaluate_task(
                 method = IRM.get(m, "cem")
                 metric = ABLATIONS.get(m, "epic")
                 extra: dict[str, Any] = {"steps": budget.gd_steps} if method == "gd" else {}
-                z = torch.tensor([select_for_task(matching, task, method, seed=s, metric=metric,
-                                                  **extra).segments[0].skill])
+                z = torch.tensor(
+                    [
+                        select_for_task(matching, task, method, seed=s, metric=metric, **extra)
+                        .segments[0]
+                        .skill
+                    ]
+                )
                 steps = 0
             elif m == "grid":
                 cands = torch.linspace(0, 1, 10)[:, None] * (high - low) + low
@@ -201,9 +218,16 @@ def evaluate_task(
                 z = cands[int(returns_of(cands).argmax())][None]
                 steps = budget.env_rollout_skills * horizon
             elif m == "env_cem":
-                res = select_cem(lambda zz: -returns_of(zz), d, low, high, seed=2000 + s,
-                                 iterations=budget.env_cem_iterations, samples=budget.env_cem_samples,
-                                 elites=budget.env_cem_elites)
+                res = select_cem(
+                    lambda zz: -returns_of(zz),
+                    d,
+                    low,
+                    high,
+                    seed=2000 + s,
+                    iterations=budget.env_cem_iterations,
+                    samples=budget.env_cem_samples,
+                    elites=budget.env_cem_elites,
+                )
                 z, steps = torch.tensor([res.skill]), res.candidates_scored * horizon
             elif m == "random":
                 g = torch.Generator().manual_seed(3000 + s)
@@ -216,8 +240,13 @@ def evaluate_task(
             skills.append([round(float(x), 5) for x in z[0]])
             env_steps = max(env_steps, steps)
         mean, se = _mean_se(rets)
-        per_method[m] = {"return_mean": mean, "return_se": se, "env_steps": env_steps,
-                         "returns": rets, "skills": skills}
+        per_method[m] = {
+            "return_mean": mean,
+            "return_se": se,
+            "env_steps": env_steps,
+            "returns": rets,
+            "skills": skills,
+        }
         if progress:
             progress(m)
         log.info("%s: return %.1f ± %.1f", m, mean, se)

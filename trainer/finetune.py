@@ -119,8 +119,10 @@ class FinetuneResult:
 
 def task_reward_on_obs(spec: EnvSpec, reward: TaskReward) -> TaskReward:
     """A reward compiled against ``spec.matching_schema`` applied to full observations."""
+
     def r(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
         return reward(spec.disc_state(s), spec.disc_state(s_next))
+
     return r
 
 
@@ -150,8 +152,9 @@ def finetune(
     spec = library.env
     z = torch.as_tensor(skill, dtype=torch.float32).reshape(-1)
     if z.shape[0] != library.skill_dim:
-        raise ValueError(f"the skill has {z.shape[0]} dims; the library's skills have "
-                         f"{library.skill_dim}")
+        raise ValueError(
+            f"the skill has {z.shape[0]} dims; the library's skills have {library.skill_dim}"
+        )
     r_obs = task_reward_on_obs(spec, reward)
     low, high = spec.disc_bounds()
     obs_low = torch.full((spec.obs_dim,), -1.0)
@@ -162,23 +165,31 @@ def finetune(
     actor = copy.deepcopy(library.actor)
     actor.requires_grad_(True)
     actor.train()
-    critic = TwinCritic(spec.obs_dim, library.skill_dim, spec.action_dim, cfg.hidden,
-                        obs_low, obs_high)
+    critic = TwinCritic(
+        spec.obs_dim, library.skill_dim, spec.action_dim, cfg.hidden, obs_low, obs_high
+    )
     prior = library.actor  # frozen: the skill as pretrained
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_t.requires_grad_(False)
     critic_t.requires_grad_(False)
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr or cfg.lr)
-    buffer = ReplayBuffer(cfg.buffer_size, {"obs": spec.obs_dim, "action": spec.action_dim,
-                                            "next_obs": spec.obs_dim, "reward": ()})
+    buffer = ReplayBuffer(
+        cfg.buffer_size,
+        {"obs": spec.obs_dim, "action": spec.action_dim, "next_obs": spec.obs_dim, "reward": ()},
+    )
 
     result = FinetuneResult(cfg, actor, [float(x) for x in z])
     t0 = time.perf_counter()
 
     def record(step: int, extra: dict[str, float]) -> bool:
-        point = {"step": float(step), "eval_return": eval_return(actor, spec, z, reward),
-                 "updates": float(result.updates), "wall_s": time.perf_counter() - t0, **extra}
+        point = {
+            "step": float(step),
+            "eval_return": eval_return(actor, spec, z, reward),
+            "updates": float(result.updates),
+            "wall_s": time.perf_counter() - t0,
+            **extra,
+        }
         result.curve.append(point)
         log.info("finetune step %d/%d eval return %.2f", step, cfg.steps, point["eval_return"])
         return progress is None or progress(step, cfg.steps, point) is not False
@@ -216,7 +227,8 @@ def finetune(
             bz = z.expand(b_obs.shape[0], -1)
             with torch.no_grad():
                 tn = (torch.randn(b_act.shape, generator=gen) * cfg.target_noise).clamp(
-                    -cfg.target_noise_clip, cfg.target_noise_clip)
+                    -cfg.target_noise_clip, cfg.target_noise_clip
+                )
                 next_a = (actor_t(b_next, bz) + tn).clamp(-1, 1)
                 tq1, tq2 = critic_t(b_next, bz, next_a)
                 target = b_rew / scale + cfg.gamma * torch.min(tq1, tq2)
@@ -233,8 +245,9 @@ def finetune(
                 if cfg.bc_weight > 0:
                     with torch.no_grad():
                         pi0 = prior(b_obs, bz)
-                    actor_loss = -q.mean() / q.abs().mean().detach().clamp_min(1e-6) \
-                        + cfg.bc_weight * F.mse_loss(pi, pi0)
+                    actor_loss = -q.mean() / q.abs().mean().detach().clamp_min(
+                        1e-6
+                    ) + cfg.bc_weight * F.mse_loss(pi, pi0)
                 else:
                     actor_loss = -q.mean()
                 opt_actor.zero_grad(set_to_none=True)
@@ -260,9 +273,14 @@ def finetune(
     return result
 
 
-def write_finetuned(out_dir: str | os.PathLike[str], result: FinetuneResult,
-                    library: SkillLibrary, *, task: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None) -> Path:
+def write_finetuned(
+    out_dir: str | os.PathLike[str],
+    result: FinetuneResult,
+    library: SkillLibrary,
+    *,
+    task: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
     """Write the finetuned policy as an immutable, checksummed artifact (atomically)."""
     actor = result.actor
     manifest: dict[str, Any] = {
@@ -272,16 +290,26 @@ def write_finetuned(out_dir: str | os.PathLike[str], result: FinetuneResult,
         "base_library": {"digest": library.digest, "algo": library.manifest.get("algo")},
         "skill": result.skill,
         "skill_dim": library.skill_dim,
-        "networks": {"policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
-                                "action_dim": actor.action_dim, "hidden": actor.hidden}},
+        "networks": {
+            "policy": {
+                "obs_dim": actor.obs_dim,
+                "skill_dim": actor.skill_dim,
+                "action_dim": actor.action_dim,
+                "hidden": actor.hidden,
+            }
+        },
         "finetune": result.config.to_dict(),
         "task": task,
         "curve": result.curve,
         "zero_shot_return": result.zero_shot_return,
         "final_return": result.final_return,
-        "training": {"env_steps": result.env_steps, "updates": result.updates,
-                     "wall_s": round(result.wall_s, 2), "reward_scale": result.reward_scale,
-                     "completed": result.completed},
+        "training": {
+            "env_steps": result.env_steps,
+            "updates": result.updates,
+            "wall_s": round(result.wall_s, 2),
+            "reward_scale": result.reward_scale,
+            "completed": result.completed,
+        },
         "package_versions": package_versions(),
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         **(extra or {}),

@@ -62,8 +62,13 @@ def package_versions() -> dict[str, str]:
 
     from trainer import __version__
 
-    return {"skillmatch": __version__, "torch": torch.__version__, "numpy": numpy.__version__,
-            "safetensors": safetensors.__version__, "python": platform.python_version()}
+    return {
+        "skillmatch": __version__,
+        "torch": torch.__version__,
+        "numpy": numpy.__version__,
+        "safetensors": safetensors.__version__,
+        "python": platform.python_version(),
+    }
 
 
 @dataclass
@@ -87,7 +92,9 @@ class SkillLibrary:
     @property
     def support(self) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.manifest["skill_support"]
-        return torch.tensor(s["low"], dtype=torch.float32), torch.tensor(s["high"], dtype=torch.float32)
+        return torch.tensor(s["low"], dtype=torch.float32), torch.tensor(
+            s["high"], dtype=torch.float32
+        )
 
     @property
     def matching(self) -> dict[str, Any]:
@@ -157,8 +164,12 @@ def write_library(
         "skill_support": {"low": low.tolist(), "high": high.tolist()},
         "disc_features": list(env.disc_features),
         "networks": {
-            "policy": {"obs_dim": actor.obs_dim, "skill_dim": actor.skill_dim,
-                       "action_dim": actor.action_dim, "hidden": actor.hidden},
+            "policy": {
+                "obs_dim": actor.obs_dim,
+                "skill_dim": actor.skill_dim,
+                "action_dim": actor.action_dim,
+                "hidden": actor.hidden,
+            },
             "discriminator": asdict(shape),
         },
         "hyperparameters": hyperparameters,
@@ -186,8 +197,11 @@ def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
     except json.JSONDecodeError as e:
         raise LibraryError(f"{p}: manifest is not valid JSON ({e})") from None
     if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
-        raise LibraryError(f"{p}: unsupported manifest format {manifest.get('format_version')!r}"
-                           if isinstance(manifest, dict) else f"{p}: manifest is not an object")
+        raise LibraryError(
+            f"{p}: unsupported manifest format {manifest.get('format_version')!r}"
+            if isinstance(manifest, dict)
+            else f"{p}: manifest is not an object"
+        )
     return manifest, hashlib.sha256(raw).hexdigest()
 
 
@@ -206,7 +220,8 @@ def verify_library(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
         actual = sha256_file(f)
         if actual != expected:
             raise LibraryIntegrityError(
-                f"{path}: {name} is corrupted (sha256 {actual[:12]}…, manifest says {expected[:12]}…)")
+                f"{path}: {name} is corrupted (sha256 {actual[:12]}…, manifest says {expected[:12]}…)"
+            )
     return manifest, digest
 
 
@@ -223,8 +238,9 @@ def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
     disc_cls, shape_cls = ALGOS[algo]
     try:
         p = manifest["networks"]["policy"]
-        actor = SkillActor(p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"],
-                           *env.obs_bounds())
+        actor = SkillActor(
+            p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"], *env.obs_bounds()
+        )
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
         disc = disc_cls(shape_cls(**manifest["networks"]["discriminator"]), *env.disc_bounds())
         disc.load_state_dict(load_file(str(Path(path) / DISCRIMINATOR)))

@@ -44,7 +44,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-
 def merge_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """Overrides on top of a library's recommendation. The recommended offsets belong to its
     "local" kind: an override to another kind that says nothing of offsets drops them."""
@@ -54,8 +53,9 @@ def merge_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any])
     return merged
 
 
-def sampling_config(library: SkillLibrary, overrides: Mapping[str, Any] | None = None,
-                    seed: int | None = None) -> SamplingConfig:
+def sampling_config(
+    library: SkillLibrary, overrides: Mapping[str, Any] | None = None, seed: int | None = None
+) -> SamplingConfig:
     """The library's recommended sampling, with request overrides and an explicit seed on top."""
     merged = merge_sampling(library.matching, overrides or {})
     if seed is not None:
@@ -67,8 +67,10 @@ def check_offsets_available(sampling: SamplingConfig, has_transitions: bool) -> 
     """Transition offsets draw on a library's stored pretraining transitions: refuse them
     (ValueError) for a library that has none."""
     if sampling.offsets == "transitions" and not has_transitions:
-        raise ValueError("offsets 'transitions' needs a library version that stores pretraining "
-                         "transitions (replay.safetensors); this one does not: use offsets 'cube'")
+        raise ValueError(
+            "offsets 'transitions' needs a library version that stores pretraining "
+            "transitions (replay.safetensors); this one does not: use offsets 'cube'"
+        )
 
 
 def check_skill_reward(sampling: SamplingConfig, is_cic: bool) -> None:
@@ -77,13 +79,16 @@ def check_skill_reward(sampling: SamplingConfig, is_cic: bool) -> None:
     if sampling.skill_reward == "logit":
         return
     if not is_cic:
-        raise ValueError(f"skill_reward {sampling.skill_reward!r} applies to CIC libraries only; "
-                         "DADS libraries take 'logit' (their own log-ratio reward)")
+        raise ValueError(
+            f"skill_reward {sampling.skill_reward!r} applies to CIC libraries only; "
+            "DADS libraries take 'logit' (their own log-ratio reward)"
+        )
     if sampling.n_pearson * sampling.n_canonical > MAX_KERNEL_PAIRS:
         raise ValueError(
             f"skill_reward 'vmf' scores every candidate on all canonical pairs: n_pearson x "
             f"n_canonical = {sampling.n_pearson} x {sampling.n_canonical} exceeds "
-            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 score like 1024 on planar)")
+            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 score like 1024 on planar)"
+        )
 
 
 def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
@@ -104,13 +109,22 @@ class Matching:
     build_ms: float = 0.0
 
     @classmethod
-    def build(cls, library: SkillLibrary, sampling: SamplingConfig,
-              pearson_states: torch.Tensor | None = None) -> Matching:
+    def build(
+        cls,
+        library: SkillLibrary,
+        sampling: SamplingConfig,
+        pearson_states: torch.Tensor | None = None,
+    ) -> Matching:
         t0 = time.perf_counter()
         check_skill_reward(sampling, is_cic=not isinstance(library.discriminator, SkillDynamics))
         low, high = library.env.disc_bounds()
-        samples = make_samples(low, high, sampling, pearson_states=pearson_states,
-                               offset_pool=transition_offsets(library, sampling))
+        samples = make_samples(
+            low,
+            high,
+            sampling,
+            pearson_states=pearson_states,
+            offset_pool=transition_offsets(library, sampling),
+        )
         with torch.no_grad():
             disc = library.discriminator
             # One interface: CIC's closed form or its vmf kernel, DADS's chunked densities.
@@ -122,7 +136,9 @@ class Matching:
             else:
                 ctx = CICMatchingContext.build(disc, samples)
         ms = 1e3 * (time.perf_counter() - t0)
-        log.info("matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms)
+        log.info(
+            "matching context for %s (%s) built in %.0f ms", library.digest[:12], sampling.key(), ms
+        )
         return cls(library, sampling, ctx, ms)
 
     def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> LossFn:
@@ -183,11 +199,12 @@ def _loss_on(matching: Matching, reward: Any, metric: str, pearson: torch.Tensor
     return m.loss_fn(reward, metric)
 
 
-def _last_segment_states(lib: SkillLibrary, skills: list[list[float]],
-                         seg_steps: list[int]) -> torch.Tensor:
+def _last_segment_states(
+    lib: SkillLibrary, skills: list[list[float]], seg_steps: list[int]
+) -> torch.Tensor:
     """Roll the skills out from the initial state, one per segment; the last segment's states."""
     z = torch.tensor(skills, dtype=torch.float32)[None]
-    return rollout_sequence(lib.actor, lib.env, z, seg_steps)[0][-seg_steps[-1]:]
+    return rollout_sequence(lib.actor, lib.env, z, seg_steps)[0][-seg_steps[-1] :]
 
 
 def segment_loss_fn(
@@ -227,19 +244,39 @@ def select_for_task(
     rewards = [seg.reward for seg in task.segments]
     steps = [seg.steps for seg in task.segments]
     if not task.is_sequence:
-        results = [select(method, matching.loss_fn(rewards[0], metric), d, low, high, seed, **budget)]
+        results = [
+            select(method, matching.loss_fn(rewards[0], metric), d, low, high, seed, **budget)
+        ]
     elif variant == "offline":
         fns = [matching.loss_fn(r, metric) for r in rewards]
         results = select_sequence(fns, method, d, low, high, seed, **budget)
     elif variant == "rollout":
+
         def make_loss(k: int, pearson: torch.Tensor | None) -> LossFn:
             return _loss_on(matching, rewards[k], metric, pearson)
 
         rollout = functools.partial(_last_segment_states, lib)
-        results = select_sequence_rollout(make_loss, rollout, [int(s or 0) for s in steps], method,
-                                          d, low=low, high=high, seed=seed, **budget)
+        results = select_sequence_rollout(
+            make_loss,
+            rollout,
+            [int(s or 0) for s in steps],
+            method,
+            d,
+            low=low,
+            high=high,
+            seed=seed,
+            **budget,
+        )
     else:
-        raise ValueError(f"unknown sequencing variant {variant!r}; valid: "
-                         f"{', '.join(SEQUENCE_VARIANTS)}")
-    return TaskSelection(method, metric, results, steps, task.is_sequence,
-                         1e3 * (time.perf_counter() - t0), variant if task.is_sequence else None)
+        raise ValueError(
+            f"unknown sequencing variant {variant!r}; valid: {', '.join(SEQUENCE_VARIANTS)}"
+        )
+    return TaskSelection(
+        method,
+        metric,
+        results,
+        steps,
+        task.is_sequence,
+        1e3 * (time.perf_counter() - t0),
+        variant if task.is_sequence else None,
+    )

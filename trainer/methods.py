@@ -51,16 +51,22 @@ class BudgetParam:
     def check(self, value: Any) -> None:
         """ValueError unless ``value`` has the right type and lies within the bounds."""
         number = not isinstance(value, bool)
-        ok = number and (isinstance(value, int) if self.type is int else
-                         isinstance(value, int | float))
+        ok = number and (
+            isinstance(value, int) if self.type is int else isinstance(value, int | float)
+        )
         if not ok:
-            raise BudgetError(f"budget.{self.name} must be {self.type.__name__}, got {value!r}",
-                              [self.name])
-        if (self.ge is not None and value < self.ge) or (self.gt is not None and value <= self.gt) \
-                or value > self.le:
+            raise BudgetError(
+                f"budget.{self.name} must be {self.type.__name__}, got {value!r}", [self.name]
+            )
+        if (
+            (self.ge is not None and value < self.ge)
+            or (self.gt is not None and value <= self.gt)
+            or value > self.le
+        ):
             low = f">= {self.ge}" if self.ge is not None else f"> {self.gt}"
-            raise BudgetError(f"budget.{self.name} must be {low} and <= {self.le}, got {value!r}",
-                              [self.name])
+            raise BudgetError(
+                f"budget.{self.name} must be {low} and <= {self.le}, got {value!r}", [self.name]
+            )
 
 
 # Checks across budget fields, given the method's defaults merged with the request.
@@ -102,9 +108,11 @@ class SelectionMethod:
         """The given budget, checked (BudgetError names the first problem)."""
         wrong = sorted(set(given) - set(self.budget_names))
         if wrong:
-            raise BudgetError(f"budget field(s) {', '.join(wrong)} do not apply to method "
-                              f"{self.name!r} (it takes {', '.join(sorted(self.budget_names))})",
-                              wrong)
+            raise BudgetError(
+                f"budget field(s) {', '.join(wrong)} do not apply to method "
+                f"{self.name!r} (it takes {', '.join(sorted(self.budget_names))})",
+                wrong,
+            )
         by_name = {p.name: p for p in self.budget}
         for name, value in given.items():
             by_name[name].check(value)
@@ -112,15 +120,24 @@ class SelectionMethod:
             self.cross_check({**self.defaults(), **given})
         return dict(given)
 
-    def run(self, loss_fn: LossFn, skill_dim: int, low: Any = 0.0, high: Any = 1.0,
-            seed: Any = 0, **budget: Any) -> SelectionResult:
+    def run(
+        self,
+        loss_fn: LossFn,
+        skill_dim: int,
+        low: Any = 0.0,
+        high: Any = 1.0,
+        seed: Any = 0,
+        **budget: Any,
+    ) -> SelectionResult:
         return self.search(loss_fn, skill_dim, low, high, seed, **budget)
 
 
 def _cem_elites(b: Mapping[str, Any]) -> None:
     if b["elites"] > b["samples"]:
-        raise BudgetError(f"budget.elites ({b['elites']}) must not exceed budget.samples "
-                          f"({b['samples']})", ["elites", "samples"])
+        raise BudgetError(
+            f"budget.elites ({b['elites']}) must not exceed budget.samples ({b['samples']})",
+            ["elites", "samples"],
+        )
 
 
 MAX_GD_EVALS = 100_000  # steps * restarts: bounds one gradient search
@@ -128,34 +145,47 @@ MAX_GD_EVALS = 100_000  # steps * restarts: bounds one gradient search
 
 def _gd_evals(b: Mapping[str, Any]) -> None:
     if b["steps"] * b["restarts"] > MAX_GD_EVALS:
-        raise BudgetError(f"budget.steps * budget.restarts must be at most {MAX_GD_EVALS}",
-                          ["steps", "restarts"])
+        raise BudgetError(
+            f"budget.steps * budget.restarts must be at most {MAX_GD_EVALS}", ["steps", "restarts"]
+        )
 
 
 _REGISTERED: tuple[SelectionMethod, ...] = (
     SelectionMethod(
-        "cem", "trainer.select:select_cem",
-        (BudgetParam("iterations", int, ge=1, le=50),
-         BudgetParam("samples", int, ge=2, le=20_000),
-         BudgetParam("elites", int, ge=1, le=20_000, help="cem (<= samples)")),
+        "cem",
+        "trainer.select:select_cem",
+        (
+            BudgetParam("iterations", int, ge=1, le=50),
+            BudgetParam("samples", int, ge=2, le=20_000),
+            BudgetParam("elites", int, ge=1, le=20_000, help="cem (<= samples)"),
+        ),
         "cross-entropy method on the loss (5 x 1000 samples, 100 elites)",
-        cross_check=_cem_elites),
+        cross_check=_cem_elites,
+    ),
     SelectionMethod(
-        "random", "trainer.select:select_random",
+        "random",
+        "trainer.select:select_random",
         (BudgetParam("n_candidates", int, ge=1, le=100_000),),
-        "the best of n uniform candidates"),
+        "the best of n uniform candidates",
+    ),
     SelectionMethod(
-        "gd", "trainer.select:select_gd",
-        (BudgetParam("steps", int, ge=1, le=5_000),
-         BudgetParam("lr", float, gt=0.0, le=1.0),
-         BudgetParam("restarts", int, ge=1, le=64)),
+        "gd",
+        "trainer.select:select_gd",
+        (
+            BudgetParam("steps", int, ge=1, le=5_000),
+            BudgetParam("lr", float, gt=0.0, le=1.0),
+            BudgetParam("restarts", int, ge=1, le=64),
+        ),
         "projected Adam on z through the differentiable loss",
-        cross_check=_gd_evals),
+        cross_check=_gd_evals,
+    ),
     SelectionMethod(
-        "grid", "trainer.select:select_grid",
+        "grid",
+        "trainer.select:select_grid",
         (BudgetParam("n_points", int, ge=2, le=10_000),),
         "the URLB sweep along the diagonal of the support",
-        in_default_eval=False),
+        in_default_eval=False,
+    ),
 )
 
 METHODS: dict[str, SelectionMethod] = {m.name: m for m in _REGISTERED}
@@ -167,8 +197,9 @@ def get_method(name: str) -> SelectionMethod:
     try:
         return METHODS[name]
     except KeyError:
-        raise ValueError(f"unknown selection method {name!r}; valid: "
-                         f"{', '.join(METHOD_NAMES)}") from None
+        raise ValueError(
+            f"unknown selection method {name!r}; valid: {', '.join(METHOD_NAMES)}"
+        ) from None
 
 
 def budget_params() -> dict[str, tuple[BudgetParam, list[str]]]:
@@ -178,4 +209,3 @@ def budget_params() -> dict[str, tuple[BudgetParam, list[str]]]:
         for p in m.budget:
             out.setdefault(p.name, (p, []))[1].append(m.name)
     return out
-

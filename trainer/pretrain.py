@@ -76,8 +76,10 @@ class PretrainConfig:
         if self.start_states not in ("fixed", "uniform"):
             raise ValueError(f"unknown start_states {self.start_states!r}; valid: fixed, uniform")
         if self.start_states == "uniform" and not can_reset_to(get_env_spec(self.env)):
-            raise ValueError(f"start_states 'uniform' needs an env that can be reset to a state; "
-                             f"{self.env!r} cannot")
+            raise ValueError(
+                f"start_states 'uniform' needs an env that can be reset to a state; "
+                f"{self.env!r} cannot"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -95,8 +97,9 @@ class SkillObjective(Protocol):
         """One gradient step of the discriminator on discriminator-space pairs."""
         ...
 
-    def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
-                  gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+    def rl_reward(
+        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """Intrinsic RL reward per transition, and the reward terms to log."""
         ...
 
@@ -146,8 +149,10 @@ def run_pretraining(
     objective = make_objective(spec)  # after the actor-critic: keeps the seeded init order
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.lr)
-    buffer = ReplayBuffer(cfg.buffer_size, {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim,
-                                            "skill": d, "start": obs_dim})
+    buffer = ReplayBuffer(
+        cfg.buffer_size,
+        {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim, "skill": d, "start": obs_dim},
+    )
 
     def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
@@ -222,18 +227,30 @@ def run_pretraining(
                 soft_update(actor_t, actor, cfg.tau)
                 result.updates += 1
 
-                for k, v in (*terms.items(), *reward_terms.items(),
-                             ("critic_loss", critic_loss.item()), ("actor_loss", actor_loss.item())):
+                for k, v in (
+                    *terms.items(),
+                    *reward_terms.items(),
+                    ("critic_loss", critic_loss.item()),
+                    ("actor_loss", actor_loss.item()),
+                ):
                     window.setdefault(k, []).append(v)
                 logged = logged or result.updates % cfg.log_every == 0
             if logged or it == iters - 1:
                 point = {k: sum(v) / len(v) for k, v in window.items()}
-                point.update(env_steps=float(env_steps), updates=float(result.updates),
-                             wall_s=time.perf_counter() - t0, chance_acc=1.0 / cfg.batch_size)
+                point.update(
+                    env_steps=float(env_steps),
+                    updates=float(result.updates),
+                    wall_s=time.perf_counter() - t0,
+                    chance_acc=1.0 / cfg.batch_size,
+                )
                 window.clear()
                 result.metrics.append(point)
-                log.info("step %d/%d %s", env_steps, cfg.steps,
-                         " ".join(f"{k} {v:.3f}" for k, v in terms.items()))
+                log.info(
+                    "step %d/%d %s",
+                    env_steps,
+                    cfg.steps,
+                    " ".join(f"{k} {v:.3f}" for k, v in terms.items()),
+                )
                 if progress is not None and progress(env_steps, cfg.steps, point) is False:
                     result.completed = False
                     break
@@ -242,6 +259,9 @@ def run_pretraining(
     result.wall_s = time.perf_counter() - t0
     result.env_steps = min(cfg.steps, (it + 1) * cfg.n_envs) if iters else 0
     idx = buffer.latest(REPLAY_KEEP)
-    result.replay = {"s": disc_in(buffer["obs"][idx]), "s_next": disc_in(buffer["next_obs"][idx]),
-                     "z": buffer["skill"][idx]}
+    result.replay = {
+        "s": disc_in(buffer["obs"][idx]),
+        "s_next": disc_in(buffer["next_obs"][idx]),
+        "z": buffer["skill"][idx],
+    }
     return result

@@ -31,8 +31,17 @@ from trainer.pretrain import (
     skill_support,
 )
 
-__all__ = ["CICConfig", "CICObjective", "PairMode", "PretrainResult", "ProgressFn", "ReplayBuffer",
-           "apt_reward", "pretrain_cic", "skill_support"]
+__all__ = [
+    "CICConfig",
+    "CICObjective",
+    "PairMode",
+    "PretrainResult",
+    "ProgressFn",
+    "ReplayBuffer",
+    "apt_reward",
+    "pretrain_cic",
+    "skill_support",
+]
 
 
 LogitReward = Literal["positive", "contrastive"]
@@ -84,8 +93,17 @@ class CICObjective:
         low, high = spec.disc_bounds()
         self.cfg = cfg
         self.module = CICDiscriminator(
-            DiscriminatorShape(spec.disc_dim, cfg.skill_dim, cfg.disc_hidden, cfg.embed,
-                               cfg.temperature, cfg.disc_inputs), low, high)
+            DiscriminatorShape(
+                spec.disc_dim,
+                cfg.skill_dim,
+                cfg.disc_hidden,
+                cfg.embed,
+                cfg.temperature,
+                cfg.disc_inputs,
+            ),
+            low,
+            high,
+        )
         self.opt = torch.optim.Adam(self.module.parameters(), lr=cfg.disc_lr)
         self.apt_scale = RunningMean()
 
@@ -97,10 +115,14 @@ class CICObjective:
         return {"disc_loss": loss.item(), "disc_acc": acc.item()}
 
     @torch.no_grad()
-    def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
-                  gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        r_apt = (apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
-                 if self.cfg.apt_weight else torch.zeros(s.shape[0]))
+    def rl_reward(
+        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        r_apt = (
+            apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
+            if self.cfg.apt_weight
+            else torch.zeros(s.shape[0])
+        )
         if self.cfg.logit_reward == "contrastive":
             logits = self.module.contrastive_logits(s, s_next, z)
             r_logit = logits.diagonal() - torch.logsumexp(logits, dim=1) + math.log(len(logits))

@@ -32,8 +32,9 @@ class DADSObjective:
     def __init__(self, cfg: DADSConfig, spec: EnvSpec) -> None:
         low, high = spec.disc_bounds()
         self.cfg = cfg
-        shape = DynamicsShape(spec.disc_dim, cfg.skill_dim, cfg.disc_hidden, cfg.components,
-                              cfg.fixed_std)
+        shape = DynamicsShape(
+            spec.disc_dim, cfg.skill_dim, cfg.disc_hidden, cfg.components, cfg.fixed_std
+        )
         # Deltas in units of the env's typical one-step move, so the density is well scaled.
         self.module = SkillDynamics(shape, low, high, delta_scale=spec.step_scale)
         self.opt = torch.optim.Adam(self.module.parameters(), lr=cfg.disc_lr)
@@ -45,8 +46,9 @@ class DADSObjective:
         self.opt.step()
         return {f"dyn_{k}": float(v) for k, v in metrics.items()}
 
-    def rl_reward(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor,
-                  gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+    def rl_reward(
+        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         r = self.module.rl_reward(s, s_next, z, gen, self.cfg.n_prior)
         return r, {"reward_dads": float(r.mean())}
 

@@ -9,7 +9,13 @@ import torch
 from trainer.agents.actor_critic import SkillActor
 from trainer.envs import EnvSpec, TaskReward, batch_limit, make_batched_env
 
-__all__ = ["TaskReward", "episode_returns", "make_batched_env", "rollout_sequence", "rollout_skills"]
+__all__ = [
+    "TaskReward",
+    "episode_returns",
+    "make_batched_env",
+    "rollout_sequence",
+    "rollout_skills",
+]
 
 
 @torch.no_grad()
@@ -26,8 +32,12 @@ def rollout_sequence(
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
     chunk = batch_limit(spec)
     if skills.shape[0] > chunk:
-        return torch.cat([rollout_sequence(actor, spec, skills[i : i + chunk], steps)
-                          for i in range(0, skills.shape[0], chunk)])
+        return torch.cat(
+            [
+                rollout_sequence(actor, spec, skills[i : i + chunk], steps)
+                for i in range(0, skills.shape[0], chunk)
+            ]
+        )
     env = make_batched_env(spec, skills.shape[0])
     try:
         obs = env.reset()
@@ -42,13 +52,17 @@ def rollout_sequence(
     return torch.stack(states, dim=1)
 
 
-def rollout_skills(actor: SkillActor, spec: EnvSpec, skills: torch.Tensor, steps: int | None = None) -> torch.Tensor:
+def rollout_skills(
+    actor: SkillActor, spec: EnvSpec, skills: torch.Tensor, steps: int | None = None
+) -> torch.Tensor:
     """One skill held for the whole episode (default: the env's horizon). (K, T + 1, obs_dim)."""
     return rollout_sequence(actor, spec, skills[:, None, :], [steps or spec.horizon])
 
 
 def episode_returns(
-    states: torch.Tensor, rewards: Sequence[TaskReward], steps: Sequence[int],
+    states: torch.Tensor,
+    rewards: Sequence[TaskReward],
+    steps: Sequence[int],
     spec: EnvSpec | None = None,
 ) -> torch.Tensor:
     """Sum of each segment's reward over its own transitions: (K,).

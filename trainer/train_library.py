@@ -29,7 +29,9 @@ def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
     given = {k: v for k, v in overrides.items() if v is not None}
     unknown = sorted(set(given) - set(fields))
     if unknown:
-        raise ValueError(f"unknown {algo} hyperparameters {unknown}; valid: {', '.join(sorted(fields))}")
+        raise ValueError(
+            f"unknown {algo} hyperparameters {unknown}; valid: {', '.join(sorted(fields))}"
+        )
     for name, value in given.items():
         _check_type(name, value, fields[name].default)
     # An env default that the algorithm does not have (apt_weight for DADS) does not apply.
@@ -51,8 +53,7 @@ def _check_type(name: str, value: Any, default: Any) -> None:
     else:
         ok = isinstance(value, type(default))
     if not ok:
-        raise ValueError(f"hyperparameter {name} must be {type(default).__name__}, "
-                         f"got {value!r}")
+        raise ValueError(f"hyperparameter {name} must be {type(default).__name__}, got {value!r}")
 
 
 def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:
@@ -62,8 +63,12 @@ def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:
         # scale, canonical samples of both terms centred on the first state (near
         # shaping-invariant; docs/decisions.md), plus the env's own local-matching choices.
         spec = get_env_spec(cfg.env)
-        out: dict[str, Any] = {"kind": "local", "local_scale": spec.step_scale,
-                               "anchor": "first", **spec.local_matching}
+        out: dict[str, Any] = {
+            "kind": "local",
+            "local_scale": spec.step_scale,
+            "anchor": "first",
+            **spec.local_matching,
+        }
     else:
         out = {"kind": "workspace"}
     if cfg.algo == "dads":
@@ -80,7 +85,9 @@ def pretrain(cfg: PretrainConfig, progress: ProgressFn | None = None) -> Pretrai
 
 
 def train_library(
-    cfg: PretrainConfig, out: str | Path, progress: ProgressFn | None = None,
+    cfg: PretrainConfig,
+    out: str | Path,
+    progress: ProgressFn | None = None,
     extra: dict[str, Any] | None = None,
 ) -> tuple[Path, PretrainResult]:
     result = pretrain(cfg, progress)
@@ -96,9 +103,13 @@ def train_library(
         hyperparameters=cfg.to_dict(),
         matching=recommended_matching(cfg),
         seed=cfg.seed,
-        training={"env_steps": result.env_steps, "updates": result.updates,
-                  "wall_s": round(result.wall_s, 1), "final_metrics": last,
-                  "pair_mode": cfg.pair_mode},
+        training={
+            "env_steps": result.env_steps,
+            "updates": result.updates,
+            "wall_s": round(result.wall_s, 1),
+            "final_metrics": last,
+            "pair_mode": cfg.pair_mode,
+        },
         extra=extra,
         replay=result.replay,
     )

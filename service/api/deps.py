@@ -13,8 +13,9 @@ from sqlalchemy.orm import Session
 from service.errors import Unauthorized
 from service.state import ServiceState
 
-_bearer = HTTPBearer(auto_error=False, description="Required on write endpoints when "
-                     "SKILLMATCH_TOKENS is set.")
+_bearer = HTTPBearer(
+    auto_error=False, description="Required on write endpoints when SKILLMATCH_TOKENS is set."
+)
 
 
 async def get_state(request: Request) -> ServiceState:
@@ -41,14 +42,16 @@ def token_ok(tokens: list[str], presented: str) -> bool:
 
 
 async def require_token(
-    state: StateDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    state: StateDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     tokens = state.settings.tokens
     if not tokens:
         return
-    if credentials is None or credentials.scheme.lower() != "bearer" \
-            or not token_ok(tokens, credentials.credentials):
+    if (
+        credentials is None
+        or credentials.scheme.lower() != "bearer"
+        or not token_ok(tokens, credentials.credentials)
+    ):
         raise Unauthorized()
 
 
@@ -56,8 +59,7 @@ WriteAuth = Depends(require_token)
 
 
 async def select_auth(
-    state: StateDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    state: StateDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     """/select is a query: open unless SKILLMATCH_PROTECT_SELECT is set (then like writes)."""
     if state.settings.protect_select:

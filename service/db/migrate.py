@@ -44,7 +44,8 @@ def migrations_dir() -> Path:
     raise MigrationsNotFound(
         "cannot find the Alembic migrations (looked in "
         + ", ".join(str(c) for c in candidates)
-        + "); set SKILLMATCH_MIGRATIONS_DIR to the repository's migrations/ folder")
+        + "); set SKILLMATCH_MIGRATIONS_DIR to the repository's migrations/ folder"
+    )
 
 
 def alembic_config(url: str | None = None) -> Config:
@@ -106,4 +107,5 @@ def require_current(engine: Engine) -> None:
         url = engine.url.render_as_string(hide_password=True)
         raise DatabaseNotMigrated(
             f"the database {url} is not migrated to the current schema ({state.describe()}). "
-            "Run `skillmatch migrate` (or start with `skillmatch serve --migrate`).")
+            "Run `skillmatch migrate` (or start with `skillmatch serve --migrate`)."
+        )

@@ -10,16 +10,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import (
-    BigInteger,
-    Float,
-    ForeignKey,
-    Index,
-    Integer,
-    String,
-    Text,
-    UniqueConstraint,
-)
+from sqlalchemy import BigInteger, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from service.db.base import Base, JSONType, UTCDateTime, utcnow
@@ -39,7 +30,8 @@ class Library(Base):
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
     versions: Mapped[list[LibraryVersion]] = relationship(
-        back_populates="library", order_by="LibraryVersion.version", viewonly=True)
+        back_populates="library", order_by="LibraryVersion.version", viewonly=True
+    )
 
 
 class LibraryVersion(Base):
@@ -104,7 +96,8 @@ class Selection(Base):
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     version_id: Mapped[int] = mapped_column(
-        ForeignKey("library_versions.id", ondelete="CASCADE"), index=True)
+        ForeignKey("library_versions.id", ondelete="CASCADE"), index=True
+    )
     method: Mapped[str] = mapped_column(String(16))
     metric: Mapped[str] = mapped_column(String(16))
     variant: Mapped[str | None] = mapped_column(String(16), nullable=True)

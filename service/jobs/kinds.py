@@ -64,7 +64,9 @@ def version_of_job(session: Session, job_id: str) -> tuple[str, LibraryVersion] 
         select(Library.name, LibraryVersion)
         .join(Library, Library.id == LibraryVersion.library_id)
         .where(LibraryVersion.lineage["job_id"].as_string() == job_id)
-        .order_by(LibraryVersion.id).limit(1)).first()
+        .order_by(LibraryVersion.id)
+        .limit(1)
+    ).first()
     return (row[0], row[1]) if row is not None else None
 
 
@@ -86,8 +88,9 @@ def fresh_output(ctx: JobContext, name: str) -> Path:
     return out
 
 
-def register_fenced(ctx: JobContext, name: str, artifact: Path,
-                    lineage: dict[str, Any], description: str) -> RegisteredVersion:
+def register_fenced(
+    ctx: JobContext, name: str, artifact: Path, lineage: dict[str, Any], description: str
+) -> RegisteredVersion:
     """Register ``artifact`` as the next version of ``name``, exactly once per job."""
     with ctx.state.sessions() as session:
         ctx.fence(session)  # holds the job row (PG) / the write lock (SQLite) to the commit
@@ -96,17 +99,28 @@ def register_fenced(ctx: JobContext, name: str, artifact: Path,
             session.commit()
             lib_name, row = found
             return RegisteredVersion(lib_name, row.version, row.digest, False, row.id)
-        return registry.register_version(session, name, artifact, lineage,
-                                         store=ctx.state.store, description=description)
+        return registry.register_version(
+            session, name, artifact, lineage, store=ctx.state.store, description=description
+        )
 
 
-def _version_result(name: str, version: int, digest: str, created: bool,
-                    manifest: dict[str, Any]) -> dict[str, Any]:
+def _version_result(
+    name: str, version: int, digest: str, created: bool, manifest: dict[str, Any]
+) -> dict[str, Any]:
     training = manifest.get("training", {})
-    return {"library": name, "version": version, "ref": f"{name}@{version}", "digest": digest,
-            "created": created, "env": manifest.get("env"), "skill_dim": manifest.get("skill_dim"),
-            "env_steps": training.get("env_steps"), "updates": training.get("updates"),
-            "wall_s": training.get("wall_s"), "final_metrics": training.get("final_metrics")}
+    return {
+        "library": name,
+        "version": version,
+        "ref": f"{name}@{version}",
+        "digest": digest,
+        "created": created,
+        "env": manifest.get("env"),
+        "skill_dim": manifest.get("skill_dim"),
+        "env_steps": training.get("env_steps"),
+        "updates": training.get("updates"),
+        "wall_s": training.get("wall_s"),
+        "final_metrics": training.get("final_metrics"),
+    }
 
 
 def run_pretrain(ctx: JobContext) -> dict[str, Any]:
@@ -116,12 +130,15 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
         found = version_of_job(session, ctx.job_id)
         if found is not None:
             lib_name, row = found
-            ctx.log(f"{lib_name}@{row.version} was already registered by this job; "
-                    "not training again")
+            ctx.log(
+                f"{lib_name}@{row.version} was already registered by this job; not training again"
+            )
             return _version_result(lib_name, row.version, row.digest, False, row.manifest)
     artifact = finished_artifact(ctx.workdir, "library")
     if artifact is not None:
-        ctx.log(f"resuming from the trained library an earlier attempt left ({artifact.parent.name})")
+        ctx.log(
+            f"resuming from the trained library an earlier attempt left ({artifact.parent.name})"
+        )
     else:
         params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
         cfg = params.config(threads=ctx.state.settings.torch_threads)
@@ -132,21 +149,30 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             return not ctx.should_stop()
 
         ctx.progress(0, cfg.steps)
-        ctx.log(f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, "
-                f"{cfg.steps} env steps, seed {cfg.seed})")
+        ctx.log(
+            f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, "
+            f"{cfg.steps} env steps, seed {cfg.seed})"
+        )
         try:
             artifact, res = train_library(
-                cfg, fresh_output(ctx, "library"), progress,
-                extra={"training_job": {"id": ctx.job_id, "attempt": ctx.attempt}})
+                cfg,
+                fresh_output(ctx, "library"),
+                progress,
+                extra={"training_job": {"id": ctx.job_id, "attempt": ctx.attempt}},
+            )
         except InterruptedError:
             ctx.check_stop()
             raise
-        ctx.log(f"trained: {res.env_steps} env steps, {res.updates} updates in "
-                f"{res.wall_s:.1f} s")
+        ctx.log(f"trained: {res.env_steps} env steps, {res.updates} updates in {res.wall_s:.1f} s")
     ctx.check_stop()
     manifest, _ = read_manifest(artifact)
-    lineage = {"job_id": ctx.job_id, "kind": "pretrain", "attempt": ctx.attempt,
-               "params": ctx.params, "training": manifest.get("training", {})}
+    lineage = {
+        "job_id": ctx.job_id,
+        "kind": "pretrain",
+        "attempt": ctx.attempt,
+        "params": ctx.params,
+        "training": manifest.get("training", {}),
+    }
     reg = register_fenced(ctx, name, artifact, lineage, params.description)
     ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
     shutil.rmtree(ctx.workdir, ignore_errors=True)
@@ -179,21 +205,27 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         sel = select_for_task(matching, compiled, method, seed=seed)
         skill = [float(x) for x in sel.segments[0].skill]
         selection = json_safe(sel.to_dict())
-    ctx.log(f"skill z = {[round(x, 4) for x in skill]} ({selection['method']}"
-            + (f", EPIC loss {selection['epic_loss']:.4f})" if selection.get("epic_loss")
-               is not None else ")"), skill=skill)
+    ctx.log(
+        f"skill z = {[round(x, 4) for x in skill]} ({selection['method']}"
+        + (
+            f", EPIC loss {selection['epic_loss']:.4f})"
+            if selection.get("epic_loss") is not None
+            else ")"
+        ),
+        skill=skill,
+    )
     ctx.check_stop()
 
     artifact = finished_artifact(ctx.workdir, "policy")
     if artifact is not None:
-        ctx.log(f"resuming from the finetuned policy an earlier attempt left "
-                f"({artifact.parent.name})")
+        ctx.log(
+            f"resuming from the finetuned policy an earlier attempt left ({artifact.parent.name})"
+        )
     else:
         hp = params.hyperparameters.model_dump(mode="json", exclude_none=True)
         steps = params.steps
         hp.setdefault("eval_every", max(1, steps // CURVE_POINTS))
-        cfg = FinetuneConfig(steps=steps, seed=seed, threads=ctx.state.settings.torch_threads,
-                             **hp)
+        cfg = FinetuneConfig(steps=steps, seed=seed, threads=ctx.state.settings.torch_threads, **hp)
 
         def progress(step: int, total: int, point: dict[str, float]) -> bool:
             ctx.progress(step, total)
@@ -207,23 +239,38 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         ctx.check_stop()
         if not res.completed:
             raise InterruptedError("finetuning stopped early")
-        ctx.log(f"finetuned: return {res.zero_shot_return:.2f} -> {res.final_return:.2f} "
-                f"after {res.env_steps} env steps ({res.wall_s:.1f} s)")
+        ctx.log(
+            f"finetuned: return {res.zero_shot_return:.2f} -> {res.final_return:.2f} "
+            f"after {res.env_steps} env steps ({res.wall_s:.1f} s)"
+        )
         artifact = write_finetuned(
-            fresh_output(ctx, "policy"), res, lib, task=params.task,
-            extra={"job": {"id": ctx.job_id, "attempt": ctx.attempt}, "selection": selection})
+            fresh_output(ctx, "policy"),
+            res,
+            lib,
+            task=params.task,
+            extra={"job": {"id": ctx.job_id, "attempt": ctx.attempt}, "selection": selection},
+        )
     stored = ctx.state.store.put(artifact)
     m = stored.manifest
     shutil.rmtree(ctx.workdir, ignore_errors=True)
     curve = [{"step": int(pt["step"]), "eval_return": pt["eval_return"]} for pt in m["curve"]]
     return {
-        "library": ctx.params[PIN], "skill": skill, "selection": selection,
-        "zero_shot_return": m["zero_shot_return"], "final_return": m["final_return"],
-        "improvement": m["final_return"] - m["zero_shot_return"], "curve": curve,
-        "env_steps": m["training"]["env_steps"], "updates": m["training"]["updates"],
+        "library": ctx.params[PIN],
+        "skill": skill,
+        "selection": selection,
+        "zero_shot_return": m["zero_shot_return"],
+        "final_return": m["final_return"],
+        "improvement": m["final_return"] - m["zero_shot_return"],
+        "curve": curve,
+        "env_steps": m["training"]["env_steps"],
+        "updates": m["training"]["updates"],
         "wall_s": m["training"]["wall_s"],
-        "artifact": {"digest": stored.digest, "path": str(stored.path),
-                     "size_bytes": stored.size_bytes, "kind": m.get("kind")},
+        "artifact": {
+            "digest": stored.digest,
+            "path": str(stored.path),
+            "size_bytes": stored.size_bytes,
+            "kind": m.get("kind"),
+        },
     }
 
 
@@ -232,8 +279,9 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
     lib = _library(ctx)
     compiled = _task(params.task, lib)
     methods = list(params.methods)
-    budget = dataclasses.replace(EvalBudget.for_env(lib.env.name),
-                                 **params.budget.model_dump(mode="json", exclude_none=True))
+    budget = dataclasses.replace(
+        EvalBudget.for_env(lib.env.name), **params.budget.model_dump(mode="json", exclude_none=True)
+    )
     done = [0]
     ctx.progress(0, len(methods))
 
@@ -243,12 +291,29 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
         ctx.log(f"{method} done ({done[0]}/{len(methods)})")
         ctx.check_stop()  # raises JobStopped out of the harness
 
-    sampling = params.sampling.model_dump(mode="json", exclude_none=True) \
-        if params.sampling is not None else None
-    res = evaluate_task(lib, compiled, methods, seeds=params.seeds, sampling=sampling,
-                        budget=budget, progress=progress)
+    sampling = (
+        params.sampling.model_dump(mode="json", exclude_none=True)
+        if params.sampling is not None
+        else None
+    )
+    res = evaluate_task(
+        lib,
+        compiled,
+        methods,
+        seeds=params.seeds,
+        sampling=sampling,
+        budget=budget,
+        progress=progress,
+    )
     for i, (m, v) in enumerate(res["methods"].items()):
-        ctx.metric(i + 1, {"method": m, "return_mean": v["return_mean"],
-                           "return_se": v["return_se"], "normalized": v["normalized"],
-                           "env_steps": v["env_steps"]})
+        ctx.metric(
+            i + 1,
+            {
+                "method": m,
+                "return_mean": v["return_mean"],
+                "return_se": v["return_se"],
+                "normalized": v["normalized"],
+                "env_steps": v["env_steps"],
+            },
+        )
     return {"library": ctx.params[PIN], "task": params.task, **json_safe(res)}

@@ -210,8 +210,11 @@ def run_job(ctx: JobContext, bodies: Mapping[str, JobBody]) -> str:
     except Exception as e:
         log.exception("job %s attempt %d raised", c.id, c.attempt)
         tb = traceback.format_exc(limit=8)
-        ctx.log(f"attempt {c.attempt} raised {type(e).__name__}: {e}", level="error",
-                traceback=tb[-4000:])
+        ctx.log(
+            f"attempt {c.attempt} raised {type(e).__name__}: {e}",
+            level="error",
+            traceback=tb[-4000:],
+        )
         failure = JobError(code="internal_error", message=f"{type(e).__name__}: {e}")
     except BaseException:
         ctx.stop(SHUTDOWN)
@@ -220,8 +223,13 @@ def run_job(ctx: JobContext, bodies: Mapping[str, JobBody]) -> str:
     return _end(ctx, hb, result, failure, permanent)
 
 
-def _end(ctx: JobContext, hb: _Heartbeat, result: dict[str, Any] | None,
-         failure: JobError | None, permanent: bool) -> str:
+def _end(
+    ctx: JobContext,
+    hb: _Heartbeat,
+    result: dict[str, Any] | None,
+    failure: JobError | None,
+    permanent: bool,
+) -> str:
     hb.finish()
     c = ctx.claimed
     sessions = ctx.state.sessions
@@ -232,13 +240,18 @@ def _end(ctx: JobContext, hb: _Heartbeat, result: dict[str, Any] | None,
             log.warning("job %s attempt %d: lease lost, result dropped", c.id, c.attempt)
             return "lost"
         if result is not None:
-            queue.finish(sessions, c, SUCCEEDED, result=result, progress=progress,
-                         events=events)
+            queue.finish(sessions, c, SUCCEEDED, result=result, progress=progress, events=events)
             return SUCCEEDED
         if failure is not None:
             if permanent:
-                queue.finish(sessions, c, FAILED, error=failure, progress=progress,
-                             events=[*events, queue.log_event(failure.message, "error")])
+                queue.finish(
+                    sessions,
+                    c,
+                    FAILED,
+                    error=failure,
+                    progress=progress,
+                    events=[*events, queue.log_event(failure.message, "error")],
+                )
                 return FAILED
             return queue.retry_or_fail(sessions, c, failure, events)
         if reason == CANCEL:
@@ -247,6 +260,5 @@ def _end(ctx: JobContext, hb: _Heartbeat, result: dict[str, Any] | None,
         queue.release(sessions, c, events)  # SHUTDOWN
         return "released"
     except LeaseLost:
-        log.warning("job %s attempt %d: lease lost before the end was written", c.id,
-                    c.attempt)
+        log.warning("job %s attempt %d: lease lost before the end was written", c.id, c.attempt)
         return "lost"

@@ -39,13 +39,23 @@ if TYPE_CHECKING:
 else:
     EvalMethod = Literal[ALL_METHODS]
 Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
-LibraryRefStr = Annotated[str, Field(min_length=1, max_length=200,
-                                     description="'name' (latest), 'name@3' or 'name:alias'; "
-                                                 "resolved to one version when submitted.",
-                                     examples=["planar-default:stable"])]
-TaskBody = Annotated[dict[str, Any], Field(
-    description="A single-reward task in the spec language: {'reward': expr} | {'goal': {...}}.",
-    examples=[{"goal": {"feature": "pos", "target": [60, 60]}}])]
+LibraryRefStr = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=200,
+        description="'name' (latest), 'name@3' or 'name:alias'; "
+        "resolved to one version when submitted.",
+        examples=["planar-default:stable"],
+    ),
+]
+TaskBody = Annotated[
+    dict[str, Any],
+    Field(
+        description="A single-reward task in the spec language: {'reward': expr} | {'goal': {...}}.",
+        examples=[{"goal": {"feature": "pos", "target": [60, 60]}}],
+    ),
+]
 
 
 class _In(BaseModel):
@@ -83,34 +93,62 @@ class PretrainHyperparameters(_In):
     logit_weight: float | None = Field(default=None, ge=0.0, le=1e3)
     pair_mode: Literal["step", "start"] | None = None
     start_states: Literal["fixed", "uniform"] | None = Field(
-        default=None, description="where pretraining episodes start: the env's reset, or "
-                                  "uniformly over the workspace (planar only)")
+        default=None,
+        description="where pretraining episodes start: the env's reset, or "
+        "uniformly over the workspace (planar only)",
+    )
     logit_reward: Literal["positive", "contrastive"] | None = None
     disc_inputs: Literal["pair", "next"] | None = Field(
-        default=None, description="what the CIC discriminator sees: (s, s') or only s'")
+        default=None, description="what the CIC discriminator sees: (s, s') or only s'"
+    )
     updates_per_iter: float | None = Field(
-        default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs")
+        default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs"
+    )
     log_every: int | None = Field(
-        default=None, ge=1, le=200,
-        description="updates between progress points; also bounds how long a cancel takes")
+        default=None,
+        ge=1,
+        le=200,
+        description="updates between progress points; also bounds how long a cancel takes",
+    )
 
 
 class PretrainParams(_In):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"env": "planar", "skill_dim": 4, "steps": 200_000, "seed": 0, "library": "my-planar"}]})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "env": "planar",
+                    "skill_dim": 4,
+                    "steps": 200_000,
+                    "seed": 0,
+                    "library": "my-planar",
+                }
+            ]
+        },
+    )
 
     env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
     algo: Literal["cic", "dads"] = "cic"
-    skill_dim: int | None = Field(default=None, ge=1, le=MAX_SKILL_DIM,
-                                  description="Default: the env's (trainer.train_library).")
-    steps: int | None = Field(default=None, ge=1, le=MAX_PRETRAIN_STEPS,
-                              description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}); "
-                                          "default: the env's.")
+    skill_dim: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_SKILL_DIM,
+        description="Default: the env's (trainer.train_library).",
+    )
+    steps: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_PRETRAIN_STEPS,
+        description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}); default: the env's.",
+    )
     seed: Seed = 0
     hyperparameters: PretrainHyperparameters = Field(default_factory=PretrainHyperparameters)
     library: LibraryName | None = Field(
-        default=None, description="Register the result as a new version of this library "
-                                  "(default '<env>-<algo>').")
+        default=None,
+        description="Register the result as a new version of this library "
+        "(default '<env>-<algo>').",
+    )
     description: str = Field(default="", max_length=10_000)
 
     @field_validator("env")
@@ -124,28 +162,47 @@ class PretrainParams(_In):
     def _consistent(self) -> PretrainParams:
         hp = self.hyperparameters
         if self.algo != "cic":
-            cic_only = sorted(k for k in ("embed", "temperature", "knn_k", "apt_weight",
-                                          "logit_weight", "logit_reward", "disc_inputs")
-                              if getattr(hp, k) is not None)
+            cic_only = sorted(
+                k
+                for k in (
+                    "embed",
+                    "temperature",
+                    "knn_k",
+                    "apt_weight",
+                    "logit_weight",
+                    "logit_reward",
+                    "disc_inputs",
+                )
+                if getattr(hp, k) is not None
+            )
             if cic_only:
                 raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
         # Check the config the worker will build, env defaults included, not guessed defaults.
         cfg = self.config()
         if isinstance(cfg, CICConfig) and cfg.apt_weight > 0 and cfg.knn_k >= cfg.batch_size:
-            raise ValueError(f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size "
-                             f"({cfg.batch_size})")
+            raise ValueError(
+                f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size ({cfg.batch_size})"
+            )
         if cfg.learning_starts > cfg.buffer_size:
-            raise ValueError(f"hyperparameters.learning_starts ({cfg.learning_starts}) must not "
-                             f"exceed buffer_size ({cfg.buffer_size})")
+            raise ValueError(
+                f"hyperparameters.learning_starts ({cfg.learning_starts}) must not "
+                f"exceed buffer_size ({cfg.buffer_size})"
+            )
         if cfg.steps < cfg.n_envs:
             raise ValueError("steps must be at least n_envs (one step of every env)")
         return self
 
     def config(self, threads: int = 1) -> PretrainConfig:
         """The trainer config of this job: the env's defaults, then the job's overrides."""
-        return make_config(self.algo, self.env, skill_dim=self.skill_dim, steps=self.steps,
-                           seed=self.seed, threads=threads,
-                           **self.hyperparameters.model_dump(exclude_none=True))
+        return make_config(
+            self.algo,
+            self.env,
+            skill_dim=self.skill_dim,
+            steps=self.steps,
+            seed=self.seed,
+            threads=threads,
+            **self.hyperparameters.model_dump(exclude_none=True),
+        )
 
     @property
     def library_name(self) -> str:
@@ -168,33 +225,60 @@ class FinetuneHyperparameters(_In):
     target_noise: float | None = Field(default=None, ge=0.0, le=10.0)
     target_noise_clip: float | None = Field(default=None, ge=0.0, le=10.0)
     policy_delay: int | None = Field(default=None, ge=1, le=100)
-    critic_warmup: int | None = Field(default=None, ge=0, le=MAX_FINETUNE_STEPS,
-                                      description="critic-only updates before the actor moves")
-    eval_every: int | None = Field(default=None, ge=1, le=MAX_FINETUNE_STEPS,
-                                   description="env steps between learning-curve points")
+    critic_warmup: int | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_FINETUNE_STEPS,
+        description="critic-only updates before the actor moves",
+    )
+    eval_every: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_FINETUNE_STEPS,
+        description="env steps between learning-curve points",
+    )
     hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN, description="critic width")
     learning_starts: int | None = Field(default=None, ge=1, le=MAX_FINETUNE_STEPS)
     buffer_size: int | None = Field(default=None, ge=64, le=2_000_000)
     reward_scale: float | None = Field(default=None, gt=0.0, le=1e9)
-    bc_weight: float | None = Field(default=None, ge=0.0, le=100.0,
-                                    description="pull toward the starting skill (TD3+BC)")
+    bc_weight: float | None = Field(
+        default=None, ge=0.0, le=100.0, description="pull toward the starting skill (TD3+BC)"
+    )
 
 
 class FinetuneParams(_In):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"library": "planar-default:stable", "task": {"goal": {"feature": "pos",
-                                                               "target": [60, 60]}},
-         "method": "cem", "steps": 20_000, "seed": 0}]})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "library": "planar-default:stable",
+                    "task": {"goal": {"feature": "pos", "target": [60, 60]}},
+                    "method": "cem",
+                    "steps": 20_000,
+                    "seed": 0,
+                }
+            ]
+        },
+    )
 
     library: LibraryRefStr
     task: TaskBody
     method: Method | None = Field(
-        default=None, description="Selection method for z* (default 'cem' unless skill is "
-                                  "given).")
-    skill: list[float] | None = Field(default=None, min_length=1, max_length=MAX_SKILL_DIM,
-                                      description="An explicit z instead of a selection.")
-    steps: int = Field(default=50_000, ge=1, le=MAX_FINETUNE_STEPS,
-                       description=f"Env steps (at most {MAX_FINETUNE_STEPS:,}).")
+        default=None, description="Selection method for z* (default 'cem' unless skill is given)."
+    )
+    skill: list[float] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_SKILL_DIM,
+        description="An explicit z instead of a selection.",
+    )
+    steps: int = Field(
+        default=50_000,
+        ge=1,
+        le=MAX_FINETUNE_STEPS,
+        description=f"Env steps (at most {MAX_FINETUNE_STEPS:,}).",
+    )
     seed: Seed = 0
     hyperparameters: FinetuneHyperparameters = Field(default_factory=FinetuneHyperparameters)
 
@@ -234,15 +318,27 @@ class EvalBudgetBody(_In):
 
 
 class EvaluateParams(_In):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"library": "planar-default", "task": {"reward": "-dist(pos, [50, -30])"},
-         "methods": ["irm_cem", "irm_random", "grid", "random"], "seeds": 3}]})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "library": "planar-default",
+                    "task": {"reward": "-dist(pos, [50, -30])"},
+                    "methods": ["irm_cem", "irm_random", "grid", "random"],
+                    "seeds": 3,
+                }
+            ]
+        },
+    )
 
     library: LibraryRefStr
     task: TaskBody
-    methods: list[EvalMethod] = Field(default_factory=lambda: cast(list[EvalMethod],
-                                                                   list(DEFAULT_METHODS)),
-                                      min_length=1, max_length=len(ALL_METHODS))
+    methods: list[EvalMethod] = Field(
+        default_factory=lambda: cast(list[EvalMethod], list(DEFAULT_METHODS)),
+        min_length=1,
+        max_length=len(ALL_METHODS),
+    )
     seeds: int = Field(default=3, ge=1, le=MAX_EVAL_SEEDS)
     sampling: SamplingOverrides | None = None
     budget: EvalBudgetBody = Field(default_factory=EvalBudgetBody)
@@ -255,10 +351,9 @@ class EvaluateParams(_In):
 
 # --- bodies --------------------------------------------------------------------------------
 
-Attempts = Annotated[int, Field(ge=1, le=MAX_ATTEMPTS,
-                                description="Attempts before the job fails for good.")]
-
-
+Attempts = Annotated[
+    int, Field(ge=1, le=MAX_ATTEMPTS, description="Attempts before the job fails for good.")
+]
 
 
 @dataclass(frozen=True)
@@ -298,23 +393,42 @@ class JobKindSpec:
         return body
 
 
-JOB_KINDS: dict[str, JobKindSpec] = {k.name: k for k in (
-    JobKindSpec("pretrain", PretrainParams, "service.jobs.kinds:run_pretrain",
-                "Pretrain a CIC library and register it"),
-    JobKindSpec("finetune", FinetuneParams, "service.jobs.kinds:run_finetune",
-                "Finetune the IRM-selected skill on a goal"),
-    JobKindSpec("evaluate", EvaluateParams, "service.jobs.kinds:run_evaluate",
-                "The zero-shot comparison table"),
-)}
+JOB_KINDS: dict[str, JobKindSpec] = {
+    k.name: k
+    for k in (
+        JobKindSpec(
+            "pretrain",
+            PretrainParams,
+            "service.jobs.kinds:run_pretrain",
+            "Pretrain a CIC library and register it",
+        ),
+        JobKindSpec(
+            "finetune",
+            FinetuneParams,
+            "service.jobs.kinds:run_finetune",
+            "Finetune the IRM-selected skill on a goal",
+        ),
+        JobKindSpec(
+            "evaluate",
+            EvaluateParams,
+            "service.jobs.kinds:run_evaluate",
+            "The zero-shot comparison table",
+        ),
+    )
+}
 
 
 def _job_create(spec: JobKindSpec) -> type[_In]:
     """The ``POST /jobs`` body of one kind: ``{"kind", "params", "max_attempts"}``."""
     params: Any = Field(default_factory=spec.params) if spec.params_optional else ...
     model: type[_In] = create_model(
-        "".join(w.capitalize() for w in spec.name.split("_")) + "JobCreate", __base__=_In,
-        __module__=__name__, kind=(Literal[spec.name], ...),  # type: ignore[arg-type]
-        params=(spec.params, params), max_attempts=(Attempts, 3))
+        "".join(w.capitalize() for w in spec.name.split("_")) + "JobCreate",
+        __base__=_In,
+        __module__=__name__,
+        kind=(Literal[spec.name], ...),  # type: ignore[arg-type]
+        params=(spec.params, params),
+        max_attempts=(Attempts, 3),
+    )
     return model
 
 
@@ -352,8 +466,9 @@ class JobRead(BaseModel):
     id: str
     kind: JobKind
     status: JobStatus
-    params: dict[str, Any] = Field(description="The validated parameters; the library "
-                                               "reference is pinned in library_version.")
+    params: dict[str, Any] = Field(
+        description="The validated parameters; the library reference is pinned in library_version."
+    )
     attempt: int = Field(description="Attempts started so far (1 on the first run).")
     max_attempts: int
     progress: JobProgress | None
@@ -379,6 +494,8 @@ class JobEventRead(BaseModel):
 
 class JobEventPage(BaseModel):
     items: list[JobEventRead]
-    next_after: int | None = Field(description="Pass as ?after= to get only newer events "
-                                                "(the last id seen; null if there is none).")
+    next_after: int | None = Field(
+        description="Pass as ?after= to get only newer events "
+        "(the last id seen; null if there is none)."
+    )
     has_more: bool = Field(description="More events than the limit are already there.")

@@ -12,13 +12,7 @@ from service import registry
 from service.db.models import LibraryVersion
 from service.errors import Invalid
 from service.jobs import queue
-from service.jobs.schemas import (
-    EvaluateParams,
-    FinetuneParams,
-    JobCreate,
-    JobRead,
-    PretrainParams,
-)
+from service.jobs.schemas import EvaluateParams, FinetuneParams, JobCreate, JobRead, PretrainParams
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.methods import DEFAULT_METHOD
@@ -46,29 +40,42 @@ def _env(name: str) -> EnvSpec:
 def _compile(task: dict[str, Any], env: EnvSpec, kind: str) -> CompiledTask:
     compiled = compile_checked(task, env.matching_schema)
     if compiled.is_sequence:
-        raise Invalid(f"a {kind} job takes a single-reward task ({{'reward': ...}} or "
-                      "{'goal': ...}), not waypoints", code="invalid_task")
+        raise Invalid(
+            f"a {kind} job takes a single-reward task ({{'reward': ...}} or "
+            "{'goal': ...}), not waypoints",
+            code="invalid_task",
+        )
     return compiled
 
 
 def _pin(row: LibraryVersion) -> dict[str, Any]:
     name = row.library.name
-    return {"name": name, "version": row.version, "digest": row.digest,
-            "ref": f"{name}@{row.version}"}
+    return {
+        "name": name,
+        "version": row.version,
+        "digest": row.digest,
+        "ref": f"{name}@{row.version}",
+    }
 
 
 def _check_skill(skill: list[float], row: LibraryVersion) -> None:
     if len(skill) != row.skill_dim:
-        raise Invalid(f"skill has {len(skill)} dims; the library's skills have {row.skill_dim}",
-                      code="invalid_skill")
+        raise Invalid(
+            f"skill has {len(skill)} dims; the library's skills have {row.skill_dim}",
+            code="invalid_skill",
+        )
     support = row.manifest.get("skill_support", {})
     low = support.get("low", [0.0] * row.skill_dim)
     high = support.get("high", [1.0] * row.skill_dim)
-    bad = [i for i, (x, lo, hi) in enumerate(zip(skill, low, high, strict=True))
-           if not lo <= x <= hi]
+    bad = [
+        i for i, (x, lo, hi) in enumerate(zip(skill, low, high, strict=True)) if not lo <= x <= hi
+    ]
     if bad:
-        raise Invalid(f"skill is outside the library's skill support at dims {bad}",
-                      code="invalid_skill", detail={"low": low, "high": high})
+        raise Invalid(
+            f"skill is outside the library's skill support at dims {bad}",
+            code="invalid_skill",
+            detail={"low": low, "high": high},
+        )
 
 
 def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
@@ -91,13 +98,15 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         else:
             params["method"] = p.method or DEFAULT_METHOD
     else:
-        checked_sampling(row.manifest, p.sampling.model_dump(exclude_none=True)
-                         if p.sampling else {})
+        checked_sampling(
+            row.manifest, p.sampling.model_dump(exclude_none=True) if p.sampling else {}
+        )
     return params
 
 
-def submit_job(session: Session, body: JobCreate, key: str | None,
-               scope: str) -> tuple[JobRead, bool]:
+def submit_job(
+    session: Session, body: JobCreate, key: str | None, scope: str
+) -> tuple[JobRead, bool]:
     digest = queue.request_hash(body.model_dump(mode="json"))
     if key is not None:  # a replay must not depend on the registry's current state
         found = queue.find_by_key(session, scope, key)
@@ -105,7 +114,13 @@ def submit_job(session: Session, body: JobCreate, key: str | None,
             return queue.job_read(queue.same_request(found, digest)), False
     params = prepare_params(session, body)
     session.commit()  # end the read transaction before the write
-    job, created = queue.submit(session, kind=body.kind, params=params,
-                                max_attempts=body.max_attempts, body_hash=digest,
-                                scope=scope, key=key)
+    job, created = queue.submit(
+        session,
+        kind=body.kind,
+        params=params,
+        max_attempts=body.max_attempts,
+        body_hash=digest,
+        scope=scope,
+        key=key,
+    )
     return queue.job_read(job), created

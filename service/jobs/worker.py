@@ -36,9 +36,13 @@ def default_worker_id(tag: str = "worker") -> str:
 
 
 class Worker:
-    def __init__(self, state: ServiceState, worker_id: str | None = None,
-                 poll_interval: float = DEFAULT_POLL_S,
-                 bodies: dict[str, JobBody] | None = None) -> None:
+    def __init__(
+        self,
+        state: ServiceState,
+        worker_id: str | None = None,
+        poll_interval: float = DEFAULT_POLL_S,
+        bodies: dict[str, JobBody] | None = None,
+    ) -> None:
         self.state = state
         self.worker_id = worker_id or default_worker_id()
         self.poll_interval = poll_interval
@@ -73,8 +77,14 @@ class Worker:
             self._current = ctx
             if self._stop.is_set():
                 ctx.stop(SHUTDOWN)
-        log.info("worker %s: running %s job %s (attempt %d/%d)", self.worker_id, claimed.kind,
-                 claimed.id, claimed.attempt, claimed.max_attempts)
+        log.info(
+            "worker %s: running %s job %s (attempt %d/%d)",
+            self.worker_id,
+            claimed.kind,
+            claimed.id,
+            claimed.attempt,
+            claimed.max_attempts,
+        )
         t0 = time.perf_counter()
         try:
             outcome = run_job(ctx, self.bodies)
@@ -82,13 +92,19 @@ class Worker:
             with self._lock:
                 self._current = None
         self.jobs_run += 1
-        log.info("worker %s: job %s %s in %.1f s", self.worker_id, claimed.id, outcome,
-                 time.perf_counter() - t0)
+        log.info(
+            "worker %s: job %s %s in %.1f s",
+            self.worker_id,
+            claimed.id,
+            outcome,
+            time.perf_counter() - t0,
+        )
         return outcome
 
     def run_forever(self) -> None:
-        log.info("worker %s started (lease %g s)", self.worker_id,
-                 self.state.settings.lease_seconds)
+        log.info(
+            "worker %s started (lease %g s)", self.worker_id, self.state.settings.lease_seconds
+        )
         while not self._stop.is_set():
             try:
                 outcome = self.run_once()
@@ -115,8 +131,7 @@ def start_in_process_worker(state: ServiceState) -> Callable[[], None]:
     return stop
 
 
-def run_worker_process(poll_interval: float = DEFAULT_POLL_S,
-                       worker_id: str | None = None) -> int:
+def run_worker_process(poll_interval: float = DEFAULT_POLL_S, worker_id: str | None = None) -> int:
     """``skillmatch worker``: same SKILLMATCH_* settings as the server."""
     from service.config import Settings
     from service.db import migrate

@@ -24,48 +24,107 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     return code, out, err
 
 
-def test_select_url_goes_through_the_sdk(server: LiveServer,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(capsys, "select", "--url", server.url, "--library",
-                       "planar-default:stable", "--task", json.dumps(TASK), "--seed", "1",
-                       "--json")
+def test_select_url_goes_through_the_sdk(
+    server: LiveServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = run(
+        capsys,
+        "select",
+        "--url",
+        server.url,
+        "--library",
+        "planar-default:stable",
+        "--task",
+        json.dumps(TASK),
+        "--seed",
+        "1",
+        "--json",
+    )
     assert code == 0
     sel = json.loads(out)
     assert sel["library"]["ref"] == "planar-default@1" and sel["id"] and sel["skill"]
     # waypoints, a method and a budget, the task from a file
     task_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"task-{uuid.uuid4().hex[:6]}.json"
-    task_file.write_text(json.dumps({"waypoints": [
-        {"reward": "-dist(pos, [50, 0])", "steps": 20},
-        {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 20}]}))
+    task_file.write_text(
+        json.dumps(
+            {
+                "waypoints": [
+                    {"reward": "-dist(pos, [50, 0])", "steps": 20},
+                    {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 20},
+                ]
+            }
+        )
+    )
     try:
-        code, out, _ = run(capsys, "select", "--url", server.url, "--library",
-                           "planar-default", "--task", f"@{task_file}", "--method", "random",
-                           "--budget", '{"n_candidates": 50}')
+        code, out, _ = run(
+            capsys,
+            "select",
+            "--url",
+            server.url,
+            "--library",
+            "planar-default",
+            "--task",
+            f"@{task_file}",
+            "--method",
+            "random",
+            "--budget",
+            '{"n_candidates": 50}',
+        )
     finally:
         task_file.unlink()
     assert code == 0 and len(json.loads(out)["skills"]) == 2
 
 
 def test_select_env_url_is_remote_and_local_without(
-        server: LiveServer, library_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+    server: LiveServer,
+    library_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     monkeypatch.setenv("SKILLMATCH_URL", server.url)
-    code, out, _ = run(capsys, "select", "--library", "planar-default", "--task",
-                       json.dumps(TASK), "--method", "random", "--json")
+    code, out, _ = run(
+        capsys,
+        "select",
+        "--library",
+        "planar-default",
+        "--task",
+        json.dumps(TASK),
+        "--method",
+        "random",
+        "--json",
+    )
     assert code == 0 and "landscape_url" in json.loads(out)  # the server's selection
     # --local, or no URL at all: the trainer's local select on a library directory
     for extra in (["--local"], []):
         if not extra:
             monkeypatch.delenv("SKILLMATCH_URL")
-        code, out, _ = run(capsys, "select", "--library", str(library_path), "--task",
-                           json.dumps(TASK), "--method", "random", "--json", *extra)
+        code, out, _ = run(
+            capsys,
+            "select",
+            "--library",
+            str(library_path),
+            "--task",
+            json.dumps(TASK),
+            "--method",
+            "random",
+            "--json",
+            *extra,
+        )
         local = json.loads(out)
         assert code == 0 and "landscape_url" not in local and local["library_digest"]
 
 
 def test_select_spec_error(server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, err = run(capsys, "select", "--url", server.url, "--library", "planar-default",
-                         "--task", '{"reward": "-dist(poss, [1, 2])"}')
+    code, out, err = run(
+        capsys,
+        "select",
+        "--url",
+        server.url,
+        "--library",
+        "planar-default",
+        "--task",
+        '{"reward": "-dist(poss, [1, 2])"}',
+    )
     assert code == 1 and out == ""
     assert "unknown_name" in err and "poss" in err and "^^^^" in err
 
@@ -74,8 +133,9 @@ def test_connection_error_exit_status(capsys: pytest.CaptureFixture[str]) -> Non
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    code, _, err = run(capsys, "libraries", "list", "--url", f"http://127.0.0.1:{port}",
-                       "--max-retries", "0")
+    code, _, err = run(
+        capsys, "libraries", "list", "--url", f"http://127.0.0.1:{port}", "--max-retries", "0"
+    )
     assert code == 1 and "connection error" in err
 
 
@@ -93,8 +153,9 @@ def test_libraries_commands(server: LiveServer, capsys: pytest.CaptureFixture[st
     assert code == 0 and "planar-default@1" in out
     code, out, err = run(capsys, "libraries", "set-alias", "planar-default", "cli", "1", *url)
     assert code == 1 and "401" in err  # writes need the token
-    code, out, _ = run(capsys, "libraries", "set-alias", "planar-default", "cli", "1", *url,
-                       "--token", TOKEN)
+    code, out, _ = run(
+        capsys, "libraries", "set-alias", "planar-default", "cli", "1", *url, "--token", TOKEN
+    )
     assert code == 0 and json.loads(out)["version"] == 1
     code, _, err = run(capsys, "libraries", "get", "nope", *url)
     assert code == 1 and "404" in err
@@ -102,8 +163,21 @@ def test_libraries_commands(server: LiveServer, capsys: pytest.CaptureFixture[st
 
 def test_jobs_commands(server_env: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
     params = json.dumps({**TINY_PRETRAIN, "library": f"cli-{uuid.uuid4().hex[:6]}"})
-    code, out, _ = run(capsys, "jobs", "create", "pretrain", "--params", params, "-p",
-                       "seed=3", "--wait", "--no-progress", "--poll", "0.25", "--json")
+    code, out, _ = run(
+        capsys,
+        "jobs",
+        "create",
+        "pretrain",
+        "--params",
+        params,
+        "-p",
+        "seed=3",
+        "--wait",
+        "--no-progress",
+        "--poll",
+        "0.25",
+        "--json",
+    )
     job = json.loads(out)
     assert code == 0 and job["status"] == "succeeded" and job["params"]["seed"] == 3
     code, out, _ = run(capsys, "jobs", "get", job["id"])
@@ -115,30 +189,51 @@ def test_jobs_commands(server_env: LiveServer, capsys: pytest.CaptureFixture[str
     code, out, _ = run(capsys, "jobs", "events", job["id"], "--follow", "--json")
     assert all(json.loads(line)["id"] for line in out.splitlines())
 
-    code, out, _ = run(capsys, "jobs", "create", "pretrain", "-p", "steps=4000000",
-                       "-p", f"library=cli-long-{uuid.uuid4().hex[:6]}")
+    code, out, _ = run(
+        capsys,
+        "jobs",
+        "create",
+        "pretrain",
+        "-p",
+        "steps=4000000",
+        "-p",
+        f"library=cli-long-{uuid.uuid4().hex[:6]}",
+    )
     long_id = json.loads(out)["id"]
-    code, out, _ = run(capsys, "jobs", "wait", long_id, "--wait-timeout", "0.5",
-                       "--no-progress")
+    code, out, _ = run(capsys, "jobs", "wait", long_id, "--wait-timeout", "0.5", "--no-progress")
     assert code == 124
-    code, out, _ = run(capsys, "jobs", "cancel", long_id, "--wait", "--wait-timeout", "120",
-                       "--poll", "0.25", "--json")
+    code, out, _ = run(
+        capsys,
+        "jobs",
+        "cancel",
+        long_id,
+        "--wait",
+        "--wait-timeout",
+        "120",
+        "--poll",
+        "0.25",
+        "--json",
+    )
     assert code == 0 and json.loads(out)["status"] == "canceled"
     code, out, err = run(capsys, "jobs", "wait", long_id, "--no-progress")
     assert code == 1 and "canceled" in err
 
 
 def test_skillmatch_remote_script_needs_no_torch(server: LiveServer) -> None:
-    code = ("import sys\n"
-            "from skillmatch_client.cli import main\n"
-            f"rc = main(['libraries', 'get', 'planar-default', '--url', {server.url!r}])\n"
-            "assert 'torch' not in sys.modules and 'trainer' not in sys.modules\n"
-            "raise SystemExit(rc)\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=60, check=False)
+    code = (
+        "import sys\n"
+        "from skillmatch_client.cli import main\n"
+        f"rc = main(['libraries', 'get', 'planar-default', '--url', {server.url!r}])\n"
+        "assert 'torch' not in sys.modules and 'trainer' not in sys.modules\n"
+        "raise SystemExit(rc)\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["name"] == "planar-default"
     script = Path(sys.executable).with_name("skillmatch-remote")
-    r = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=60,
-                       check=False)
+    r = subprocess.run(
+        [str(script), "--help"], capture_output=True, text=True, timeout=60, check=False
+    )
     assert r.returncode == 0 and "jobs" in r.stdout and "libraries" in r.stdout

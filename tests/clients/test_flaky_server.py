@@ -27,8 +27,9 @@ class Flaky:
         self.seen: list[tuple[float, str, str, dict[str, str], bytes]] = []
         self.lock = threading.Lock()
 
-    def answer(self, method: str, path: str, headers: dict[str, str], body: bytes
-               ) -> tuple[int, dict[str, str], Any, float]:
+    def answer(
+        self, method: str, path: str, headers: dict[str, str], body: bytes
+    ) -> tuple[int, dict[str, str], Any, float]:
         with self.lock:
             self.seen.append((time.monotonic(), method, path, headers, body))
             n = sum(1 for s in self.seen if s[2] == path)
@@ -45,8 +46,11 @@ def flaky() -> Iterator[tuple[Flaky, str]]:
             length = int(self.headers.get("content-length") or 0)
             body = self.rfile.read(length) if length else b""
             status, headers, payload, delay = state.answer(
-                self.command, self.path.split("?")[0], {k.lower(): v for k, v in
-                                                        self.headers.items()}, body)
+                self.command,
+                self.path.split("?")[0],
+                {k.lower(): v for k, v in self.headers.items()},
+                body,
+            )
             if delay:
                 time.sleep(delay)
             data = json.dumps(payload).encode()
@@ -79,17 +83,26 @@ def flaky() -> Iterator[tuple[Flaky, str]]:
 
 def unavailable(retry_after: str | None = None) -> tuple[int, dict[str, str], Any, float]:
     headers = {"Retry-After": retry_after} if retry_after is not None else {}
-    return 503, headers, {"error": {"code": "not_ready", "message": "warming up",
-                                    "detail": None}}, 0.0
+    return (
+        503,
+        headers,
+        {"error": {"code": "not_ready", "message": "warming up", "detail": None}},
+        0.0,
+    )
 
 
 def test_503_and_429_retry_after_is_waited_out(flaky: tuple[Flaky, str]) -> None:
     state, url = flaky
     state.scripts["/jobs"] = [
         unavailable("0.4"),
-        (429, {"Retry-After": "0.3"}, {"error": {"code": "too_many_requests",
-                                                 "message": "slow down", "detail": None}}, 0),
-        (202, {}, JOB, 0.0)]
+        (
+            429,
+            {"Retry-After": "0.3"},
+            {"error": {"code": "too_many_requests", "message": "slow down", "detail": None}},
+            0,
+        ),
+        (202, {}, JOB, 0.0),
+    ]
     with sm.Client(url, max_retries=3) as client:
         job = client.jobs.create("pretrain", {"steps": 10})
     assert job.id == "job-1"
@@ -98,17 +111,27 @@ def test_503_and_429_retry_after_is_waited_out(flaky: tuple[Flaky, str]) -> None
     assert len(times) == 3 and 0.38 <= gaps[0] < 1.5 and 0.28 <= gaps[1] < 1.5, gaps
     keys = {s[3]["idempotency-key"] for s in state.seen}
     assert len(keys) == 1, "the retried submission must carry the same Idempotency-Key"
-    assert all(json.loads(s[4]) == {"kind": "pretrain", "params": {"steps": 10}}
-               for s in state.seen)
+    assert all(
+        json.loads(s[4]) == {"kind": "pretrain", "params": {"steps": 10}} for s in state.seen
+    )
 
 
 def test_422_is_not_retried(flaky: tuple[Flaky, str]) -> None:
     state, url = flaky
-    detail = {"code": "syntax", "message": "unexpected ')' (at position 4)", "span": [4, 5],
-              "location": "reward"}
-    state.scripts["/select"] = [(422, {}, {"error": {"code": "spec_error",
-                                                     "message": detail["message"],
-                                                     "detail": detail}}, 0.0)]
+    detail = {
+        "code": "syntax",
+        "message": "unexpected ')' (at position 4)",
+        "span": [4, 5],
+        "location": "reward",
+    }
+    state.scripts["/select"] = [
+        (
+            422,
+            {},
+            {"error": {"code": "spec_error", "message": detail["message"], "detail": detail}},
+            0.0,
+        )
+    ]
     with sm.Client(url, max_retries=3) as client, pytest.raises(sm.SpecError) as ei:
         client.select(library="lib", task="-pos)")
     assert len(state.seen) == 1 and ei.value.span == (4, 5)

@@ -13,9 +13,19 @@ from tests.service.support import LiveServer
 
 TASK = {"reward": "-dist(pos, [50, -30])"}
 #: a pretrain that finishes in a few seconds of CPU
-TINY_PRETRAIN = {"env": "planar", "skill_dim": 2, "steps": 2048,
-                 "hyperparameters": {"learning_starts": 256, "batch_size": 64, "hidden": 32,
-                                     "disc_hidden": 16, "embed": 8, "buffer_size": 4096}}
+TINY_PRETRAIN = {
+    "env": "planar",
+    "skill_dim": 2,
+    "steps": 2048,
+    "hyperparameters": {
+        "learning_starts": 256,
+        "batch_size": 64,
+        "hidden": 32,
+        "disc_hidden": 16,
+        "embed": 8,
+        "buffer_size": 4096,
+    },
+}
 
 
 def unique(prefix: str) -> str:
@@ -35,8 +45,7 @@ def test_select_single(client: sm.Client) -> None:
     assert sel.method == "cem" and sel.env_samples == 0 and sel.candidates_scored == 5000
     assert sel.epic_loss is not None and 0.0 <= sel.epic_loss <= 1.0
     # the builders give the same selection as the dict
-    same = client.select(library="planar-default:stable", task=sm.Reward(TASK["reward"]),
-                         seed=1)
+    same = client.select(library="planar-default:stable", task=sm.Reward(TASK["reward"]), seed=1)
     assert same.skill == sel.skill and same.spec_hash == sel.spec_hash
     stored = client.selections.get(sel.id)
     assert stored.id == sel.id and stored.skill == sel.skill
@@ -45,10 +54,12 @@ def test_select_single(client: sm.Client) -> None:
 
 
 def test_select_sequenced(client: sm.Client) -> None:
-    task = sm.Waypoints([(sm.Goal(feature="pos", target=[50, 0]), 50),
-                         sm.Segment("-dist(pos, [50, 50])", steps=50)])
-    sel = client.select(library="planar-default@1", task=task, method="random",
-                        budget={"n_candidates": 500}, seed=2)
+    task = sm.Waypoints(
+        [(sm.Goal(feature="pos", target=[50, 0]), 50), sm.Segment("-dist(pos, [50, 50])", steps=50)]
+    )
+    sel = client.select(
+        library="planar-default@1", task=task, method="random", budget={"n_candidates": 500}, seed=2
+    )
     assert sel.is_sequenced and sel.skill is None and sel.skills is not None
     assert [s.steps for s in sel.skills] == [50, 50]
     assert all(len(s.skill) == len(sel.skills[0].skill) for s in sel.skills)
@@ -62,12 +73,14 @@ def test_spec_error_has_message_and_span(client: sm.Client) -> None:
         client.select(library="planar-default", task={"reward": expr})
     e = ei.value
     assert e.status_code == 422 and e.code == "spec_error" and e.spec_code == "unknown_name"
-    assert e.span is not None and expr[e.span[0]:e.span[1]] == "poss"
+    assert e.span is not None and expr[e.span[0] : e.span[1]] == "poss"
     assert "poss" in e.message and e.location == "reward"
     assert "^^^^" in e.render(expr)
     with pytest.raises(sm.SpecError) as ei:
-        client.select(library="planar-default", task=sm.Waypoints([
-            ("-dist(pos, [1, 1])", 10), ("-dist(pos, [1, 1]", 10)]))
+        client.select(
+            library="planar-default",
+            task=sm.Waypoints([("-dist(pos, [1, 1])", 10), ("-dist(pos, [1, 1]", 10)]),
+        )
     assert ei.value.location is not None and ei.value.location.startswith("waypoints[1]")
 
 
@@ -76,8 +89,9 @@ def test_status_errors_from_the_server(client: sm.Client, server: LiveServer) ->
         client.libraries.get("no-such-library")
     assert nf.value.status_code == 404 and nf.value.body["error"]["code"] == nf.value.code
     with pytest.raises(sm.UnprocessableEntityError) as ue:
-        client.select(library="planar-default", task=TASK, method="cem",
-                      budget={"n_candidates": 5})  # a budget field of another method
+        client.select(
+            library="planar-default", task=TASK, method="cem", budget={"n_candidates": 5}
+        )  # a budget field of another method
     assert not isinstance(ue.value, sm.SpecError)
     with sm.Client(server.url, token=None) as anon, pytest.raises(sm.AuthenticationError):
         anon.libraries.set_alias("planar-default", "nope", 1)
@@ -117,16 +131,18 @@ def test_pretrain_job_wait(client: sm.Client) -> None:
     seen: list[str] = []
     job = client.jobs.create("pretrain", {**TINY_PRETRAIN, "library": name})
     assert job.kind == "pretrain" and job.status in {"queued", "running"}
-    done = client.jobs.wait(job, timeout=240, poll_interval=0.25,
-                            progress=lambda j: seen.append(j.status))
+    done = client.jobs.wait(
+        job, timeout=240, poll_interval=0.25, progress=lambda j: seen.append(j.status)
+    )
     assert done.status == "succeeded", done.error
     assert done.done and done.finished_at is not None and seen[-1] == "succeeded"
     assert done.progress is not None and done.progress.step >= done.progress.total  # type: ignore[operator]
     # the job registered its library version
     lib = client.libraries.get(name)
     assert lib.latest_version == 1
-    sel = client.select(library=f"{name}@1", task=TASK, method="random",
-                        budget={"n_candidates": 50})
+    sel = client.select(
+        library=f"{name}@1", task=TASK, method="random", budget={"n_candidates": 50}
+    )
     assert sel.skill is not None and len(sel.skill) == 2
     events = list(client.jobs.events(done))
     assert events and all(isinstance(e, sm.JobEvent) for e in events)
@@ -157,8 +173,7 @@ def test_cancel_a_running_job(client: sm.Client) -> None:
         time.sleep(0.2)
     assert client.jobs.get(job).status == "running"
     requested = client.jobs.cancel(job)
-    assert requested.id == job.id and (requested.cancel_requested
-                                       or requested.status == "canceled")
+    assert requested.id == job.id and (requested.cancel_requested or requested.status == "canceled")
     final = client.jobs.wait(job, timeout=120, poll_interval=0.25)
     assert final.status == "canceled" and final.done
     assert client.jobs.cancel(job).status == "canceled"  # canceling again is a no-op
@@ -178,9 +193,17 @@ def test_async_client_against_the_server(server: LiveServer) -> None:
 
     async def main() -> None:
         async with sm.AsyncClient(server.url, token=TOKEN) as c:
-            sels = await asyncio.gather(*[
-                c.select(library="planar-default", task=sm.Goal("pos", [x, 10]),
-                         method="random", budget={"n_candidates": 100}) for x in (-20, 20)])
+            sels = await asyncio.gather(
+                *[
+                    c.select(
+                        library="planar-default",
+                        task=sm.Goal("pos", [x, 10]),
+                        method="random",
+                        budget={"n_candidates": 100},
+                    )
+                    for x in (-20, 20)
+                ]
+            )
             assert all(s.skill is not None for s in sels)
             assert (await c.selections.get(sels[0].id)).id == sels[0].id
             names = [lib.name async for lib in c.libraries.list(limit=1)]

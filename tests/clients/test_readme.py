@@ -24,13 +24,21 @@ def test_readme_has_examples() -> None:
     blocks = python_blocks()
     assert len(blocks) >= 8
     text = "\n".join(blocks)
-    for needle in ("client.select(", "Waypoints(", "libraries.list()", "set_alias(",
-                   "jobs.create(", "jobs.wait(", "jobs.cancel(", "SpecError", "AsyncClient"):
+    for needle in (
+        "client.select(",
+        "Waypoints(",
+        "libraries.list()",
+        "set_alias(",
+        "jobs.create(",
+        "jobs.wait(",
+        "jobs.cancel(",
+        "SpecError",
+        "AsyncClient",
+    ):
         assert needle in text, needle
 
 
-def test_readme_examples_run(server_env: LiveServer, capsys: pytest.CaptureFixture[str]
-                             ) -> None:
+def test_readme_examples_run(server_env: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
     namespace: dict[str, Any] = {"__name__": "readme"}
     for i, block in enumerate(python_blocks()):
         code = compile(block, f"{README.name}[python block {i}]", "exec")

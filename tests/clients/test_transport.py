@@ -17,20 +17,40 @@ from skillmatch_client._base import parse_retry_after
 Handler = Callable[[httpx.Request], httpx.Response]
 
 SELECTION = {
-    "id": "sel-1", "created_at": "2026-01-01T00:00:00Z",
+    "id": "sel-1",
+    "created_at": "2026-01-01T00:00:00Z",
     "library": {"name": "lib", "version": 1, "digest": "d" * 64, "ref": "lib@1"},
-    "task": {"reward": "-dist(pos, [1, 2])"}, "spec_hash": "h" * 64, "method": "cem",
-    "metric": "epic", "variant": None, "seed": 0, "sampling": {}, "budget": {},
-    "skill": [0.1, 0.2], "skills": None, "epic_loss": 0.12, "candidates_scored": 5000,
-    "env_samples": 0, "elapsed_ms": 3.0, "landscape_url": "/selections/sel-1/landscape.png",
+    "task": {"reward": "-dist(pos, [1, 2])"},
+    "spec_hash": "h" * 64,
+    "method": "cem",
+    "metric": "epic",
+    "variant": None,
+    "seed": 0,
+    "sampling": {},
+    "budget": {},
+    "skill": [0.1, 0.2],
+    "skills": None,
+    "epic_loss": 0.12,
+    "candidates_scored": 5000,
+    "env_samples": 0,
+    "elapsed_ms": 3.0,
+    "landscape_url": "/selections/sel-1/landscape.png",
 }
 JOB = {"id": "job-1", "kind": "pretrain", "status": "queued", "params": {}, "attempt": 0}
 
 
-def err(status: int, code: str, message: str = "boom", detail: Any = None,
-        headers: dict[str, str] | None = None) -> httpx.Response:
-    return httpx.Response(status, headers=headers,
-                          json={"error": {"code": code, "message": message, "detail": detail}})
+def err(
+    status: int,
+    code: str,
+    message: str = "boom",
+    detail: Any = None,
+    headers: dict[str, str] | None = None,
+) -> httpx.Response:
+    return httpx.Response(
+        status,
+        headers=headers,
+        json={"error": {"code": code, "message": message, "detail": detail}},
+    )
 
 
 class Recorder:
@@ -50,17 +70,24 @@ class Recorder:
 
 def make(handler: Handler, **kw: Any) -> tuple[sm.Client, list[float]]:
     sleeps: list[float] = []
-    c = sm.Client("http://sm.test", token="tok",
-                  http_client=httpx.Client(transport=httpx.MockTransport(handler)), **kw)
+    c = sm.Client(
+        "http://sm.test",
+        token="tok",
+        http_client=httpx.Client(transport=httpx.MockTransport(handler)),
+        **kw,
+    )
     c._sleep = sleeps.append
     return c, sleeps
 
 
 def amake(handler: Handler, **kw: Any) -> tuple[sm.AsyncClient, list[float]]:
     sleeps: list[float] = []
-    c = sm.AsyncClient("http://sm.test", token="tok",
-                       http_client=httpx.AsyncClient(transport=httpx.MockTransport(handler)),
-                       **kw)
+    c = sm.AsyncClient(
+        "http://sm.test",
+        token="tok",
+        http_client=httpx.AsyncClient(transport=httpx.MockTransport(handler)),
+        **kw,
+    )
 
     async def sleep(s: float) -> None:
         sleeps.append(s)
@@ -73,31 +100,42 @@ def amake(handler: Handler, **kw: Any) -> tuple[sm.AsyncClient, list[float]]:
 
 
 def test_retries_503_then_succeeds_with_exponential_jittered_backoff() -> None:
-    rec = Recorder(err(503, "not_ready"), err(503, "not_ready"), err(502, "bad_gateway"),
-                   httpx.Response(200, json=SELECTION))
+    rec = Recorder(
+        err(503, "not_ready"),
+        err(503, "not_ready"),
+        err(502, "bad_gateway"),
+        httpx.Response(200, json=SELECTION),
+    )
     c, sleeps = make(rec, max_retries=3)
     sel = c.select(library="lib", task={"reward": "-dist(pos, [1, 2])"})
     assert sel.skill == [0.1, 0.2] and len(rec.requests) == 4
     # base 0.5 s doubling, jitter takes off at most 25 %
     for i, s in enumerate(sleeps):
-        base = 0.5 * 2 ** i
+        base = 0.5 * 2**i
         assert 0.75 * base <= s <= base, sleeps
-    assert [r.headers.get("x-skillmatch-retry-count") for r in rec.requests] == \
-        [None, "1", "2", "3"]
+    assert [r.headers.get("x-skillmatch-retry-count") for r in rec.requests] == [
+        None,
+        "1",
+        "2",
+        "3",
+    ]
 
 
 def test_backoff_is_capped_and_jittered() -> None:
     c = sm.Client("http://sm.test")
     delays = [c._retry_delay(n, None) for n in range(12)]
-    assert all(0.75 * min(0.5 * 2 ** n, 8.0) <= d <= min(0.5 * 2 ** n, 8.0)
-               for n, d in enumerate(delays))
+    assert all(
+        0.75 * min(0.5 * 2**n, 8.0) <= d <= min(0.5 * 2**n, 8.0) for n, d in enumerate(delays)
+    )
     assert len({round(c._retry_delay(3, None), 6) for _ in range(20)}) > 1  # jitter
 
 
 def test_429_honours_retry_after_seconds() -> None:
-    rec = Recorder(err(429, "too_many_requests", headers={"Retry-After": "2.5"}),
-                   err(429, "too_many_requests", headers={"Retry-After": "0"}),
-                   httpx.Response(200, json=SELECTION))
+    rec = Recorder(
+        err(429, "too_many_requests", headers={"Retry-After": "2.5"}),
+        err(429, "too_many_requests", headers={"Retry-After": "0"}),
+        httpx.Response(200, json=SELECTION),
+    )
     c, sleeps = make(rec)
     c.select(library="lib", task="-dist(pos, [1, 2])")
     assert sleeps == [2.5, 0.0] and len(rec.requests) == 3
@@ -109,16 +147,18 @@ def test_retry_after_http_date_and_ms_and_absurd_values() -> None:
     assert parse_retry_after(httpx.Headers({"Retry-After-Ms": "250"})) == 0.25
     assert parse_retry_after(httpx.Headers({"Retry-After": "soon"})) is None
     # a Retry-After over 60 s is not obeyed blindly: exponential backoff instead
-    rec = Recorder(err(503, "x", headers={"Retry-After": "3600"}),
-                   httpx.Response(200, json=SELECTION))
+    rec = Recorder(
+        err(503, "x", headers={"Retry-After": "3600"}), httpx.Response(200, json=SELECTION)
+    )
     c, sleeps = make(rec)
     c.select(library="lib", task="x")
     assert len(sleeps) == 1 and 0.375 <= sleeps[0] <= 0.5
 
 
 def test_retries_exhausted_raise_the_last_status_error() -> None:
-    rec = Recorder(err(503, "not_ready", "database unreachable",
-                       headers={"X-Request-Id": "req-42"}))
+    rec = Recorder(
+        err(503, "not_ready", "database unreachable", headers={"X-Request-Id": "req-42"})
+    )
     c, sleeps = make(rec, max_retries=2)
     with pytest.raises(sm.InternalServerError) as ei:
         c.libraries.get("lib")
@@ -140,9 +180,11 @@ def test_no_retry_on_client_errors(status: int) -> None:
 
 
 def test_retry_on_408_and_transient_409_not_on_artifact_corrupted() -> None:
-    rec = Recorder(err(408, "timeout"), err(409, "conflict", "alias being changed"),
-                   httpx.Response(200, json={"library": "lib", "alias": "a", "version": 1,
-                                             "ref": "lib@1"}))
+    rec = Recorder(
+        err(408, "timeout"),
+        err(409, "conflict", "alias being changed"),
+        httpx.Response(200, json={"library": "lib", "alias": "a", "version": 1, "ref": "lib@1"}),
+    )
     c, sleeps = make(rec)
     assert c.libraries.set_alias("lib", "a", 1).version == 1 and len(sleeps) == 2
     rec = Recorder(err(409, "artifact_corrupted"), httpx.Response(200, json={}))
@@ -153,8 +195,10 @@ def test_retry_on_408_and_transient_409_not_on_artifact_corrupted() -> None:
 
 
 def test_x_should_retry_header_overrides() -> None:
-    rec = Recorder(err(400, "x", headers={"x-should-retry": "true"}),
-                   err(503, "y", headers={"x-should-retry": "false"}))
+    rec = Recorder(
+        err(400, "x", headers={"x-should-retry": "true"}),
+        err(503, "y", headers={"x-should-retry": "false"}),
+    )
     c, _ = make(rec)
     with pytest.raises(sm.InternalServerError):
         c.libraries.get("lib")
@@ -181,8 +225,11 @@ def test_max_retries_zero_and_with_options() -> None:
 
 
 def test_connection_errors_are_retried_then_raise_api_connection_error() -> None:
-    rec = Recorder(httpx.ConnectError("refused"), httpx.RemoteProtocolError("reset"),
-                   httpx.Response(200, json=JOB))
+    rec = Recorder(
+        httpx.ConnectError("refused"),
+        httpx.RemoteProtocolError("reset"),
+        httpx.Response(200, json=JOB),
+    )
     c, sleeps = make(rec)
     assert c.jobs.get("job-1").id == "job-1" and len(sleeps) == 2
     rec = Recorder(httpx.ConnectError("refused"))
@@ -200,8 +247,12 @@ def test_timeouts_raise_api_timeout_error_after_retries() -> None:
         c.select(library="lib", task="x", timeout=0.5)
     assert isinstance(ei.value, sm.APIConnectionError) and isinstance(ei.value, sm.SkillmatchError)
     assert len(rec.requests) == 3 and len(sleeps) == 2
-    assert rec.requests[0].extensions["timeout"] == {"connect": 0.5, "read": 0.5,
-                                                     "write": 0.5, "pool": 0.5}
+    assert rec.requests[0].extensions["timeout"] == {
+        "connect": 0.5,
+        "read": 0.5,
+        "write": 0.5,
+        "pool": 0.5,
+    }
 
 
 def test_per_call_timeout_and_client_default_timeout() -> None:
@@ -222,15 +273,21 @@ def test_per_call_timeout_and_client_default_timeout() -> None:
 
 
 def test_job_creation_reuses_one_idempotency_key_across_retries() -> None:
-    rec = Recorder(httpx.ConnectError("refused"), err(503, "x"), httpx.ReadTimeout("slow"),
-                   httpx.Response(202, json=JOB))
+    rec = Recorder(
+        httpx.ConnectError("refused"),
+        err(503, "x"),
+        httpx.ReadTimeout("slow"),
+        httpx.Response(202, json=JOB),
+    )
     c, sleeps = make(rec, max_retries=3)
     job = c.jobs.create("pretrain", {"steps": 100})
     assert job.status == "queued" and len(rec.requests) == 4
     keys = {r.headers["idempotency-key"] for r in rec.requests}
     assert len(keys) == 1 and next(iter(keys)).startswith("skm-")
-    assert all(json.loads(r.content) == {"kind": "pretrain", "params": {"steps": 100}}
-               for r in rec.requests)
+    assert all(
+        json.loads(r.content) == {"kind": "pretrain", "params": {"steps": 100}}
+        for r in rec.requests
+    )
     # a second submission is a new job: a new key; an explicit key is sent as given
     c.jobs.create("pretrain", {"steps": 100})
     c.jobs.create("pretrain", idempotency_key="mine-1", max_attempts=2)
@@ -240,9 +297,11 @@ def test_job_creation_reuses_one_idempotency_key_across_retries() -> None:
 
 
 def test_async_idempotency_key_and_retry_after() -> None:
-    rec = Recorder(err(429, "slow down", headers={"Retry-After": "1"}),
-                   err(503, "x", headers={"Retry-After": "0.25"}),
-                   httpx.Response(202, json=JOB))
+    rec = Recorder(
+        err(429, "slow down", headers={"Retry-After": "1"}),
+        err(503, "x", headers={"Retry-After": "0.25"}),
+        httpx.Response(202, json=JOB),
+    )
 
     async def main() -> tuple[sm.Job, list[float]]:
         c, sleeps = amake(rec)
@@ -257,11 +316,22 @@ def test_async_idempotency_key_and_retry_after() -> None:
 # --- errors --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("status", "cls"), [
-    (400, sm.BadRequestError), (401, sm.AuthenticationError), (403, sm.PermissionDeniedError),
-    (404, sm.NotFoundError), (409, sm.ConflictError), (413, sm.PayloadTooLargeError),
-    (422, sm.UnprocessableEntityError), (429, sm.RateLimitError),
-    (500, sm.InternalServerError), (503, sm.InternalServerError), (418, sm.APIStatusError)])
+@pytest.mark.parametrize(
+    ("status", "cls"),
+    [
+        (400, sm.BadRequestError),
+        (401, sm.AuthenticationError),
+        (403, sm.PermissionDeniedError),
+        (404, sm.NotFoundError),
+        (409, sm.ConflictError),
+        (413, sm.PayloadTooLargeError),
+        (422, sm.UnprocessableEntityError),
+        (429, sm.RateLimitError),
+        (500, sm.InternalServerError),
+        (503, sm.InternalServerError),
+        (418, sm.APIStatusError),
+    ],
+)
 def test_error_class_by_status(status: int, cls: type[sm.APIStatusError]) -> None:
     c, _ = make(Recorder(err(status, "c", "msg", {"k": 1})), max_retries=0)
     with pytest.raises(cls) as ei:
@@ -280,8 +350,12 @@ def test_non_json_error_body() -> None:
 
 
 def test_spec_error_exposes_message_and_span() -> None:
-    detail = {"code": "unknown_name", "message": "unknown feature 'poss' (at position 6)",
-              "span": [6, 10], "location": "reward"}
+    detail = {
+        "code": "unknown_name",
+        "message": "unknown feature 'poss' (at position 6)",
+        "span": [6, 10],
+        "location": "reward",
+    }
     c, _ = make(Recorder(err(422, "spec_error", detail["message"], detail)))
     src = "-dist(poss, [1, 2])"
     with pytest.raises(sm.SpecError) as ei:
@@ -290,7 +364,7 @@ def test_spec_error_exposes_message_and_span() -> None:
     assert isinstance(e, sm.UnprocessableEntityError)
     assert e.span == (6, 10) and e.location == "reward" and e.spec_code == "unknown_name"
     assert e.message == "unknown feature 'poss' (at position 6)"
-    assert src[e.span[0]:e.span[1]] == "poss"
+    assert src[e.span[0] : e.span[1]] == "poss"
     assert e.render(src).splitlines()[-1] == "        ^^^^"
 
 
@@ -321,25 +395,43 @@ def test_env_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_request_shape_auth_paths_and_builders() -> None:
     rec = Recorder(httpx.Response(200, json=SELECTION))
     c, _ = make(rec, default_headers={"X-Team": "a"})
-    c.select(library="lib:stable", method="random", seed=3, budget={"n_candidates": 10},
-             task=sm.Waypoints([(sm.Goal(feature="pos", target=[50, 0]), 100),
-                                sm.Segment(sm.Reward("-dist(pos, [0, 9])"), steps=20)]))
+    c.select(
+        library="lib:stable",
+        method="random",
+        seed=3,
+        budget={"n_candidates": 10},
+        task=sm.Waypoints(
+            [
+                (sm.Goal(feature="pos", target=[50, 0]), 100),
+                sm.Segment(sm.Reward("-dist(pos, [0, 9])"), steps=20),
+            ]
+        ),
+    )
     r = rec.requests[0]
     assert r.method == "POST" and r.url == "http://sm.test/select"
     assert r.headers["authorization"] == "Bearer tok" and r.headers["x-team"] == "a"
     assert r.headers["user-agent"].startswith("skillmatch-client/")
     assert json.loads(r.content) == {
-        "library": "lib:stable", "method": "random", "seed": 3, "budget": {"n_candidates": 10},
-        "task": {"waypoints": [{"goal": {"feature": "pos", "target": [50.0, 0.0]}, "steps": 100},
-                               {"reward": "-dist(pos, [0, 9])", "steps": 20}]}}
+        "library": "lib:stable",
+        "method": "random",
+        "seed": 3,
+        "budget": {"n_candidates": 10},
+        "task": {
+            "waypoints": [
+                {"goal": {"feature": "pos", "target": [50.0, 0.0]}, "steps": 100},
+                {"reward": "-dist(pos, [0, 9])", "steps": 20},
+            ]
+        },
+    }
     c.selections.get("a/b")  # a name cannot escape its path segment
     assert rec.requests[1].url.raw_path == b"/selections/a%2Fb"
 
 
 def test_base_url_with_path_prefix() -> None:
     rec = Recorder(httpx.Response(200, json=JOB))
-    c = sm.Client("http://sm.test/api/", http_client=httpx.Client(
-        transport=httpx.MockTransport(rec)))
+    c = sm.Client(
+        "http://sm.test/api/", http_client=httpx.Client(transport=httpx.MockTransport(rec))
+    )
     c.jobs.cancel("j1")
     assert str(rec.requests[0].url) == "http://sm.test/api/jobs/j1/cancel"
 
@@ -348,9 +440,15 @@ def test_base_url_with_path_prefix() -> None:
 
 
 def _library(name: str) -> dict[str, Any]:
-    return {"name": name, "description": "", "latest_version": 1, "version_count": 1,
-            "aliases": {}, "created_at": "2026-01-01T00:00:00Z",
-            "updated_at": "2026-01-01T00:00:00Z"}
+    return {
+        "name": name,
+        "description": "",
+        "latest_version": 1,
+        "version_count": 1,
+        "aliases": {},
+        "created_at": "2026-01-01T00:00:00Z",
+        "updated_at": "2026-01-01T00:00:00Z",
+    }
 
 
 def _paged(request: httpx.Request) -> httpx.Response:
@@ -395,14 +493,15 @@ def test_async_lists_auto_paginate() -> None:
 
 
 def _job(status: str, step: int, total: int = 100) -> httpx.Response:
-    return httpx.Response(200, json={**JOB, "status": status,
-                                     "progress": {"step": step, "total": total}})
+    return httpx.Response(
+        200, json={**JOB, "status": status, "progress": {"step": step, "total": total}}
+    )
 
 
-def test_wait_polls_until_terminal_and_reports_progress(capsys: pytest.CaptureFixture[str]
-                                                        ) -> None:
-    rec = Recorder(_job("queued", 0), _job("running", 40), _job("running", 80),
-                   _job("succeeded", 100))
+def test_wait_polls_until_terminal_and_reports_progress(capsys: pytest.CaptureFixture[str]) -> None:
+    rec = Recorder(
+        _job("queued", 0), _job("running", 40), _job("running", 80), _job("succeeded", 100)
+    )
     c, sleeps = make(rec)
     seen: list[str] = []
     job = c.jobs.wait("job-1", poll_interval=0.2, progress=lambda j: seen.append(j.status))
@@ -431,8 +530,7 @@ def test_wait_progress_bar(prefer_tqdm: bool, monkeypatch: pytest.MonkeyPatch) -
 
 def test_wait_timeout_raises_and_keeps_the_job() -> None:
     rec = Recorder(_job("running", 10))
-    c = sm.Client("http://sm.test", http_client=httpx.Client(
-        transport=httpx.MockTransport(rec)))
+    c = sm.Client("http://sm.test", http_client=httpx.Client(transport=httpx.MockTransport(rec)))
     t0 = time.monotonic()
     with pytest.raises(sm.WaitTimeoutError) as ei:
         c.jobs.wait("job-1", timeout=0.3, poll_interval=0.1)

@@ -45,16 +45,23 @@ def snapshot(c: httpx.Client) -> dict:
     out = {}
     for lib in libs:
         versions = c.get(f"/libraries/{lib['name']}/versions").json()["items"]
-        out[lib["name"]] = {"aliases": lib["aliases"],
-                            "versions": [(v["version"], v["digest"], v["tags"]) for v in versions]}
+        out[lib["name"]] = {
+            "aliases": lib["aliases"],
+            "versions": [(v["version"], v["digest"], v["tags"]) for v in versions],
+        }
     return out
 
 
 def fire(server: LiveServer, method: str, path: str, body: dict) -> threading.Thread:
     def go() -> None:
         with contextlib.suppress(httpx.HTTPError):  # the server is killed under it
-            httpx.request(method, server.url + path, json=body, timeout=60,
-                          headers={"Authorization": f"Bearer {TOKEN}"})
+            httpx.request(
+                method,
+                server.url + path,
+                json=body,
+                timeout=60,
+                headers={"Authorization": f"Bearer {TOKEN}"},
+            )
 
     t = threading.Thread(target=go, daemon=True)
     t.start()
@@ -63,24 +70,39 @@ def fire(server: LiveServer, method: str, path: str, body: dict) -> threading.Th
 
 @pytest.mark.parametrize("backend", backend_params())
 def test_sigkill_mid_request_keeps_the_registry_intact(
-        backend: str, databases: Databases, library_path: Path, tmp_path: Path) -> None:
+    backend: str, databases: Databases, library_path: Path, tmp_path: Path
+) -> None:
     url = migrated(databases.new(backend, "crash"))
     env = {"SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path), "SKILLMATCH_TOKENS": TOKEN}
     data = tmp_path / "data"
     server = LiveServer(data, url, env).start()
     try:
         with server.client() as c:
-            assert c.post("/libraries/crashy/versions",
-                          json={"artifact_path": str(library_path), "alias": "prod"}
-                          ).status_code == 201
+            assert (
+                c.post(
+                    "/libraries/crashy/versions",
+                    json={"artifact_path": str(library_path), "alias": "prod"},
+                ).status_code
+                == 201
+            )
             done = c.post("/select", json={"library": "crashy", "task": TASK}).json()
             before = snapshot(c)
 
         # 1. kill while selections are computing (cold context: a second or more each)
-        threads = [fire(server, "POST", "/select", {
-            "library": "crashy:prod", "task": TASK, "seed": i,
-            "sampling": {"kind": "workspace", "n_pearson": 2048, "n_canonical": 1024}})
-            for i in range(6)]
+        threads = [
+            fire(
+                server,
+                "POST",
+                "/select",
+                {
+                    "library": "crashy:prod",
+                    "task": TASK,
+                    "seed": i,
+                    "sampling": {"kind": "workspace", "n_pearson": 2048, "n_canonical": 1024},
+                },
+            )
+            for i in range(6)
+        ]
         time.sleep(0.7)
         server.kill()
         for t in threads:
@@ -89,8 +111,12 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
         with server.client() as c:
             assert snapshot(c) == before
             assert c.get(f"/selections/{done['id']}").json()["skill"] == done["skill"]
-            assert c.post("/select", json={"library": "crashy:prod", "task": TASK,
-                                           "method": "grid"}).status_code == 200
+            assert (
+                c.post(
+                    "/select", json={"library": "crashy:prod", "task": TASK, "method": "grid"}
+                ).status_code
+                == 200
+            )
 
         # 2. kill while a registration is copying its artifact into the store
         big = big_variant(library_path, tmp_path / "big")
@@ -115,8 +141,12 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
             r = c.post("/libraries/crashy/versions", json={"artifact_path": str(big)})
             assert r.status_code == 201 and r.json()["version"] == 2, r.text
             assert c.get("/libraries/crashy/versions/2/verify").json()["ok"] is True
-            assert c.post("/select", json={"library": "crashy@2", "task": TASK,
-                                           "method": "grid"}).status_code == 200
+            assert (
+                c.post(
+                    "/select", json={"library": "crashy@2", "task": TASK, "method": "grid"}
+                ).status_code
+                == 200
+            )
     finally:
         server.stop()
     if backend == "sqlite":

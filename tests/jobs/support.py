@@ -17,20 +17,42 @@ import httpx
 from tests.service.support import ROOT
 
 # A CIC pretraining that takes a few seconds (progress every 20 updates).
-TINY_HP = {"n_envs": 32, "batch_size": 128, "learning_starts": 1024, "buffer_size": 20000,
-           "hidden": 64, "log_every": 20}
+TINY_HP = {
+    "n_envs": 32,
+    "batch_size": 128,
+    "learning_starts": 1024,
+    "buffer_size": 20000,
+    "hidden": 64,
+    "log_every": 20,
+}
 # Finetune hyperparameters for tiny budgets.
-FAST_FT = {"n_envs": 16, "batch_size": 128, "lr": 1e-3, "hidden": 64, "learning_starts": 1024,
-           "critic_warmup": 50, "eval_every": 1000}
+FAST_FT = {
+    "n_envs": 16,
+    "batch_size": 128,
+    "lr": 1e-3,
+    "hidden": 64,
+    "learning_starts": 1024,
+    "critic_warmup": 50,
+    "eval_every": 1000,
+}
 GOAL = {"goal": {"feature": "pos", "target": [60, 60]}}
 TERMINAL = {"succeeded", "failed", "canceled"}
 LEASE_S = 4.0
 
 
 def pretrain_body(steps: int, library: str, seed: int = 0, **extra: Any) -> dict[str, Any]:
-    return {"kind": "pretrain", "params": {"env": "planar", "skill_dim": 4, "steps": steps,
-                                           "seed": seed, "library": library,
-                                           "hyperparameters": TINY_HP}, **extra}
+    return {
+        "kind": "pretrain",
+        "params": {
+            "env": "planar",
+            "skill_dim": 4,
+            "steps": steps,
+            "seed": seed,
+            "library": library,
+            "hyperparameters": TINY_HP,
+        },
+        **extra,
+    }
 
 
 @dataclass
@@ -58,24 +80,44 @@ class WorkerProc:
         return self.log_path.read_text(errors="replace")
 
 
-def start_worker(data_dir: Path, database_url: str, name: str,
-                 lease_seconds: float = LEASE_S, **env: str) -> WorkerProc:
+def start_worker(
+    data_dir: Path, database_url: str, name: str, lease_seconds: float = LEASE_S, **env: str
+) -> WorkerProc:
     """``skillmatch worker`` in a subprocess sharing the server's data dir (artifact store)."""
     data_dir.mkdir(parents=True, exist_ok=True)
     log_path = data_dir / f"worker-{name}-{int(time.time() * 1000)}.log"
-    full_env = {**os.environ, "SKILLMATCH_DATA_DIR": str(data_dir),
-                "SKILLMATCH_DATABASE_URL": database_url,
-                "SKILLMATCH_LEASE_SECONDS": str(lease_seconds), "OMP_NUM_THREADS": "1",
-                "PYTHONUNBUFFERED": "1", **env}
+    full_env = {
+        **os.environ,
+        "SKILLMATCH_DATA_DIR": str(data_dir),
+        "SKILLMATCH_DATABASE_URL": database_url,
+        "SKILLMATCH_LEASE_SECONDS": str(lease_seconds),
+        "OMP_NUM_THREADS": "1",
+        "PYTHONUNBUFFERED": "1",
+        **env,
+    }
     with log_path.open("wb") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "worker",
-                                 "--poll-interval", "0.2", "--worker-id", name],
-                                env=full_env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "service.cli",
+                "worker",
+                "--poll-interval",
+                "0.2",
+                "--worker-id",
+                name,
+            ],
+            env=full_env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+        )
     return WorkerProc(proc, log_path, name)
 
 
-def wait_for(fn: Callable[[], Any], timeout: float, interval: float = 0.05,
-             what: str = "condition") -> Any:
+def wait_for(
+    fn: Callable[[], Any], timeout: float, interval: float = 0.05, what: str = "condition"
+) -> Any:
     deadline = time.monotonic() + timeout
     while True:
         value = fn()
@@ -90,6 +132,7 @@ def wait_terminal(c: httpx.Client, job_id: str, timeout: float = 120) -> dict[st
     def done() -> dict[str, Any] | None:
         job = c.get(f"/jobs/{job_id}").json()
         return job if job["status"] in TERMINAL else None
+
     return wait_for(done, timeout, 0.1, f"job {job_id} to finish")  # type: ignore[no-any-return]
 
 

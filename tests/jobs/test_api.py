@@ -10,14 +10,7 @@ import httpx
 import pytest
 import torch
 
-from tests.jobs.support import (
-    FAST_FT,
-    GOAL,
-    all_events,
-    pretrain_body,
-    wait_for,
-    wait_terminal,
-)
+from tests.jobs.support import FAST_FT, GOAL, all_events, pretrain_body, wait_for, wait_terminal
 from tests.service.support import TOKEN, Databases, LiveServer, live_server, migrated
 from trainer.library import load_library
 from trainer.rollout import episode_returns, rollout_skills
@@ -37,13 +30,18 @@ def assert_error(r: httpx.Response, status: int, code: str | None = None) -> dic
 
 
 @pytest.fixture(scope="module")
-def idle_server(databases: Databases, tiny_library_path: Path,
-                tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def idle_server(
+    databases: Databases, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     """No worker: submitted jobs stay queued."""
     url = migrated(databases.new("sqlite", "jobs-api"))
-    with live_server(tmp_path_factory.mktemp("jobs-idle"), url, tiny_library_path,
-                     SKILLMATCH_WORKER="false",
-                     SKILLMATCH_TOKENS=f"{TOKEN},{OTHER_TOKEN}") as s:
+    with live_server(
+        tmp_path_factory.mktemp("jobs-idle"),
+        url,
+        tiny_library_path,
+        SKILLMATCH_WORKER="false",
+        SKILLMATCH_TOKENS=f"{TOKEN},{OTHER_TOKEN}",
+    ) as s:
         yield s
 
 
@@ -54,9 +52,16 @@ def c(idle_server: LiveServer) -> Iterator[httpx.Client]:
 
 
 def evaluate_body(**params: object) -> dict:
-    return {"kind": "evaluate", "params": {"library": LIB, "task": GOAL,
-                                           "methods": ["irm_cem", "random"], "seeds": 1,
-                                           **params}}
+    return {
+        "kind": "evaluate",
+        "params": {
+            "library": LIB,
+            "task": GOAL,
+            "methods": ["irm_cem", "random"],
+            "seeds": 1,
+            **params,
+        },
+    }
 
 
 def test_submit_returns_202_and_a_queued_job(c: httpx.Client) -> None:
@@ -78,44 +83,99 @@ def test_writes_need_a_token(idle_server: LiveServer) -> None:
         assert anon.get("/jobs").status_code == 200
 
 
-@pytest.mark.parametrize(("body", "status", "code", "needle"), [
-    (pretrain_body(1000, "x") | {"params": {"env": "mars"}}, 422, "validation_error",
-     "unknown env 'mars'"),
-    ({"kind": "pretrain", "params": {"steps": 10**12}}, 422, "validation_error",
-     "less than or equal to 5000000"),
-    ({"kind": "finetune", "params": {"library": LIB, "task": GOAL, "steps": 2_000_000}}, 422,
-     "validation_error", "1000000"),
-    ({"kind": "pretrain", "params": {"hyperparameters": {"threads": 64}}}, 422,
-     "validation_error", "threads"),
-    ({"kind": "train"}, 422, "validation_error", "kind"),
-    (evaluate_body(task={"reward": "-dist(pos, [1, 2]"}), 422, "spec_error",
-     "ends too early"),
-    (evaluate_body(task={"reward": "-dist(poss, [1, 2])"}), 422, "spec_error", "pos"),
-    ({"kind": "finetune", "params": {"library": LIB, "task": {"waypoints": [
-        {"reward": "-dist(pos, [50, 0])", "steps": 50},
-        {"reward": "-dist(pos, [0, 50])", "steps": 50}]}}}, 422, "invalid_task", "waypoints"),
-    ({"kind": "finetune", "params": {"library": "nope", "task": GOAL}}, 404,
-     "library_not_found", "nope"),
-    ({"kind": "finetune", "params": {"library": LIB, "task": GOAL, "skill": [0.5]}}, 422,
-     "invalid_skill", "4"),
-    ({"kind": "finetune", "params": {"library": LIB, "task": GOAL,
-                                     "skill": [2, 0, 0, 0]}}, 422, "invalid_skill", "support"),
-    ({"kind": "finetune", "params": {"library": LIB, "task": GOAL, "method": "cem",
-                                     "skill": [0.5] * 4}}, 422, "validation_error", "either"),
-    (evaluate_body(methods=["magic"]), 422, "validation_error", "methods"),
-    (evaluate_body(seeds=100), 422, "validation_error", "seeds"),
-    (evaluate_body(sampling={"n_pearson": 4096, "n_canonical": 4096}), 422,
-     "invalid_sampling", "at most"),
-])
-def test_invalid_bodies(c: httpx.Client, body: dict, status: int, code: str,
-                        needle: str) -> None:
+@pytest.mark.parametrize(
+    ("body", "status", "code", "needle"),
+    [
+        (
+            pretrain_body(1000, "x") | {"params": {"env": "mars"}},
+            422,
+            "validation_error",
+            "unknown env 'mars'",
+        ),
+        (
+            {"kind": "pretrain", "params": {"steps": 10**12}},
+            422,
+            "validation_error",
+            "less than or equal to 5000000",
+        ),
+        (
+            {"kind": "finetune", "params": {"library": LIB, "task": GOAL, "steps": 2_000_000}},
+            422,
+            "validation_error",
+            "1000000",
+        ),
+        (
+            {"kind": "pretrain", "params": {"hyperparameters": {"threads": 64}}},
+            422,
+            "validation_error",
+            "threads",
+        ),
+        ({"kind": "train"}, 422, "validation_error", "kind"),
+        (evaluate_body(task={"reward": "-dist(pos, [1, 2]"}), 422, "spec_error", "ends too early"),
+        (evaluate_body(task={"reward": "-dist(poss, [1, 2])"}), 422, "spec_error", "pos"),
+        (
+            {
+                "kind": "finetune",
+                "params": {
+                    "library": LIB,
+                    "task": {
+                        "waypoints": [
+                            {"reward": "-dist(pos, [50, 0])", "steps": 50},
+                            {"reward": "-dist(pos, [0, 50])", "steps": 50},
+                        ]
+                    },
+                },
+            },
+            422,
+            "invalid_task",
+            "waypoints",
+        ),
+        (
+            {"kind": "finetune", "params": {"library": "nope", "task": GOAL}},
+            404,
+            "library_not_found",
+            "nope",
+        ),
+        (
+            {"kind": "finetune", "params": {"library": LIB, "task": GOAL, "skill": [0.5]}},
+            422,
+            "invalid_skill",
+            "4",
+        ),
+        (
+            {"kind": "finetune", "params": {"library": LIB, "task": GOAL, "skill": [2, 0, 0, 0]}},
+            422,
+            "invalid_skill",
+            "support",
+        ),
+        (
+            {
+                "kind": "finetune",
+                "params": {"library": LIB, "task": GOAL, "method": "cem", "skill": [0.5] * 4},
+            },
+            422,
+            "validation_error",
+            "either",
+        ),
+        (evaluate_body(methods=["magic"]), 422, "validation_error", "methods"),
+        (evaluate_body(seeds=100), 422, "validation_error", "seeds"),
+        (
+            evaluate_body(sampling={"n_pearson": 4096, "n_canonical": 4096}),
+            422,
+            "invalid_sampling",
+            "at most",
+        ),
+    ],
+)
+def test_invalid_bodies(c: httpx.Client, body: dict, status: int, code: str, needle: str) -> None:
     err = assert_error(c.post("/jobs", json=body), status, code)
     assert needle in err["message"] or needle in str(err["detail"]), err
 
 
 def test_spec_error_has_the_span(c: httpx.Client) -> None:
-    err = assert_error(c.post("/jobs", json=evaluate_body(task={"reward": "-dist(pos, [1, 2]"})),
-                       422, "spec_error")
+    err = assert_error(
+        c.post("/jobs", json=evaluate_body(task={"reward": "-dist(pos, [1, 2]"})), 422, "spec_error"
+    )
     assert err["detail"]["span"] == [17, 17] and err["detail"]["location"] == "reward"
     assert "(at position 17)" in err["message"]
 
@@ -132,8 +192,9 @@ def test_idempotency_key(idle_server: LiveServer, c: httpx.Client) -> None:
     # the same body spelled differently (defaults explicit) is the same request
     explicit = {**body, "max_attempts": 3}
     assert c.post("/jobs", json=explicit, headers=h).json()["id"] == first.json()["id"]
-    err = assert_error(c.post("/jobs", json=evaluate_body(seeds=3), headers=h), 422,
-                       "idempotency_key_reused")
+    err = assert_error(
+        c.post("/jobs", json=evaluate_body(seeds=3), headers=h), 422, "idempotency_key_reused"
+    )
     assert err["detail"]["job_id"] == first.json()["id"]
     with idle_server.client(token=OTHER_TOKEN) as other:  # keys are scoped per token
         r = other.post("/jobs", json=body, headers=h)
@@ -142,13 +203,16 @@ def test_idempotency_key(idle_server: LiveServer, c: httpx.Client) -> None:
 
 
 def test_list_paginates_and_filters(c: httpx.Client) -> None:
-    ids = [c.post("/jobs", json=pretrain_body(2048, "listed", seed=i)).json()["id"]
-           for i in range(5)]
+    ids = [
+        c.post("/jobs", json=pretrain_body(2048, "listed", seed=i)).json()["id"] for i in range(5)
+    ]
     seen: list[str] = []
     cursor = None
     while True:
-        page = c.get("/jobs", params={"limit": 2, "kind": "pretrain",
-                                      **({"cursor": cursor} if cursor else {})}).json()
+        page = c.get(
+            "/jobs",
+            params={"limit": 2, "kind": "pretrain", **({"cursor": cursor} if cursor else {})},
+        ).json()
         assert len(page["items"]) <= 2
         seen += [j["id"] for j in page["items"]]
         cursor = page["next_cursor"]
@@ -177,18 +241,26 @@ def test_cancel_a_queued_job_and_404s(c: httpx.Client) -> None:
 
 
 @pytest.fixture(scope="module")
-def busy_server(databases: Databases, tiny_library_path: Path,
-                tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def busy_server(
+    databases: Databases, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     url = migrated(databases.new("sqlite", "jobs-e2e"))
-    with live_server(tmp_path_factory.mktemp("jobs-busy"), url, tiny_library_path,
-                     SKILLMATCH_WORKER="true", SKILLMATCH_LEASE_SECONDS="3") as s:
+    with live_server(
+        tmp_path_factory.mktemp("jobs-busy"),
+        url,
+        tiny_library_path,
+        SKILLMATCH_WORKER="true",
+        SKILLMATCH_LEASE_SECONDS="3",
+    ) as s:
         yield s
 
 
 def test_evaluate_job_stores_the_comparison_table(busy_server: LiveServer) -> None:
     with busy_server.client() as c:
-        body = evaluate_body(methods=["irm_cem", "irm_random", "grid", "random"],
-                             budget={"oracle_skills": 200, "spearman_skills": 50})
+        body = evaluate_body(
+            methods=["irm_cem", "irm_random", "grid", "random"],
+            budget={"oracle_skills": 200, "spearman_skills": 50},
+        )
         job = wait_terminal(c, c.post("/jobs", json=body).json()["id"])
         assert job["status"] == "succeeded", job
         assert job["progress"] == {"step": 4, "total": 4} and job["attempt"] == 1
@@ -200,17 +272,26 @@ def test_evaluate_job_stores_the_comparison_table(busy_server: LiveServer) -> No
         assert [m["data"]["method"] for m in metrics] == list(table)
 
 
-def test_finetune_job_curve_rises_from_the_zero_shot_return(busy_server: LiveServer,
-                                                            tiny_library_path: Path) -> None:
+def test_finetune_job_curve_rises_from_the_zero_shot_return(
+    busy_server: LiveServer, tiny_library_path: Path
+) -> None:
     lib = load_library(tiny_library_path)
     reward = compile_task(GOAL, lib.env.matching_schema).segments[0].reward
     z = torch.rand(64, lib.skill_dim, generator=torch.Generator().manual_seed(0))
     rets = episode_returns(rollout_skills(lib.actor, lib.env, z), [reward], [lib.env.horizon])
     poor = [float(x) for x in z[int(rets.argmin())]]
     zero_shot = float(rets.min())
-    body = {"kind": "finetune", "params": {"library": LIB, "task": GOAL, "skill": poor,
-                                           "steps": 6000, "seed": 0,
-                                           "hyperparameters": FAST_FT}}
+    body = {
+        "kind": "finetune",
+        "params": {
+            "library": LIB,
+            "task": GOAL,
+            "skill": poor,
+            "steps": 6000,
+            "seed": 0,
+            "hyperparameters": FAST_FT,
+        },
+    }
     with busy_server.client() as c:
         job_id = c.post("/jobs", json=body).json()["id"]
         # the curve streams as events while it runs: read it incrementally
@@ -219,8 +300,10 @@ def test_finetune_job_curve_rises_from_the_zero_shot_return(busy_server: LiveSer
 
         def poll() -> bool:
             nonlocal after
-            page = c.get(f"/jobs/{job_id}/events",
-                         params={"type": "metric", **({"after": after} if after else {})}).json()
+            page = c.get(
+                f"/jobs/{job_id}/events",
+                params={"type": "metric", **({"after": after} if after else {})},
+            ).json()
             points.extend(page["items"])
             after = page["next_after"]
             return c.get(f"/jobs/{job_id}").json()["status"] in ("succeeded", "failed")
@@ -236,7 +319,8 @@ def test_finetune_job_curve_rises_from_the_zero_shot_return(busy_server: LiveSer
         assert res["final_return"] > res["zero_shot_return"] + 0.1 * abs(zero_shot), res["curve"]
         assert [p["data"]["step"] for p in points] == [p["step"] for p in res["curve"]]
         assert [p["data"]["eval_return"] for p in points] == pytest.approx(
-            [p["eval_return"] for p in res["curve"]])
+            [p["eval_return"] for p in res["curve"]]
+        )
         assert len(res["artifact"]["digest"]) == 64
         assert Path(res["artifact"]["path"]).is_dir()
         logs = [e["message"] for e in all_events(c, job_id, type="log")]
@@ -244,8 +328,16 @@ def test_finetune_job_curve_rises_from_the_zero_shot_return(busy_server: LiveSer
 
 
 def test_finetune_job_selects_z_with_irm(busy_server: LiveServer) -> None:
-    body = {"kind": "finetune", "params": {"library": LIB, "task": GOAL, "method": "random",
-                                           "steps": 1000, "hyperparameters": FAST_FT}}
+    body = {
+        "kind": "finetune",
+        "params": {
+            "library": LIB,
+            "task": GOAL,
+            "method": "random",
+            "steps": 1000,
+            "hyperparameters": FAST_FT,
+        },
+    }
     with busy_server.client() as c:
         job = wait_terminal(c, c.post("/jobs", json=body).json()["id"])
         assert job["status"] == "succeeded", job

@@ -28,22 +28,42 @@ LEASE = 2.0
 
 
 @pytest.fixture(params=backend_params())
-def state(request: pytest.FixtureRequest, databases: Databases,
-          tmp_path: Path) -> Iterator[ServiceState]:
+def state(
+    request: pytest.FixtureRequest, databases: Databases, tmp_path: Path
+) -> Iterator[ServiceState]:
     url = migrated(databases.new(str(request.param), "queue"))
-    st = ServiceState.create(Settings(database_url=url, data_dir=tmp_path,
-                                      lease_seconds=LEASE, register_default=False))
+    st = ServiceState.create(
+        Settings(database_url=url, data_dir=tmp_path, lease_seconds=LEASE, register_default=False)
+    )
     yield st
     st.close()
 
 
-def add(state: ServiceState, kind: str = "pretrain", params: dict[str, Any] | None = None,
-        max_attempts: int = 3, key: str | None = None) -> str:
-    body = params or {"steps": 2048, "library": "q", "env": "planar", "skill_dim": 4,
-                      "seed": 0, "hyperparameters": TINY_HP}
+def add(
+    state: ServiceState,
+    kind: str = "pretrain",
+    params: dict[str, Any] | None = None,
+    max_attempts: int = 3,
+    key: str | None = None,
+) -> str:
+    body = params or {
+        "steps": 2048,
+        "library": "q",
+        "env": "planar",
+        "skill_dim": 4,
+        "seed": 0,
+        "hyperparameters": TINY_HP,
+    }
     with state.sessions() as s:
-        job, _ = queue.submit(s, kind=kind, params=body, max_attempts=max_attempts,
-                              body_hash=queue.request_hash(body), scope="t", key=key)
+        job, _ = queue.submit(
+            s,
+            kind=kind,
+            params=body,
+            max_attempts=max_attempts,
+            body_hash=queue.request_hash(body),
+            scope="t",
+            key=key,
+        )
         return job.id
 
 
@@ -106,9 +126,11 @@ def test_fencing_a_zombie_cannot_write_after_its_lease_is_reaped(state: ServiceS
     assert queue.reap(state.sessions, LEASE) == [(job_id, QUEUED)]
     successor = queue.claim(state.sessions, "successor")
     assert successor is not None and successor.attempt == 2
-    for write in (lambda: queue.heartbeat(state.sessions, zombie, (20, 100)),
-                  lambda: queue.finish(state.sessions, zombie, SUCCEEDED, result={"x": 1}),
-                  lambda: queue.release(state.sessions, zombie)):
+    for write in (
+        lambda: queue.heartbeat(state.sessions, zombie, (20, 100)),
+        lambda: queue.finish(state.sessions, zombie, SUCCEEDED, result={"x": 1}),
+        lambda: queue.release(state.sessions, zombie),
+    ):
         with pytest.raises(LeaseLost):
             write()
     with state.sessions() as s, pytest.raises(LeaseLost):
@@ -188,15 +210,28 @@ def test_idempotent_submit(state: ServiceState) -> None:
     with pytest.raises(Invalid):
         add(state, key="k", params={"steps": 1})
     with state.sessions() as s:
-        other, created = queue.submit(s, kind="pretrain", params={}, max_attempts=3,
-                                      body_hash=queue.request_hash({}), scope="another", key="k")
+        other, created = queue.submit(
+            s,
+            kind="pretrain",
+            params={},
+            max_attempts=3,
+            body_hash=queue.request_hash({}),
+            scope="another",
+            key="k",
+        )
         assert created and other.id != a  # keys are scoped
 
 
 def _versions(state: ServiceState, job_id: str) -> int:
     with state.sessions() as s:
-        return int(s.scalar(select(func.count()).select_from(LibraryVersion).where(
-            LibraryVersion.lineage["job_id"].as_string() == job_id)) or 0)
+        return int(
+            s.scalar(
+                select(func.count())
+                .select_from(LibraryVersion)
+                .where(LibraryVersion.lineage["job_id"].as_string() == job_id)
+            )
+            or 0
+        )
 
 
 @pytest.mark.slow
@@ -219,8 +254,9 @@ def test_pretrain_registers_once_across_a_crash_after_registration(state: Servic
 
 
 @pytest.mark.slow
-def test_pretrain_resumes_from_a_trained_artifact(state: ServiceState,
-                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+def test_pretrain_resumes_from_a_trained_artifact(
+    state: ServiceState, monkeypatch: pytest.MonkeyPatch
+) -> None:
     job_id = add(state)
     real = kinds.register_fenced
     calls = {"n": 0}
@@ -239,8 +275,9 @@ def test_pretrain_resumes_from_a_trained_artifact(state: ServiceState,
     assert r.attempt == 2 and r.result is not None and r.result["created"]
     assert _versions(state, job_id) == 1
     with state.sessions() as s:
-        logs = [m or "" for m in s.scalars(select(JobEvent.message)
-                                           .where(JobEvent.job_id == job_id))]
+        logs = [
+            m or "" for m in s.scalars(select(JobEvent.message).where(JobEvent.job_id == job_id))
+        ]
     assert any("resuming from the trained library" in m for m in logs)
     assert not any(m.startswith("pretraining CIC") and "attempt 2" in m for m in logs)
     assert sum(m.startswith("pretraining CIC") for m in logs) == 1  # trained once

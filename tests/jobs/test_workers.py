@@ -25,15 +25,21 @@ from tests.service.support import Databases, LiveServer, backend_params, live_se
 
 
 @pytest.fixture()
-def cluster(request: pytest.FixtureRequest, databases: Databases, tiny_library_path: Path,
-            tmp_path: Path) -> Iterator[tuple[LiveServer, str, list[WorkerProc]]]:
+def cluster(
+    request: pytest.FixtureRequest, databases: Databases, tiny_library_path: Path, tmp_path: Path
+) -> Iterator[tuple[LiveServer, str, list[WorkerProc]]]:
     """A server without a worker, its DB URL, and a list the test adds workers to (all are
     stopped at the end)."""
     backend = getattr(request, "param", "sqlite")
     url = migrated(databases.new(backend, "workers"))
     workers: list[WorkerProc] = []
-    with live_server(tmp_path / "data", url, tiny_library_path, SKILLMATCH_WORKER="false",
-                     SKILLMATCH_LEASE_SECONDS=str(LEASE_S)) as server:
+    with live_server(
+        tmp_path / "data",
+        url,
+        tiny_library_path,
+        SKILLMATCH_WORKER="false",
+        SKILLMATCH_LEASE_SECONDS=str(LEASE_S),
+    ) as server:
         try:
             yield server, url, workers
         finally:
@@ -58,8 +64,7 @@ def test_kill_9_mid_run_then_another_worker_finishes_it(cluster) -> None:  # noq
     with server.client() as c:
         job_id = c.post("/jobs", json=pretrain_body(24_000, "crashy")).json()["id"]
         workers.append(first := start_worker(data, url, "first"))
-        seen = wait_for(lambda: running_with_progress(c, job_id), 90, 0.05,
-                        "progress of attempt 1")
+        seen = wait_for(lambda: running_with_progress(c, job_id), 90, 0.05, "progress of attempt 1")
         assert seen["attempt"] == 1 and seen["worker"] == "first"
         first.kill()
         assert c.get(f"/jobs/{job_id}").json()["status"] == "running"  # nobody knows yet
@@ -85,8 +90,10 @@ def test_two_workers_twenty_jobs_each_once(cluster) -> None:  # noqa: ANN001
     server, url, workers = cluster
     data = server.data_dir
     with server.client() as c:
-        ids = [c.post("/jobs", json=pretrain_body(2_048, "fleet", seed=i)).json()["id"]
-               for i in range(20)]
+        ids = [
+            c.post("/jobs", json=pretrain_body(2_048, "fleet", seed=i)).json()["id"]
+            for i in range(20)
+        ]
         workers += [start_worker(data, url, "a"), start_worker(data, url, "b")]
         jobs = [wait_terminal(c, j, 240) for j in ids]
         assert [j["status"] for j in jobs] == ["succeeded"] * 20, jobs
@@ -112,14 +119,26 @@ def test_cancel_during_a_run_ends_it_within_a_heartbeat(cluster) -> None:  # noq
         job_id = c.post("/jobs", json=pretrain_body(2_000_000, "never")).json()["id"]
         workers.append(start_worker(server.data_dir, url, "w"))
         first = wait_for(lambda: running_with_progress(c, job_id), 90, 0.05, "progress")
-        later = wait_for(lambda: (j := c.get(f"/jobs/{job_id}").json())["progress"]["step"]
-                         > first["progress"]["step"] and j, 30, 0.05, "more progress")
+        later = wait_for(
+            lambda: (
+                (j := c.get(f"/jobs/{job_id}").json())["progress"]["step"]
+                > first["progress"]["step"]
+                and j
+            ),
+            30,
+            0.05,
+            "more progress",
+        )
         assert later["progress"]["total"] == 2_000_000  # progress is visible while it runs
         t0 = time.monotonic()
         r = c.post(f"/jobs/{job_id}/cancel")
         assert r.status_code == 202 and r.json()["cancel_requested"] is True
-        job = wait_for(lambda: (j := c.get(f"/jobs/{job_id}").json())["status"] != "running"
-                       and j, 30, 0.02, "the cancel")
+        job = wait_for(
+            lambda: (j := c.get(f"/jobs/{job_id}").json())["status"] != "running" and j,
+            30,
+            0.02,
+            "the cancel",
+        )
         elapsed = time.monotonic() - t0
         beat = heartbeat_interval(LEASE_S)
         print(f"canceled {elapsed:.2f} s after the request (heartbeat every {beat:.2f} s)")

@@ -22,8 +22,9 @@ def backend(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture(scope="module")
-def server(backend: str, databases: Databases, library_path: Path,
-           tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def server(
+    backend: str, databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     """A live server with auth on (tests.service.support.TOKEN), migrated fresh DB."""
     url = migrated(databases.new(backend, "api"))
     with live_server(tmp_path_factory.mktemp(f"server-{backend}"), url, library_path) as s:

@@ -31,8 +31,10 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def backend_params() -> list[Any]:
-    return [pytest.param("sqlite", id="sqlite"),
-            pytest.param("postgres", id="postgres", marks=pytest.mark.postgres)]
+    return [
+        pytest.param("sqlite", id="sqlite"),
+        pytest.param("postgres", id="postgres", marks=pytest.mark.postgres),
+    ]
 
 
 def free_port() -> int:
@@ -78,7 +80,8 @@ class Databases:
         finally:
             engine.dispose()
         return db_url.update_query_dict({"options": f"-csearch_path={schema}"}).render_as_string(
-            hide_password=False)
+            hide_password=False
+        )
 
     def drop_all(self) -> None:
         if not self.pg_url or self.pg_db is None:
@@ -121,17 +124,37 @@ class LiveServer:
 
     def start(self, timeout: float = 90.0, expect_ready: bool = True) -> LiveServer:
         self.port = free_port()
-        env = {**os.environ, "SKILLMATCH_DATA_DIR": str(self.data_dir),
-               "SKILLMATCH_DATABASE_URL": self.database_url, "PYTHONUNBUFFERED": "1",
-               "OMP_NUM_THREADS": "1", **self.env}
+        env = {
+            **os.environ,
+            "SKILLMATCH_DATA_DIR": str(self.data_dir),
+            "SKILLMATCH_DATABASE_URL": self.database_url,
+            "PYTHONUNBUFFERED": "1",
+            "OMP_NUM_THREADS": "1",
+            **self.env,
+        }
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = self.data_dir / f"server-{int(time.time() * 1000)}.log"
         log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
-             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
-             "--no-access-log"],
-            env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "service.app:create_app",
+                "--factory",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+                "--no-access-log",
+            ],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+        )
         log.close()
         if not expect_ready:
             return self
@@ -171,12 +194,16 @@ class LiveServer:
 
 
 @contextmanager
-def live_server(data_dir: Path, database_url: str, library_path: Path,
-                **env: str) -> Iterator[LiveServer]:
+def live_server(
+    data_dir: Path, database_url: str, library_path: Path, **env: str
+) -> Iterator[LiveServer]:
     # No in-process job worker unless a test asks for one (SKILLMATCH_WORKER="true"): the
     # fuzzer submits jobs, and their training would compete with the tests for the CPU.
-    base = {"SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path), "SKILLMATCH_TOKENS": TOKEN,
-            "SKILLMATCH_WORKER": "false"}
+    base = {
+        "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path),
+        "SKILLMATCH_TOKENS": TOKEN,
+        "SKILLMATCH_WORKER": "false",
+    }
     server = LiveServer(data_dir, database_url, {**base, **env}).start()
     try:
         yield server

@@ -13,8 +13,12 @@ import pytest
 from tests.service.support import LiveServer, library_variant
 
 TASK = {"reward": "-dist(pos, [50, -30])"}
-WAYPOINTS = {"waypoints": [{"reward": "-dist(pos, [50, 0])", "steps": 50},
-                           {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 50}]}
+WAYPOINTS = {
+    "waypoints": [
+        {"reward": "-dist(pos, [50, 0])", "steps": 50},
+        {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 50},
+    ]
+}
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -42,7 +46,9 @@ def test_health_ready_metrics(client: httpx.Client) -> None:
     assert client.get("/healthz").json()["status"] == "ok"
     r = client.get("/readyz")
     assert r.status_code == 200 and r.json() == {
-        "status": "ready", "checks": {"database": "ok", "migrations": "ok"}}
+        "status": "ready",
+        "checks": {"database": "ok", "migrations": "ok"},
+    }
     m = client.get("/metrics")
     assert m.status_code == 200 and "skillmatch_http_requests_total" in m.text
 
@@ -64,8 +70,12 @@ def test_default_library_registered(client: httpx.Client) -> None:
 def test_select_resolves_every_ref_form(client: httpx.Client) -> None:
     digests = set()
     skill_dim = client.get("/libraries/planar-default/versions/1").json()["skill_dim"]
-    for ref in ["planar-default", "planar-default@1", "planar-default:stable",
-                "planar-default:latest"]:
+    for ref in [
+        "planar-default",
+        "planar-default@1",
+        "planar-default:stable",
+        "planar-default:latest",
+    ]:
         r = client.post("/select", json={"library": ref, "task": TASK, "seed": 1})
         assert r.status_code == 200, r.text
         body = r.json()
@@ -93,15 +103,20 @@ def test_selection_is_stored_and_deterministic(client: httpx.Client) -> None:
     assert nxt["items"][0]["id"] != listed["items"][0]["id"]
 
 
-@pytest.mark.parametrize(("method", "budget", "scored"), [
-    ("random", {"n_candidates": 300}, 300),
-    ("grid", {"n_points": 7}, 7),
-    ("gd", {"steps": 20, "lr": 0.01}, 21),
-    ("cem", {"iterations": 2, "samples": 200, "elites": 20}, 400),
-])
+@pytest.mark.parametrize(
+    ("method", "budget", "scored"),
+    [
+        ("random", {"n_candidates": 300}, 300),
+        ("grid", {"n_points": 7}, 7),
+        ("gd", {"steps": 20, "lr": 0.01}, 21),
+        ("cem", {"iterations": 2, "samples": 200, "elites": 20}, 400),
+    ],
+)
 def test_methods_and_budgets(client: httpx.Client, method: str, budget: dict, scored: int) -> None:
-    r = client.post("/select", json={"library": "planar-default", "task": TASK,
-                                      "method": method, "budget": budget})
+    r = client.post(
+        "/select",
+        json={"library": "planar-default", "task": TASK, "method": method, "budget": budget},
+    )
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["method"] == method and body["candidates_scored"] == scored
@@ -109,8 +124,15 @@ def test_methods_and_budgets(client: httpx.Client, method: str, budget: dict, sc
 
 
 def test_waypoints_and_landscape(client: httpx.Client) -> None:
-    r = client.post("/select", json={"library": "planar-default:stable", "task": WAYPOINTS,
-                                      "method": "random", "budget": {"n_candidates": 500}})
+    r = client.post(
+        "/select",
+        json={
+            "library": "planar-default:stable",
+            "task": WAYPOINTS,
+            "method": "random",
+            "budget": {"n_candidates": 500},
+        },
+    )
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["skill"] is None and [s["steps"] for s in body["skills"]] == [50, 50]
@@ -126,8 +148,12 @@ def test_waypoints_and_landscape(client: httpx.Client) -> None:
 
 
 def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
-    req = {"library": "planar-default", "task": TASK, "method": "grid",
-           "sampling": {"kind": "workspace", "n_pearson": 256, "n_canonical": 128}}
+    req = {
+        "library": "planar-default",
+        "task": TASK,
+        "method": "grid",
+        "sampling": {"kind": "workspace", "n_pearson": 256, "n_canonical": 128},
+    }
     first = client.post("/select", json=req).json()
     second = client.post("/select", json=req).json()
     assert first["sampling"]["kind"] == "workspace" and first["sampling"]["n_pearson"] == 256
@@ -138,12 +164,20 @@ def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
     assert plain["sampling"]["kind"] == "local" and plain["sampling"]["offsets"] == "transitions"
     assert plain["sampling"]["skill_reward"] == "logit"
     # The sharpened vmf reward on request; too many canonical pairs for it is a clear 422.
-    vmf = client.post("/select", json={"library": "planar-default", "task": TASK, "sampling": {
-        "skill_reward": "vmf", "n_canonical": 16, "n_pearson": 256}})
+    vmf = client.post(
+        "/select",
+        json={
+            "library": "planar-default",
+            "task": TASK,
+            "sampling": {"skill_reward": "vmf", "n_canonical": 16, "n_pearson": 256},
+        },
+    )
     assert vmf.status_code == 200, vmf.text
     assert vmf.json()["sampling"]["skill_reward"] == "vmf" and 0 <= vmf.json()["epic_loss"] <= 1
-    bad = client.post("/select", json={"library": "planar-default", "task": TASK,
-                                       "sampling": {"skill_reward": "vmf"}})
+    bad = client.post(
+        "/select",
+        json={"library": "planar-default", "task": TASK, "sampling": {"skill_reward": "vmf"}},
+    )
     assert_error(bad, 422, "invalid_sampling")
     assert "fewer canonical samples" in bad.json()["error"]["message"]
     metrics = client.get("/metrics").text
@@ -152,36 +186,89 @@ def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
 
 
 def test_select_errors(client: httpx.Client) -> None:
-    err = assert_error(client.post("/select", json={
-        "library": "planar-default", "task": {"reward": "-dist(poss, [1, 2])"}}), 422, "spec_error")
+    err = assert_error(
+        client.post(
+            "/select", json={"library": "planar-default", "task": {"reward": "-dist(poss, [1, 2])"}}
+        ),
+        422,
+        "spec_error",
+    )
     assert err["detail"]["span"] == [6, 10] and err["detail"]["location"] == "reward"
     assert "did you mean 'pos'" in err["message"]
-    err = assert_error(client.post("/select", json={
-        "library": "planar-default", "task": {"waypoints": [{"reward": "pos.x", "steps": 5},
-                                                             {"reward": "1 +", "steps": 5}]}}),
-        422, "spec_error")
+    err = assert_error(
+        client.post(
+            "/select",
+            json={
+                "library": "planar-default",
+                "task": {
+                    "waypoints": [{"reward": "pos.x", "steps": 5}, {"reward": "1 +", "steps": 5}]
+                },
+            },
+        ),
+        422,
+        "spec_error",
+    )
     assert err["detail"]["location"] == "waypoints[1].reward" and err["detail"]["span"]
-    assert_error(client.post("/select", json={"library": "planar-default", "task": {"x": 1}}),
-                 422, "spec_error")
-    assert_error(client.post("/select", json={"library": "no-such-lib", "task": TASK}),
-                 404, "library_not_found")
-    assert_error(client.post("/select", json={"library": "planar-default@99", "task": TASK}),
-                 404, "version_not_found")
-    assert_error(client.post("/select", json={"library": "planar-default:nope", "task": TASK}),
-                 404, "alias_not_found")
-    assert_error(client.post("/select", json={"library": "Bad Ref!", "task": TASK}),
-                 422, "invalid_reference")
-    assert_error(client.post("/select", json={"library": "planar-default", "task": TASK,
-                                               "method": "cem", "budget": {"n_points": 3}}),
-                 422, "invalid_budget")
-    assert_error(client.post("/select", json={"library": "planar-default", "task": TASK,
-                                               "budget": {"samples": 10, "elites": 20}}),
-                 422, "invalid_budget")
-    assert_error(client.post("/select", json={"library": "planar-default", "task": TASK,
-                                               "method": "annealing"}), 422, "validation_error")
-    assert_error(client.post("/select", content=b"{not json",
-                             headers={"content-type": "application/json"}),
-                 422, "validation_error")
+    assert_error(
+        client.post("/select", json={"library": "planar-default", "task": {"x": 1}}),
+        422,
+        "spec_error",
+    )
+    assert_error(
+        client.post("/select", json={"library": "no-such-lib", "task": TASK}),
+        404,
+        "library_not_found",
+    )
+    assert_error(
+        client.post("/select", json={"library": "planar-default@99", "task": TASK}),
+        404,
+        "version_not_found",
+    )
+    assert_error(
+        client.post("/select", json={"library": "planar-default:nope", "task": TASK}),
+        404,
+        "alias_not_found",
+    )
+    assert_error(
+        client.post("/select", json={"library": "Bad Ref!", "task": TASK}), 422, "invalid_reference"
+    )
+    assert_error(
+        client.post(
+            "/select",
+            json={
+                "library": "planar-default",
+                "task": TASK,
+                "method": "cem",
+                "budget": {"n_points": 3},
+            },
+        ),
+        422,
+        "invalid_budget",
+    )
+    assert_error(
+        client.post(
+            "/select",
+            json={
+                "library": "planar-default",
+                "task": TASK,
+                "budget": {"samples": 10, "elites": 20},
+            },
+        ),
+        422,
+        "invalid_budget",
+    )
+    assert_error(
+        client.post(
+            "/select", json={"library": "planar-default", "task": TASK, "method": "annealing"}
+        ),
+        422,
+        "validation_error",
+    )
+    assert_error(
+        client.post("/select", content=b"{not json", headers={"content-type": "application/json"}),
+        422,
+        "validation_error",
+    )
 
 
 def test_error_shape_for_unknown_routes_and_methods(client: httpx.Client) -> None:
@@ -193,9 +280,11 @@ def test_error_shape_for_unknown_routes_and_methods(client: httpx.Client) -> Non
 
 def test_body_limit(client: httpx.Client) -> None:
     big = b'{"library": "planar-default", "task": {"reward": "' + b"1+" * 600_000 + b'1"}}'
-    assert_error(client.post("/select", content=big,
-                             headers={"content-type": "application/json"}),
-                 413, "payload_too_large")
+    assert_error(
+        client.post("/select", content=big, headers={"content-type": "application/json"}),
+        413,
+        "payload_too_large",
+    )
 
     def chunks():  # no Content-Length: the server must count the streamed bytes
         for _ in range(40):
@@ -212,25 +301,34 @@ def test_body_limit(client: httpx.Client) -> None:
 def test_write_endpoints_need_the_token(server: LiveServer, library_path: Path) -> None:
     with server.client(token=None) as anon, server.client(token="wrong") as wrong:
         for c in (anon, wrong):
-            assert_error(c.put("/libraries/planar-default/aliases/x", json={"version": 1}),
-                         401, "unauthorized")
+            assert_error(
+                c.put("/libraries/planar-default/aliases/x", json={"version": 1}),
+                401,
+                "unauthorized",
+            )
             assert_error(c.patch("/libraries/planar-default", json={"description": "x"}), 401)
             assert_error(c.patch("/libraries/planar-default/versions/1", json={"tags": []}), 401)
-            assert_error(c.post("/libraries/x/versions",
-                                json={"artifact_path": str(library_path)}), 401)
+            assert_error(
+                c.post("/libraries/x/versions", json={"artifact_path": str(library_path)}), 401
+            )
         r = anon.put("/libraries/planar-default/aliases/x", json={"version": 1})
         assert r.headers.get("www-authenticate") == "Bearer"
         # reads and /select stay open
         assert anon.get("/libraries").status_code == 200
-        assert anon.post("/select", json={"library": "planar-default", "task": TASK,
-                                           "method": "grid"}).status_code == 200
+        assert (
+            anon.post(
+                "/select", json={"library": "planar-default", "task": TASK, "method": "grid"}
+            ).status_code
+            == 200
+        )
 
 
 # --- registry ------------------------------------------------------------------------------
 
 
-def test_register_versions_idempotently(client: httpx.Client, library_path: Path,
-                                        tmp_path: Path) -> None:
+def test_register_versions_idempotently(
+    client: httpx.Client, library_path: Path, tmp_path: Path
+) -> None:
     name = unique("reg")
     v1 = register(client, name, library_path, tags=["first"], lineage={"job": "j1"})
     assert v1.status_code == 201, v1.text
@@ -245,19 +343,23 @@ def test_register_versions_idempotently(client: httpx.Client, library_path: Path
     assert v2.json()["digest"] != v1.json()["digest"]
     # the artifact lives in the store under its digest; the source can go away
     lib = client.get(f"/libraries/{name}").json()
-    assert lib["latest_version"] == 2 and lib["version_count"] == 2 and lib["aliases"] == {"beta": 2}
+    assert (
+        lib["latest_version"] == 2 and lib["version_count"] == 2 and lib["aliases"] == {"beta": 2}
+    )
     r = client.post("/select", json={"library": name, "task": TASK, "method": "grid"}).json()
     assert r["library"]["version"] == 2
     # pagination: newest first, one per page
     p1 = client.get(f"/libraries/{name}/versions", params={"limit": 1}).json()
     assert [v["version"] for v in p1["items"]] == [2] and p1["next_cursor"]
-    p2 = client.get(f"/libraries/{name}/versions",
-                    params={"limit": 1, "cursor": p1["next_cursor"]}).json()
+    p2 = client.get(
+        f"/libraries/{name}/versions", params={"limit": 1, "cursor": p1["next_cursor"]}
+    ).json()
     assert [v["version"] for v in p2["items"]] == [1] and p2["next_cursor"] is None
 
 
-def test_concurrent_registration_of_the_same_content(client: httpx.Client,
-                                                     library_path: Path) -> None:
+def test_concurrent_registration_of_the_same_content(
+    client: httpx.Client, library_path: Path
+) -> None:
     name = unique("race")
     with ThreadPoolExecutor(6) as pool:
         rs = list(pool.map(lambda _: register(client, name, library_path), range(6)))
@@ -267,8 +369,9 @@ def test_concurrent_registration_of_the_same_content(client: httpx.Client,
     assert client.get(f"/libraries/{name}").json()["version_count"] == 1
 
 
-def test_register_rejects_bad_input(client: httpx.Client, tmp_path: Path,
-                                    library_path: Path) -> None:
+def test_register_rejects_bad_input(
+    client: httpx.Client, tmp_path: Path, library_path: Path
+) -> None:
     assert_error(register(client, "ok-name", tmp_path / "missing"), 422, "invalid_artifact")
     (tmp_path / "empty").mkdir()
     assert_error(register(client, "ok-name", tmp_path / "empty"), 422, "invalid_artifact")
@@ -285,8 +388,9 @@ def test_register_rejects_bad_input(client: httpx.Client, tmp_path: Path,
 def test_tags_and_descriptions(client: httpx.Client, library_path: Path) -> None:
     name = unique("tags")
     register(client, name, library_path, tags=["a"])
-    r = client.patch(f"/libraries/{name}/versions/1", json={"add_tags": ["b", "c"],
-                                                            "remove_tags": ["a"]})
+    r = client.patch(
+        f"/libraries/{name}/versions/1", json={"add_tags": ["b", "c"], "remove_tags": ["a"]}
+    )
     assert r.status_code == 200 and r.json()["tags"] == ["b", "c"]
     r = client.patch(f"/libraries/{name}/versions/1", json={"tags": ["z"], "description": "d"})
     assert r.json()["tags"] == ["z"] and r.json()["description"] == "d"
@@ -296,8 +400,9 @@ def test_tags_and_descriptions(client: httpx.Client, library_path: Path) -> None
     assert r.status_code == 200 and r.json()["description"] == "about it"
     assert_error(client.patch(f"/libraries/{name}/versions/1", json={"tags": ["bad tag"]}), 422)
     assert_error(client.patch(f"/libraries/{name}/versions/1", json={"digest": "x"}), 422)
-    assert_error(client.patch(f"/libraries/{name}/versions/9", json={"tags": []}), 404,
-                 "version_not_found")
+    assert_error(
+        client.patch(f"/libraries/{name}/versions/9", json={"tags": []}), 404, "version_not_found"
+    )
 
 
 def test_aliases_and_history(client: httpx.Client, library_path: Path, tmp_path: Path) -> None:
@@ -306,8 +411,12 @@ def test_aliases_and_history(client: httpx.Client, library_path: Path, tmp_path:
     register(client, name, library_variant(library_path, tmp_path / "b", note="b"))
     r = client.put(f"/libraries/{name}/aliases/prod", json={"version": 1})
     assert r.status_code == 200 and r.json()["ref"] == f"{name}:prod" and r.json()["version"] == 1
-    assert client.post("/select", json={"library": f"{name}:prod", "task": TASK,
-                                        "method": "grid"}).json()["library"]["version"] == 1
+    assert (
+        client.post(
+            "/select", json={"library": f"{name}:prod", "task": TASK, "method": "grid"}
+        ).json()["library"]["version"]
+        == 1
+    )
     client.put(f"/libraries/{name}/aliases/prod", json={"version": 2})
     client.put(f"/libraries/{name}/aliases/prod", json={"version": 2})  # no move: no event
     client.put(f"/libraries/{name}/aliases/canary", json={"version": 2})
@@ -316,17 +425,21 @@ def test_aliases_and_history(client: httpx.Client, library_path: Path, tmp_path:
     assert [(e["from_version"], e["to_version"]) for e in hist] == [(1, 2), (None, 1)]
     allh = client.get(f"/libraries/{name}/alias-history", params={"limit": 2}).json()
     assert len(allh["items"]) == 2 and allh["next_cursor"]
-    rest = client.get(f"/libraries/{name}/alias-history",
-                      params={"limit": 2, "cursor": allh["next_cursor"]}).json()
+    rest = client.get(
+        f"/libraries/{name}/alias-history", params={"limit": 2, "cursor": allh["next_cursor"]}
+    ).json()
     assert len(rest["items"]) == 1 and rest["next_cursor"] is None
     aliases = client.get(f"/libraries/{name}/aliases").json()["items"]
     assert [(a["alias"], a["version"]) for a in aliases] == [("canary", 2), ("prod", 2)]
-    assert_error(client.put(f"/libraries/{name}/aliases/latest", json={"version": 1}), 422,
-                 "invalid_alias")
-    assert_error(client.put(f"/libraries/{name}/aliases/Bad!", json={"version": 1}), 422,
-                 "invalid_alias")
-    assert_error(client.put(f"/libraries/{name}/aliases/x", json={"version": 5}), 404,
-                 "version_not_found")
+    assert_error(
+        client.put(f"/libraries/{name}/aliases/latest", json={"version": 1}), 422, "invalid_alias"
+    )
+    assert_error(
+        client.put(f"/libraries/{name}/aliases/Bad!", json={"version": 1}), 422, "invalid_alias"
+    )
+    assert_error(
+        client.put(f"/libraries/{name}/aliases/x", json={"version": 5}), 404, "version_not_found"
+    )
     assert_error(client.get(f"/libraries/{name}/aliases/nope"), 404, "alias_not_found")
 
 
@@ -348,7 +461,8 @@ def test_list_libraries_paginates(client: httpx.Client, library_path: Path) -> N
 
 
 def test_corrupted_artifact_is_reported_for_that_version_only(
-        client: httpx.Client, server: LiveServer, library_path: Path, tmp_path: Path) -> None:
+    client: httpx.Client, server: LiveServer, library_path: Path, tmp_path: Path
+) -> None:
     name = unique("corrupt")
     src = library_variant(library_path, tmp_path / "c", note="to be corrupted")
     digest = register(client, name, src).json()["digest"]
@@ -360,37 +474,53 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     victim.write_bytes(bytes(data))
-    err = assert_error(client.post("/select", json={"library": name, "task": TASK}),
-                       409, "artifact_corrupted")
+    err = assert_error(
+        client.post("/select", json={"library": name, "task": TASK}), 409, "artifact_corrupted"
+    )
     assert err["detail"]["digest"] == digest
     assert_error(client.get(f"/libraries/{name}/versions/1/verify"), 409, "artifact_corrupted")
-    assert_error(client.get(f"/selections/{ok.json()['id']}/landscape.png"), 409,
-                 "artifact_corrupted")
+    assert_error(
+        client.get(f"/selections/{ok.json()['id']}/landscape.png"), 409, "artifact_corrupted"
+    )
     # metadata and other libraries keep working
     assert client.get(f"/libraries/{name}/versions/1").status_code == 200
-    assert client.post("/select", json={"library": "planar-default", "task": TASK,
-                                        "method": "grid"}).status_code == 200
+    assert (
+        client.post(
+            "/select", json={"library": "planar-default", "task": TASK, "method": "grid"}
+        ).status_code
+        == 200
+    )
     # registering the good bytes again heals the stored copy
     assert register(client, name, src).json()["version"] == 1
-    assert client.post("/select", json={"library": name, "task": TASK,
-                                        "method": "grid"}).status_code == 200
+    assert (
+        client.post("/select", json={"library": name, "task": TASK, "method": "grid"}).status_code
+        == 200
+    )
 
 
 # --- other algorithms and envs through the same API ------------------------------------------
 
 
 def test_dads_and_fetch_libraries_select_through_the_same_api(
-        client: httpx.Client, tmp_path_factory: pytest.TempPathFactory) -> None:
+    client: httpx.Client, tmp_path_factory: pytest.TempPathFactory
+) -> None:
     from trainer.assets import default_library_path
     from trainer.train_library import make_config, train_library
 
     out = tmp_path_factory.mktemp("dads")
-    dads, _ = train_library(make_config("dads", "planar", steps=2048, learning_starts=512,
-                                        n_envs=16, batch_size=64, hidden=32), out / "planar-dads")
+    dads, _ = train_library(
+        make_config(
+            "dads", "planar", steps=2048, learning_starts=512, n_envs=16, batch_size=64, hidden=32
+        ),
+        out / "planar-dads",
+    )
     for name, path, task in (
         (unique("dads"), dads, TASK),
-        (unique("reach"), default_library_path("fetch_reach"),
-         {"goal": {"feature": "grip", "target": [1.5, 0.6, 0.7]}}),
+        (
+            unique("reach"),
+            default_library_path("fetch_reach"),
+            {"goal": {"feature": "grip", "target": [1.5, 0.6, 0.7]}},
+        ),
     ):
         assert register(client, name, path).status_code == 201
         r = client.post("/select", json={"library": name, "task": task, "method": "cem"})

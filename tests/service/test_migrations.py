@@ -57,23 +57,33 @@ def test_downgrade_to_base_and_back(backend: str, databases: Databases) -> None:
 
 
 def _env(tmp_path: Path, url: str) -> dict[str, str]:
-    return {**os.environ, "SKILLMATCH_DATA_DIR": str(tmp_path / "data"),
-            "SKILLMATCH_DATABASE_URL": url}
+    return {
+        **os.environ,
+        "SKILLMATCH_DATA_DIR": str(tmp_path / "data"),
+        "SKILLMATCH_DATABASE_URL": url,
+    }
 
 
 def test_cli_migrate_and_serve_refuses_unmigrated_db(tmp_path: Path, databases: Databases) -> None:
     url = databases.new("sqlite", "cli")
     env = _env(tmp_path, url)
     cmd = [sys.executable, "-m", "service.cli"]
-    r = subprocess.run([*cmd, "serve", "--port", "1"], env=env, capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
+    r = subprocess.run(
+        [*cmd, "serve", "--port", "1"],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert r.returncode == 2 and "not migrated" in r.stderr and "skillmatch migrate" in r.stderr
     # the app itself refuses too (any ASGI server): uvicorn exits during start-up
     server = LiveServer(tmp_path / "data", url).start(expect_ready=False)
     assert server.proc is not None and server.proc.wait(timeout=120) != 0
     assert "not migrated" in server.log()
-    r = subprocess.run([*cmd, "migrate"], env=env, capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
+    r = subprocess.run(
+        [*cmd, "migrate"], env=env, capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     assert f"-> {', '.join(sorted(migrate.head_revisions()))}" in r.stderr
     engine = make_engine(url, pool=False)
@@ -87,15 +97,20 @@ def test_migrations_dir_is_found_next_to_the_package() -> None:
     assert migrate.migrations_dir() == ROOT / "migrations"
 
 
-def test_readyz_reports_a_schema_that_is_not_current(tmp_path: Path, databases: Databases,
-                                                     library_path: Path) -> None:
+def test_readyz_reports_a_schema_that_is_not_current(
+    tmp_path: Path, databases: Databases, library_path: Path
+) -> None:
     from alembic import command
 
     from tests.service.support import live_server
 
     url = migrated(databases.new("sqlite", "ready"))
-    with live_server(tmp_path / "data", url, library_path,
-                     SKILLMATCH_REGISTER_DEFAULT="false") as server, server.client() as c:
+    with (
+        live_server(
+            tmp_path / "data", url, library_path, SKILLMATCH_REGISTER_DEFAULT="false"
+        ) as server,
+        server.client() as c,
+    ):
         assert c.get("/readyz").status_code == 200
         engine = make_engine(url, pool=False)
         try:

@@ -31,13 +31,18 @@ from tests.service.support import TOKEN, Databases, LiveServer, live_server, mig
 
 MAX_EXAMPLES = 10  # per operation and generation mode
 HEADERS = {"Authorization": f"Bearer {TOKEN}"}
-CHECKS = [not_a_server_error, response_schema_conformance, status_code_conformance,
-          content_type_conformance]
+CHECKS = [
+    not_a_server_error,
+    response_schema_conformance,
+    status_code_conformance,
+    content_type_conformance,
+]
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(backend: str, databases: Databases, library_path: Path,
-                tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def fuzz_server(
+    backend: str, databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     url = migrated(databases.new(backend, "fuzz"))
     with live_server(tmp_path_factory.mktemp(f"fuzz-{backend}"), url, library_path) as s:
         yield s
@@ -45,9 +50,14 @@ def fuzz_server(backend: str, databases: Databases, library_path: Path,
 
 def _run(strategy: Any, base_url: str, counter: list[int]) -> None:
     @given(case=strategy)
-    @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
-              suppress_health_check=list(HealthCheck),
-              phases=[Phase.explicit, Phase.generate, Phase.shrink])
+    @settings(
+        max_examples=MAX_EXAMPLES,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+        phases=[Phase.explicit, Phase.generate, Phase.shrink],
+    )
     def check(case: schemathesis.Case) -> None:
         counter[0] += 1
         case.call_and_validate(base_url=base_url, headers=HEADERS, timeout=60, checks=CHECKS)
@@ -65,8 +75,10 @@ def test_openapi_contract(fuzz_server: LiveServer) -> None:
         op = result.ok()
         operations += 1
         strategies = [(s, False) for s in op.get_strategies_from_examples()]
-        strategies += [(op.as_strategy(generation_mode=GenerationMode.POSITIVE), False),
-                       (op.as_strategy(generation_mode=GenerationMode.NEGATIVE), True)]
+        strategies += [
+            (op.as_strategy(generation_mode=GenerationMode.POSITIVE), False),
+            (op.as_strategy(generation_mode=GenerationMode.NEGATIVE), True),
+        ]
         for strategy, negative in strategies:
             try:
                 _run(strategy, fuzz_server.url, calls)
@@ -75,11 +87,15 @@ def test_openapi_contract(fuzz_server: LiveServer) -> None:
                     failures.append(f"{op.label}: no valid input could be generated")
             except Exception as e:  # noqa: BLE001 - collect every operation's failures
                 failures.append(f"{op.label}: {type(e).__name__}: {e}")
-    print(f"schemathesis: {operations} operations, {calls[0]} calls, "
-          f"{time.monotonic() - t0:.1f} s")
+    print(f"schemathesis: {operations} operations, {calls[0]} calls, {time.monotonic() - t0:.1f} s")
     metrics = httpx.get(f"{fuzz_server.url}/metrics").text
-    statuses = sorted({line.split('status="')[1].split('"')[0] for line in metrics.splitlines()
-                       if line.startswith("skillmatch_http_requests_total{")})
+    statuses = sorted(
+        {
+            line.split('status="')[1].split('"')[0]
+            for line in metrics.splitlines()
+            if line.startswith("skillmatch_http_requests_total{")
+        }
+    )
     print(f"statuses seen: {statuses}")
     assert operations >= 17
     assert "200" in statuses and not any(s.startswith("5") for s in statuses)

@@ -20,19 +20,23 @@ from service.selection import check_budget, checked_sampling
 from trainer.library import REPLAY
 
 
-@pytest.mark.parametrize(("text", "ref"), [
-    ("planar-default", Ref("planar-default")),
-    ("planar-default@3", Ref("planar-default", version=3)),
-    ("planar-default:stable", Ref("planar-default", alias="stable")),
-    ("a.b_c-1:latest", Ref("a.b_c-1", alias="latest")),
-])
+@pytest.mark.parametrize(
+    ("text", "ref"),
+    [
+        ("planar-default", Ref("planar-default")),
+        ("planar-default@3", Ref("planar-default", version=3)),
+        ("planar-default:stable", Ref("planar-default", alias="stable")),
+        ("a.b_c-1:latest", Ref("a.b_c-1", alias="latest")),
+    ],
+)
 def test_parse_ref(text: str, ref: Ref) -> None:
     assert parse_ref(text) == ref
     assert str(parse_ref(text)) == text
 
 
-@pytest.mark.parametrize("text", ["", "Planar", "a@", "a@x", "a:", "a@1:b", "a:B", "-a",
-                                  "a@1234567890", "a b", "a/b"])
+@pytest.mark.parametrize(
+    "text", ["", "Planar", "a@", "a@x", "a:", "a@1:b", "a:B", "-a", "a@1234567890", "a b", "a/b"]
+)
 def test_parse_ref_rejects(text: str) -> None:
     with pytest.raises(Invalid) as e:
         parse_ref(text)
@@ -65,8 +69,10 @@ def test_lru_evicts_and_builds_once_under_concurrency() -> None:
         return 7
 
     results = []
-    threads = [threading.Thread(target=lambda: results.append(cache.get_or_create("k", slow)))
-               for _ in range(8)]
+    threads = [
+        threading.Thread(target=lambda: results.append(cache.get_or_create("k", slow)))
+        for _ in range(8)
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -91,9 +97,12 @@ def test_lru_factory_error_is_not_cached() -> None:
 def test_budget_checks() -> None:
     assert check_budget("cem", None) == {}
     assert check_budget("random", Budget(n_candidates=10)) == {"n_candidates": 10}
-    for method, budget in [("cem", Budget(steps=3)), ("grid", Budget(n_candidates=3)),
-                           ("cem", Budget(samples=10, elites=11)),
-                           ("gd", Budget(steps=5000, restarts=64))]:
+    for method, budget in [
+        ("cem", Budget(steps=3)),
+        ("grid", Budget(n_candidates=3)),
+        ("cem", Budget(samples=10, elites=11)),
+        ("gd", Budget(steps=5000, restarts=64)),
+    ]:
         with pytest.raises(Invalid):
             check_budget(method, budget)
 
@@ -123,7 +132,10 @@ def test_token_compare() -> None:
 
 def test_json_safe() -> None:
     assert json_safe({"a": float("nan"), "b": [1.0, float("inf")], "c": (2,)}) == {
-        "a": None, "b": [1.0, None], "c": [2]}
+        "a": None,
+        "b": [1.0, None],
+        "c": [2],
+    }
 
 
 def test_migrations_dir_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

@@ -8,8 +8,15 @@ from trainer.library import SkillLibrary, load_library
 from trainer.pretrain_cic import CICConfig
 from trainer.train_library import train_library
 
-TINY = dict(steps=6_400, n_envs=32, batch_size=128, learning_starts=1_024, buffer_size=20_000,
-            hidden=64, log_every=50)
+TINY = dict(
+    steps=6_400,
+    n_envs=32,
+    batch_size=128,
+    learning_starts=1_024,
+    buffer_size=20_000,
+    hidden=64,
+    log_every=50,
+)
 
 
 @pytest.fixture(scope="session")

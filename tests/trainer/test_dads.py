@@ -16,11 +16,7 @@ from trainer.agents.dads_dynamics import (
     SkillDynamics,
     delta_scale_from,
 )
-from trainer.epic import (
-    SamplingConfig,
-    canonicalize,
-    make_samples,
-)
+from trainer.epic import SamplingConfig, canonicalize, make_samples
 from trainer.epic.dads import DADSAblationMatcher, DADSMatchingContext, DADSTaskMatcher
 
 LOW = torch.tensor([-10.0, -10.0, -10.0])
@@ -64,11 +60,16 @@ def potential(x: torch.Tensor) -> torch.Tensor:
 
 
 def candidates(k: int = 4, skill_dim: int = 2, seed: int = 1) -> torch.Tensor:
-    return torch.rand(k, skill_dim, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    return torch.rand(
+        k, skill_dim, generator=torch.Generator().manual_seed(seed), dtype=torch.float64
+    )
 
 
 def reference_losses(
-    dyn: SkillDynamics, z: torch.Tensor, reward, samples  # noqa: ANN001
+    dyn: SkillDynamics,
+    z: torch.Tensor,
+    reward,
+    samples,  # noqa: ANN001
 ) -> torch.Tensor:
     out = []
     for zk in z:
@@ -149,7 +150,9 @@ def test_dynamics_learn_skill_dependent_deltas() -> None:
 
     s0, sn0, z0 = batch(2048)
     dyn = SkillDynamics(
-        DynamicsShape(2, 2, hidden=32, components=2), -torch.ones(2), torch.ones(2),
+        DynamicsShape(2, 2, hidden=32, components=2),
+        -torch.ones(2),
+        torch.ones(2),
         delta_scale=delta_scale_from(s0, sn0),
     )
     opt = torch.optim.Adam(dyn.parameters(), lr=3e-3)
@@ -210,8 +213,10 @@ def test_blocking_and_density_dtype_do_not_change_the_result(kind: str) -> None:
         f32 = DADSMatchingContext.build(dyn, samples, density_dtype=torch.float32)
         c_ext = canonicalize(r_ext, samples)
         torch.testing.assert_close(
-            f32.task(c_ext).loss(z), DADSMatchingContext.build(dyn, samples).task(c_ext).loss(z),
-            rtol=1e-5, atol=1e-6,
+            f32.task(c_ext).loss(z),
+            DADSMatchingContext.build(dyn, samples).task(c_ext).loss(z),
+            rtol=1e-5,
+            atol=1e-6,
         )
     # Agrees with the literal canonicalisation of r_int for one z.
     with torch.no_grad():

@@ -221,11 +221,7 @@ def test_pearson_distance_matches_reference_and_batched() -> None:
 
 
 @settings(max_examples=25, deadline=None)
-@given(
-    scale=st.floats(1e-3, 1e3),
-    shift=st.floats(-1e3, 1e3),
-    seed=st.integers(0, 3),
-)
+@given(scale=st.floats(1e-3, 1e3), shift=st.floats(-1e3, 1e3), seed=st.integers(0, 3))
 def test_affine_invariance(scale: float, shift: float, seed: int) -> None:
     smp = make_samples(LOW, HIGH, small_cfg("workspace", seed=seed), dtype=torch.float64)
 
@@ -325,8 +321,7 @@ def test_sampling_error_between_seeds_is_small() -> None:
 
 
 @pytest.mark.parametrize(
-    ("kind", "anchor"),
-    [(k, "each") for k in KINDS] + [("local", "first"), ("gaussian", "first")],
+    ("kind", "anchor"), [(k, "each") for k in KINDS] + [("local", "first"), ("gaussian", "first")]
 )
 def test_fast_cic_loss_matches_reference(kind: str, anchor: str) -> None:
     disc = make_disc(seed=1)

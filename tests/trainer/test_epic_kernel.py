@@ -11,25 +11,24 @@ import torch
 
 from tests.trainer.epic_reference import epic_distance_reference
 from tests.trainer.test_epic import HIGH, LOW, make_disc, r_goal, shaped, small_cfg
-from trainer.epic import (
-    CICMatchingContext,
-    SamplingConfig,
-    make_samples,
-)
+from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
 from trainer.epic.kernel import CICKernelContext, vmf
 from trainer.matching import check_skill_reward
 
 
 def vmf_reference(disc, z: torch.Tensor, tau: float):  # noqa: ANN001, ANN201
     """r(s, s') = exp((cos(g, h(z)) - 1) / tau) with the full discriminator, one skill."""
+
     def r(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
         cos = disc.reward(s, s_next, z) * disc.temperature
         return torch.exp((cos - 1.0) / tau)
+
     return r
 
 
-@pytest.mark.parametrize(("kind", "anchor"), [("workspace", "each"), ("local", "first"),
-                                              ("gaussian", "each")])
+@pytest.mark.parametrize(
+    ("kind", "anchor"), [("workspace", "each"), ("local", "first"), ("gaussian", "each")]
+)
 @pytest.mark.parametrize("tau", [0.05, 0.5])
 def test_kernel_loss_matches_slow_reference(kind: str, anchor: str, tau: float) -> None:
     disc = make_disc(seed=1)
@@ -58,8 +57,12 @@ def test_kernel_loss_float32_close_to_float64() -> None:
     smp = make_samples(LOW, HIGH, small_cfg("local", seed=2, anchor="first"))
     z = torch.rand(6, 3, generator=torch.Generator().manual_seed(2))
     fast = CICKernelContext.build(disc32, smp, 0.05).task_for_reward(r_goal).loss(z)
-    ref = [epic_distance_reference(vmf_reference(disc64, zk.double(), 0.05), r_goal,
-                                   smp.to(torch.float64)) for zk in z]
+    ref = [
+        epic_distance_reference(
+            vmf_reference(disc64, zk.double(), 0.05), r_goal, smp.to(torch.float64)
+        )
+        for zk in z
+    ]
     np.testing.assert_allclose(fast.detach().numpy(), ref, atol=1e-5)
 
 

@@ -17,8 +17,14 @@ from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
 from trainer.spec import compile_task, parse_task
 
-SMALL = EvalBudget(oracle_skills=200, spearman_skills=100, env_cem_iterations=2,
-                   env_cem_samples=20, env_cem_elites=5, gd_steps=30)
+SMALL = EvalBudget(
+    oracle_skills=200,
+    spearman_skills=100,
+    env_cem_iterations=2,
+    env_cem_samples=20,
+    env_cem_elites=5,
+    gd_steps=30,
+)
 GOAL = {"goal": {"feature": "pos", "target": [60, -40]}}
 
 
@@ -52,9 +58,25 @@ def test_sequence_rollout_switches_skills_at_segment_boundaries(tiny_library: Sk
 
 def test_harness_reports_every_method_with_env_steps(tiny_library: SkillLibrary) -> None:
     task = compile_task(parse_task(GOAL), tiny_library.env.matching_schema)
-    methods = ["irm_cem", "irm_random", "irm_gd", "grid", "env_rollout", "env_cem", "random", "l1", "l2"]
-    res = evaluate_task(tiny_library, task, methods, seeds=2,
-                        sampling={"n_pearson": 128, "n_canonical": 64}, budget=SMALL)
+    methods = [
+        "irm_cem",
+        "irm_random",
+        "irm_gd",
+        "grid",
+        "env_rollout",
+        "env_cem",
+        "random",
+        "l1",
+        "l2",
+    ]
+    res = evaluate_task(
+        tiny_library,
+        task,
+        methods,
+        seeds=2,
+        sampling={"n_pearson": 128, "n_canonical": 64},
+        budget=SMALL,
+    )
     assert set(res["methods"]) == set(methods)
     h = tiny_library.env.horizon
     for m in ("irm_cem", "irm_random", "irm_gd", "l1", "l2", "random"):
@@ -97,13 +119,17 @@ def test_planar_libraries_match_on_their_own_transition_offsets(tiny_library: Sk
 
 def test_cic_libraries_select_with_the_vmf_reward_on_request(tiny_library: SkillLibrary) -> None:
     assert "skill_reward" not in tiny_library.matching  # the logit is the default
-    assert isinstance(Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 64})
-                                     ).context, CICMatchingContext)
+    assert isinstance(
+        Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 64})).context,
+        CICMatchingContext,
+    )
     vmf = {"skill_reward": "vmf", "n_canonical": 16, "n_pearson": 128}
     m = Matching.build(tiny_library, sampling_config(tiny_library, vmf))
     assert isinstance(m.context, CICKernelContext) and m.context.tau == 0.05
-    task = compile_task(parse_task({"goal": {"feature": "pos", "target": [40, -60]}}),
-                        tiny_library.env.matching_schema)
+    task = compile_task(
+        parse_task({"goal": {"feature": "pos", "target": [40, -60]}}),
+        tiny_library.env.matching_schema,
+    )
     for method in ("cem", "random", "gd"):
         out = select_for_task(m, task, method, seed=0, **({"steps": 20} if method == "gd" else {}))
         assert 0.0 <= out.segments[0].loss <= 1.0 and out.env_samples == 0
@@ -113,11 +139,17 @@ def test_cic_libraries_select_with_the_vmf_reward_on_request(tiny_library: Skill
 
 
 def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:
-    wp = {"waypoints": [{"goal": {"feature": "pos", "target": [50, 50]}, "steps": 20},
-                        {"goal": {"feature": "pos", "target": [-50, 50]}, "steps": 20},
-                        {"goal": {"feature": "pos", "target": [-50, -50]}, "steps": 20}]}
+    wp = {
+        "waypoints": [
+            {"goal": {"feature": "pos", "target": [50, 50]}, "steps": 20},
+            {"goal": {"feature": "pos", "target": [-50, 50]}, "steps": 20},
+            {"goal": {"feature": "pos", "target": [-50, -50]}, "steps": 20},
+        ]
+    }
     task = compile_task(parse_task(wp), tiny_library.env.matching_schema)
-    m = Matching.build(tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 32}))
+    m = Matching.build(
+        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 32})
+    )
     off = select_for_task(m, task, "random", n_candidates=200).to_dict()
     assert [s["steps"] for s in off["skills"]] == [20, 20, 20] and off["env_samples"] == 0
     roll = select_for_task(m, task, "random", variant="rollout", n_candidates=200).to_dict()
@@ -126,10 +158,27 @@ def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:
 
 def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", "select", "--library", str(tiny_library_path),
-         "--task", json.dumps(GOAL), "--method", "random", "--seed", "0", "--json",
-         "--sampling", json.dumps({"n_pearson": 128, "n_canonical": 64})],
-        capture_output=True, text=True, check=True)
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "select",
+            "--library",
+            str(tiny_library_path),
+            "--task",
+            json.dumps(GOAL),
+            "--method",
+            "random",
+            "--seed",
+            "0",
+            "--json",
+            "--sampling",
+            json.dumps({"n_pearson": 128, "n_canonical": 64}),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     res = json.loads(out.stdout.strip().splitlines()[-1])
     for key in ("skill", "epic_loss", "method", "candidates_scored", "env_samples", "elapsed_ms"):
         assert key in res
@@ -139,6 +188,18 @@ def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
 def test_cli_select_reports_spec_errors(tiny_library_path: Path) -> None:
     bad = {"reward": "-dist(pso, [1, 2])"}
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", "select", "--library", str(tiny_library_path),
-         "--task", json.dumps(bad), "--json"], capture_output=True, text=True)
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "select",
+            "--library",
+            str(tiny_library_path),
+            "--task",
+            json.dumps(bad),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode != 0 and "pos" in out.stderr

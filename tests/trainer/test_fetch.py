@@ -34,13 +34,21 @@ from trainer.train_library import make_config, recommended_matching, train_libra
 def fresh_return(lib: Any, task: Any, z: torch.Tensor) -> float:
     """Return of skill z by a fresh rollout, without the harness's cache."""
     states = rollout_skills(lib.actor, lib.env, z, lib.env.horizon)
-    return float(episode_returns(states, [task.segments[0].reward], [lib.env.horizon],
-                                 spec=lib.env)[0])
+    return float(
+        episode_returns(states, [task.segments[0].reward], [lib.env.horizon], spec=lib.env)[0]
+    )
 
 
 TINY_FETCH = dict(n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10)
-TINY_EVAL = EvalBudget(oracle_skills=12, spearman_skills=8, env_rollout_skills=3,
-                       env_cem_iterations=1, env_cem_samples=4, env_cem_elites=2, gd_steps=5)
+TINY_EVAL = EvalBudget(
+    oracle_skills=12,
+    spearman_skills=8,
+    env_rollout_skills=3,
+    env_cem_iterations=1,
+    env_cem_samples=4,
+    env_cem_elites=2,
+    gd_steps=5,
+)
 SAMPLING = {"n_pearson": 64, "n_canonical": 16}
 
 
@@ -66,28 +74,34 @@ def test_reach_observation_is_named_and_moves_with_the_action() -> None:
     obs, _ = env.reset(seed=0)
     assert obs.shape == (FETCH_REACH.obs_dim,) == (10,)
     grip = FETCH_REACH.feature("grip")
-    start = obs[grip.start:grip.stop].copy()
+    start = obs[grip.start : grip.stop].copy()
     for _ in range(5):
         obs, r, term, trunc, _ = env.step(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32))
     assert r == 0.0 and not term and not trunc  # reward-free without a task
-    moved = obs[grip.start:grip.stop] - start
+    moved = obs[grip.start : grip.stop] - start
     assert moved[0] > 0.1 and abs(moved[1]) < 0.03
     again, _ = env.reset(seed=123)  # one start state: rollouts depend on the skill only
     np.testing.assert_allclose(again[:3], start, atol=1e-6)
 
 
 def test_reach_task_reward_is_the_compiled_goal() -> None:
-    task = compile_task(parse_task({"goal": {"feature": "grip", "target": [1.4, 0.8, 0.6]}}),
-                        FETCH_REACH.matching_schema)
+    task = compile_task(
+        parse_task({"goal": {"feature": "grip", "target": [1.4, 0.8, 0.6]}}),
+        FETCH_REACH.matching_schema,
+    )
     env = FetchReachEnv(task=task.segments[0].reward)
     env.reset()
     obs, r, *_ = env.step(np.zeros(4, dtype=np.float32))
     assert r == pytest.approx(-float(np.linalg.norm(obs[:3] - [1.4, 0.8, 0.6])), abs=1e-5)
 
 
-@pytest.mark.parametrize(("action", "axis", "sign"), [
-    ((0.9, 0.2), 0, 1.0), ((-0.9, 0.5), 0, -1.0), ((0.1, 0.4), 1, 1.0), ((0.3, -0.8), 1, -1.0)])
-def test_push_direction_from_action_signs(action: tuple[float, float], axis: int, sign: float) -> None:
+@pytest.mark.parametrize(
+    ("action", "axis", "sign"),
+    [((0.9, 0.2), 0, 1.0), ((-0.9, 0.5), 0, -1.0), ((0.1, 0.4), 1, 1.0), ((0.3, -0.8), 1, -1.0)],
+)
+def test_push_direction_from_action_signs(
+    action: tuple[float, float], axis: int, sign: float
+) -> None:
     assert push_direction(np.array(action)) == (axis, sign)
 
 
@@ -122,24 +136,31 @@ def fetch_libraries(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
     out = tmp_path_factory.mktemp("fetch-libs")
     runs = {
         "reach-cic": make_config("cic", "fetch_reach", steps=240, learning_starts=64, **TINY_FETCH),
-        "reach-dads": make_config("dads", "fetch_reach", steps=240, learning_starts=64,
-                                  **TINY_FETCH),
-        "push-cic": make_config("cic", "fetch_push", steps=24, learning_starts=8,
-                                updates_per_iter=2.0, **TINY_FETCH),
-        "push-dads": make_config("dads", "fetch_push", steps=24, learning_starts=8,
-                                 updates_per_iter=2.0, **TINY_FETCH),
+        "reach-dads": make_config(
+            "dads", "fetch_reach", steps=240, learning_starts=64, **TINY_FETCH
+        ),
+        "push-cic": make_config(
+            "cic", "fetch_push", steps=24, learning_starts=8, updates_per_iter=2.0, **TINY_FETCH
+        ),
+        "push-dads": make_config(
+            "dads", "fetch_push", steps=24, learning_starts=8, updates_per_iter=2.0, **TINY_FETCH
+        ),
     }
     return {name: train_library(cfg, out / name)[0] for name, cfg in runs.items()}
 
 
-@pytest.mark.parametrize(("name", "goal"), [
-    ("reach-cic", {"feature": "grip", "target": [1.5, 0.6, 0.7]}),
-    ("reach-dads", {"feature": "grip", "target": [1.2, 0.9, 0.5]}),
-    ("push-cic", {"feature": "block_xy", "target": [1.4, 0.8]}),
-    ("push-dads", {"feature": "block_xy", "target": [1.2, 0.6]}),
-])
-def test_tiny_library_selects_and_evaluates(fetch_libraries: dict[str, Path], name: str,
-                                            goal: dict) -> None:
+@pytest.mark.parametrize(
+    ("name", "goal"),
+    [
+        ("reach-cic", {"feature": "grip", "target": [1.5, 0.6, 0.7]}),
+        ("reach-dads", {"feature": "grip", "target": [1.2, 0.9, 0.5]}),
+        ("push-cic", {"feature": "block_xy", "target": [1.4, 0.8]}),
+        ("push-dads", {"feature": "block_xy", "target": [1.2, 0.6]}),
+    ],
+)
+def test_tiny_library_selects_and_evaluates(
+    fetch_libraries: dict[str, Path], name: str, goal: dict
+) -> None:
     lib = load_library(fetch_libraries[name])
     assert lib.algo == name.split("-")[1] and lib.env.name == f"fetch_{name.split('-')[0]}"
     assert lib.matching["kind"] == "local"
@@ -150,8 +171,16 @@ def test_tiny_library_selects_and_evaluates(fetch_libraries: dict[str, Path], na
     z = sel.segments[0].skill
     assert len(z) == lib.skill_dim and all(0.0 <= x <= 1.0 for x in z)
     assert sel.env_samples == 0
-    methods = ["irm_cem", "irm_gd", "irm_random", "env_rollout", "env_cem", "grid", "relabel",
-               "random"]
+    methods = [
+        "irm_cem",
+        "irm_gd",
+        "irm_random",
+        "env_rollout",
+        "env_cem",
+        "grid",
+        "relabel",
+        "random",
+    ]
     res = evaluate_task(lib, task, methods, seeds=1, sampling=SAMPLING, budget=TINY_EVAL)
     assert set(res["methods"]) == set(methods)
     for meth in ("irm_cem", "irm_gd", "irm_random", "relabel", "random"):

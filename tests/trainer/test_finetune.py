@@ -7,20 +7,21 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.finetune import (
-    FinetuneConfig,
-    eval_return,
-    finetune,
-    load_finetuned,
-    write_finetuned,
-)
+from trainer.finetune import FinetuneConfig, eval_return, finetune, load_finetuned, write_finetuned
 from trainer.library import LibraryError, LibraryIntegrityError, SkillLibrary
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.spec import CompiledReward, compile_task
 
 GOAL = {"goal": {"feature": "pos", "target": [60, 60]}}
-FAST = dict(n_envs=16, batch_size=128, lr=1e-3, hidden=64, learning_starts=1024,
-            critic_warmup=50, eval_every=1000)
+FAST = dict(
+    n_envs=16,
+    batch_size=128,
+    lr=1e-3,
+    hidden=64,
+    learning_starts=1024,
+    critic_warmup=50,
+    eval_every=1000,
+)
 
 
 def reward_of(lib: SkillLibrary) -> CompiledReward:
@@ -30,8 +31,9 @@ def reward_of(lib: SkillLibrary) -> CompiledReward:
 def poor_skill(lib: SkillLibrary) -> torch.Tensor:
     """The worst of 64 seeded skills on the goal: a deliberately poor start."""
     z = torch.rand(64, lib.skill_dim, generator=torch.Generator().manual_seed(0))
-    rets = episode_returns(rollout_skills(lib.actor, lib.env, z), [reward_of(lib)],
-                           [lib.env.horizon])
+    rets = episode_returns(
+        rollout_skills(lib.actor, lib.env, z), [reward_of(lib)], [lib.env.horizon]
+    )
     return z[int(rets.argmin())]
 
 
@@ -46,10 +48,12 @@ def test_curve_starts_at_zero_shot_and_rises(tiny_library: SkillLibrary, seed: i
     assert res.zero_shot_return == pytest.approx(zero_shot, rel=1e-6)
     # the library's own actor is untouched
     assert eval_return(tiny_library.actor, tiny_library.env, z, reward) == zero_shot
-    assert res.final_return > zero_shot + 0.1 * abs(zero_shot), [p["eval_return"]
-                                                                 for p in res.curve]
+    assert res.final_return > zero_shot + 0.1 * abs(zero_shot), [
+        p["eval_return"] for p in res.curve
+    ]
     assert res.final_return == pytest.approx(
-        eval_return(res.actor, tiny_library.env, z, reward), rel=1e-6)
+        eval_return(res.actor, tiny_library.env, z, reward), rel=1e-6
+    )
     assert res.completed and res.updates > 0 and res.reward_scale > 0
 
 
@@ -71,16 +75,18 @@ def test_same_seed_same_curve_and_progress_can_stop(tiny_library: SkillLibrary) 
 
 def test_artifact_roundtrip_and_integrity(tiny_library: SkillLibrary, tmp_path: Path) -> None:
     z = poor_skill(tiny_library)
-    res = finetune(tiny_library, reward_of(tiny_library), z,
-                   FinetuneConfig(steps=1_024, seed=0, **FAST))
+    res = finetune(
+        tiny_library, reward_of(tiny_library), z, FinetuneConfig(steps=1_024, seed=0, **FAST)
+    )
     out = write_finetuned(tmp_path / "ft", res, tiny_library, task=GOAL)
     assert not list(tmp_path.glob(".ft.tmp-*"))  # temp dir renamed away
     loaded = load_finetuned(out)
     assert loaded.manifest["kind"] == "finetuned_policy"
     assert loaded.manifest["curve"] == res.curve and loaded.skill == res.skill
     assert loaded.manifest["base_library"]["digest"] == tiny_library.digest
-    assert eval_return(loaded.actor, tiny_library.env, z, reward_of(tiny_library)) == \
-        pytest.approx(res.final_return, rel=1e-6)
+    assert eval_return(loaded.actor, tiny_library.env, z, reward_of(tiny_library)) == pytest.approx(
+        res.final_return, rel=1e-6
+    )
     with pytest.raises(LibraryError):
         write_finetuned(out, res, tiny_library)  # immutable
     (out / "policy.safetensors").write_bytes(b"garbage")
@@ -102,9 +108,13 @@ def test_should_stop_is_checked_between_evaluations(tiny_library: SkillLibrary) 
         calls["n"] += 1
         return calls["n"] > 10
 
-    res = finetune(tiny_library, reward_of(tiny_library), poor_skill(tiny_library),
-                   FinetuneConfig(steps=100_000, seed=0, **{**FAST, "eval_every": 50_000}),
-                   should_stop=stop_soon)
+    res = finetune(
+        tiny_library,
+        reward_of(tiny_library),
+        poor_skill(tiny_library),
+        FinetuneConfig(steps=100_000, seed=0, **{**FAST, "eval_every": 50_000}),
+        should_stop=stop_soon,
+    )
     assert not res.completed and len(res.curve) == 1 and calls["n"] == 11
 
 

@@ -21,13 +21,22 @@ def test_no_module_in_trainer_imports_service() -> None:
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
             if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module":
-                names = [a.value for a in node.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
-            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names
-                          if n == "service" or n.startswith("service.")]
+                names = [
+                    a.value
+                    for a in node.args
+                    if isinstance(a, ast.Constant) and isinstance(a.value, str)
+                ]
+            offenders += [
+                f"{path.relative_to(ROOT)}: {n}"
+                for n in names
+                if n == "service" or n.startswith("service.")
+            ]
     assert offenders == []
 
 
 def test_importing_trainer_does_not_load_service() -> None:
-    code = ("import sys, trainer.cli, trainer.evaluate, trainer.matching, trainer.library; "
-            "sys.exit(any(m == 'service' or m.startswith('service.') for m in sys.modules))")
+    code = (
+        "import sys, trainer.cli, trainer.evaluate, trainer.matching, trainer.library; "
+        "sys.exit(any(m == 'service' or m.startswith('service.') for m in sys.modules))"
+    )
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0

@@ -35,7 +35,9 @@ def test_roundtrip_preserves_networks_and_manifest(tiny_library_path: Path) -> N
     z = torch.rand(5, lib.skill_dim)
     s = torch.rand(5, 2) * 200 - 100
     assert torch.equal(lib.actor(s, z), again.actor(s, z))
-    assert torch.equal(lib.discriminator.reward(s, s + 1, z), again.discriminator.reward(s, s + 1, z))
+    assert torch.equal(
+        lib.discriminator.reward(s, s + 1, z), again.discriminator.reward(s, s + 1, z)
+    )
 
 
 def test_digest_is_sha256_of_manifest(tiny_library_path: Path) -> None:
@@ -69,7 +71,9 @@ def test_missing_file_and_bad_manifest(tiny_library_path: Path, tmp_path: Path) 
         verify_library(tmp_path / "nowhere")
 
 
-def test_manifest_cannot_point_outside_the_directory(tiny_library_path: Path, tmp_path: Path) -> None:
+def test_manifest_cannot_point_outside_the_directory(
+    tiny_library_path: Path, tmp_path: Path
+) -> None:
     copy = tmp_path / "copy"
     shutil.copytree(tiny_library_path, copy)
     m = json.loads((copy / MANIFEST).read_text())
@@ -81,8 +85,15 @@ def test_manifest_cannot_point_outside_the_directory(tiny_library_path: Path, tm
 
 def test_writes_are_atomic_and_versions_immutable(tiny_library_path: Path, tmp_path: Path) -> None:
     lib = load_library(tiny_library_path)
-    kwargs = dict(env=lib.env, actor=lib.actor, discriminator=lib.discriminator, algo="cic",
-                  hyperparameters={}, matching={"kind": "workspace"}, seed=0)
+    kwargs = dict(
+        env=lib.env,
+        actor=lib.actor,
+        discriminator=lib.discriminator,
+        algo="cic",
+        hyperparameters={},
+        matching={"kind": "workspace"},
+        seed=0,
+    )
     out = write_library(tmp_path / "v", **kwargs)  # type: ignore[arg-type]
     with pytest.raises(LibraryError, match="immutable"):
         write_library(out, **kwargs)  # type: ignore[arg-type]

@@ -11,14 +11,7 @@ import torch
 
 from trainer.epic import ABLATION_METRICS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS, IRM
-from trainer.methods import (
-    METHOD_NAMES,
-    METHODS,
-    METRICS,
-    BudgetError,
-    budget_params,
-    get_method,
-)
+from trainer.methods import METHOD_NAMES, METHODS, METRICS, BudgetError, budget_params, get_method
 from trainer.select import select
 
 

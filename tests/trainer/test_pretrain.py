@@ -40,7 +40,9 @@ def test_same_seed_same_weights() -> None:
 def test_start_pair_mode_runs_and_reports_metrics() -> None:
     r = pretrain_cic(CICConfig(seed=0, pair_mode="start", **{**TINY, "steps": 2_048}))
     assert r.updates > 0 and r.metrics
-    assert {"disc_acc", "disc_loss", "critic_loss", "reward_apt", "reward_logit"} <= set(r.metrics[-1])
+    assert {"disc_acc", "disc_loss", "critic_loss", "reward_apt", "reward_logit"} <= set(
+        r.metrics[-1]
+    )
 
 
 def test_progress_callback_can_stop_training() -> None:
@@ -64,7 +66,9 @@ def test_dads_learning_happens_skill_dynamics_likelihood_rises() -> None:
     assert {"reward_dads", "critic_loss", "dyn_mse"} <= set(result.metrics[-1])
     same = pretrain_dads(DADSConfig(seed=0, **{**TINY, "steps": 2_048, "learning_starts": 1_024}))
     again = pretrain_dads(DADSConfig(seed=0, **{**TINY, "steps": 2_048, "learning_starts": 1_024}))
-    for pa, pb in zip(same.discriminator.parameters(), again.discriminator.parameters(), strict=True):
+    for pa, pb in zip(
+        same.discriminator.parameters(), again.discriminator.parameters(), strict=True
+    ):
         assert torch.equal(pa, pb)
 
 
@@ -117,7 +121,9 @@ def test_uniform_start_states_need_an_env_that_can_be_reset_to_a_state() -> None
 def test_make_config_refuses_unknown_and_mistyped_hyperparameters() -> None:
     cfg = make_config("cic", "planar", temperature=0.1, logit_weight=1)  # an int is a fine float
     assert (cfg.temperature, cfg.logit_weight, cfg.start_states) == (0.1, 1, "uniform")
-    with pytest.raises(ValueError, match=r"unknown cic hyperparameters \['temprature'\].*temperature"):
+    with pytest.raises(
+        ValueError, match=r"unknown cic hyperparameters \['temprature'\].*temperature"
+    ):
         make_config("cic", "planar", temprature=0.1)
     with pytest.raises(ValueError, match="unknown dads hyperparameters"):
         make_config("dads", "planar", apt_weight=0.0)  # CIC only
@@ -130,28 +136,65 @@ def test_make_config_refuses_unknown_and_mistyped_hyperparameters() -> None:
 
 
 def _pretrain_cli(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    tiny = ["--set", "n_envs=8", "--set", "batch_size=32", "--set", "learning_starts=64",
-            "--set", "buffer_size=512", "--set", "hidden=16", "--set", "log_every=5"]
+    tiny = [
+        "--set",
+        "n_envs=8",
+        "--set",
+        "batch_size=32",
+        "--set",
+        "learning_starts=64",
+        "--set",
+        "buffer_size=512",
+        "--set",
+        "hidden=16",
+        "--set",
+        "log_every=5",
+    ]
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", "pretrain", "--steps", "256", "--seed", "3",
-         "--out", str(tmp_path / "lib"), "--no-progress", *tiny, *extra],
-        capture_output=True, text=True)
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "pretrain",
+            "--steps",
+            "256",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path / "lib"),
+            "--no-progress",
+            *tiny,
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+    )
 
 
 def test_cli_pretrain_set_reaches_the_library(tmp_path: Path) -> None:
     out = _pretrain_cli(tmp_path, "--set", "temperature=0.1", "--set", "logit_reward=contrastive")
     assert out.returncode == 0, out.stderr
     hp = json.loads((tmp_path / "lib" / "manifest.json").read_text())["hyperparameters"]
-    assert (hp["temperature"], hp["logit_reward"], hp["seed"], hp["hidden"]) == (0.1, "contrastive", 3, 16)
+    assert (hp["temperature"], hp["logit_reward"], hp["seed"], hp["hidden"]) == (
+        0.1,
+        "contrastive",
+        3,
+        16,
+    )
 
 
-@pytest.mark.parametrize(("extra", "message"), [
-    (["--set", "temprature=0.1"], "unknown cic hyperparameters ['temprature']"),
-    (["--set", "seed=4"], "set --seed with its own flag, not --set"),
-    (["--set", "temperature"], "expected KEY=VALUE"),
-    (["--set", "hidden=wide"], "hyperparameter hidden must be int, got 'wide'"),
-])
-def test_cli_pretrain_set_refuses_bad_settings(tmp_path: Path, extra: list[str], message: str) -> None:
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--set", "temprature=0.1"], "unknown cic hyperparameters ['temprature']"),
+        (["--set", "seed=4"], "set --seed with its own flag, not --set"),
+        (["--set", "temperature"], "expected KEY=VALUE"),
+        (["--set", "hidden=wide"], "hyperparameter hidden must be int, got 'wide'"),
+    ],
+)
+def test_cli_pretrain_set_refuses_bad_settings(
+    tmp_path: Path, extra: list[str], message: str
+) -> None:
     out = _pretrain_cli(tmp_path, *extra)
     assert out.returncode != 0 and message in out.stderr
     assert not (tmp_path / "lib").exists()  # refused before any training

@@ -229,4 +229,4 @@ def test_gd_on_a_constant_task_reward_returns_without_error() -> None:
     ctx = CICMatchingContext.build(disc, samples)
     matcher = ctx.task_for_reward(lambda s, sn: torch.ones(s.shape[0]))
     res = select_gd(matcher.loss, 3, steps=5)
-    assert res.loss == pytest.approx(2 ** -0.5)
+    assert res.loss == pytest.approx(2**-0.5)

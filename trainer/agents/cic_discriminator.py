@@ -82,7 +82,9 @@ class CICDiscriminator(nn.Module):
         hz = self.embed_skills(z)
         return (g * hz).sum(-1) / self.temperature
 
-    def contrastive_logits(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def contrastive_logits(
+        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor
+    ) -> torch.Tensor:
         """(B, B) logits: pair i against skill j; the positives are on the diagonal."""
         return self.embed_pairs(s, s_next) @ self.embed_skills(z).T / self.temperature
 

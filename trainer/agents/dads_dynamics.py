@@ -103,7 +103,9 @@ class SkillDynamics(nn.Module):
         self.components = shape.components
         h, c, d = shape.hidden, shape.components, shape.state_dim
         if low.numel() != d or high.numel() != d:
-            raise ValueError(f"low and high must have {d} entries, got {low.numel()}, {high.numel()}")
+            raise ValueError(
+                f"low and high must have {d} entries, got {low.numel()}, {high.numel()}"
+            )
         self.normalize_state = BoxNormalizer(low, high)
         # First hidden layer = relu(state_in(normalize(s)) + skill_in(center_skill(z))).
         self.state_in = nn.Linear(d, h)

@@ -11,8 +11,11 @@ def shipped_libraries() -> dict[str, tuple[str, Path]]:
     """env name -> (registry name, path) of every env's shipped default library."""
     from trainer.envs import ENV_SPECS  # lazy: importing trainer.assets stays torch-free
 
-    return {name: (spec.shipped_library.name, LIBRARIES_DIR / spec.shipped_library.dir)
-            for name, spec in ENV_SPECS.items() if spec.shipped_library is not None}
+    return {
+        name: (spec.shipped_library.name, LIBRARIES_DIR / spec.shipped_library.dir)
+        for name, spec in ENV_SPECS.items()
+        if spec.shipped_library is not None
+    }
 
 
 def default_library_path(env: str | None = None) -> Path:

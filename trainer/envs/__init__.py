@@ -10,7 +10,10 @@ from trainer.envs.base import BatchedEnv, EnvSpec, Feature, ShippedLibrary, Task
 from trainer.envs.planar import PLANAR, BatchedPlanar, PlanarEnv
 
 from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
-    FETCH_PUSH, FETCH_REACH, FetchPushPrimitivesEnv, FetchReachEnv,
+    FETCH_PUSH,
+    FETCH_REACH,
+    FetchPushPrimitivesEnv,
+    FetchReachEnv,
 )
 
 ENV_SPECS: dict[str, EnvSpec] = {s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH)}
@@ -64,7 +67,24 @@ def _box(f: Feature) -> str:
     return " × ".join(f"[{num(lo)}, {num(hi)}]" for lo, hi in zip(f.low, f.high, strict=True))
 
 
-__all__ = ["DEFAULT_ENV", "ENV_SPECS", "BatchedEnv", "EnvSpec", "FETCH_PUSH", "FETCH_REACH",
-           "Feature", "PLANAR", "BatchedPlanar", "FetchPushPrimitivesEnv", "FetchReachEnv",
-           "PlanarEnv", "ShippedLibrary", "TaskReward", "batch_limit", "can_reset_to",
-           "feature_table", "get_env_spec", "make_batched_env"]
+__all__ = [
+    "DEFAULT_ENV",
+    "ENV_SPECS",
+    "BatchedEnv",
+    "EnvSpec",
+    "FETCH_PUSH",
+    "FETCH_REACH",
+    "Feature",
+    "PLANAR",
+    "BatchedPlanar",
+    "FetchPushPrimitivesEnv",
+    "FetchReachEnv",
+    "PlanarEnv",
+    "ShippedLibrary",
+    "TaskReward",
+    "batch_limit",
+    "can_reset_to",
+    "feature_table",
+    "get_env_spec",
+    "make_batched_env",
+]

@@ -40,7 +40,9 @@ class LockstepEnvs:
         self.envs += [factory() for _ in range(n_envs - len(self.envs))]
 
     def reset(self) -> torch.Tensor:
-        return torch.as_tensor(np.stack([e.reset(seed=0)[0] for e in self.envs]), dtype=torch.float32)
+        return torch.as_tensor(
+            np.stack([e.reset(seed=0)[0] for e in self.envs]), dtype=torch.float32
+        )
 
     def step(self, action: torch.Tensor) -> torch.Tensor:
         a = action.detach().cpu().numpy()
@@ -56,6 +58,10 @@ class LockstepEnvs:
     def __enter__(self) -> LockstepEnvs:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()

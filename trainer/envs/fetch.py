@@ -80,10 +80,17 @@ FETCH_REACH = EnvSpec(
     # At these budgets the APT term, and the positive logit on 2 of 3 seeds, drove every Reach
     # skill into one corner of the box; the contrastive logit alone spreads them
     # (docs/decisions.md, "No APT on Fetch; the contrastive logit").
-    pretrain_defaults={"skill_dim": 8, "steps": 160_000, "n_envs": 16, "batch_size": 256,
-                       "buffer_size": 160_000, "learning_starts": 4_096,
-                       "expl_decay_steps": 60_000, "apt_weight": 0.0,
-                       "logit_reward": "contrastive"},
+    pretrain_defaults={
+        "skill_dim": 8,
+        "steps": 160_000,
+        "n_envs": 16,
+        "batch_size": 256,
+        "buffer_size": 160_000,
+        "learning_starts": 4_096,
+        "expl_decay_steps": 60_000,
+        "apt_weight": 0.0,
+        "logit_reward": "contrastive",
+    },
     # One rollout is MuJoCo: ~1000x dearer than planar's.
     eval_budget={"oracle_skills": 1000, "env_cem_samples": 20, "env_cem_elites": 5},
     shipped_library=ShippedLibrary(dir="fetch-reach-cic", name="fetch-reach-default"),
@@ -111,10 +118,19 @@ FETCH_PUSH = EnvSpec(
     notes="FetchPush-v4 with 4 scripted pushes (+-x, +-y), 10 pushes, discriminator on block xy",
     make_batched=_batched_push,
     batch_limit=LockstepEnvs.max_batch,
-    pretrain_defaults={"skill_dim": 4, "steps": 8_000, "n_envs": 8, "batch_size": 256,
-                       "buffer_size": 20_000, "learning_starts": 1_024, "expl_decay_steps": 4_000,
-                       "updates_per_iter": 8.0, "disc_hidden": 16, "apt_weight": 0.0,
-                       "logit_reward": "contrastive"},
+    pretrain_defaults={
+        "skill_dim": 4,
+        "steps": 8_000,
+        "n_envs": 8,
+        "batch_size": 256,
+        "buffer_size": 20_000,
+        "learning_starts": 1_024,
+        "expl_decay_steps": 4_000,
+        "updates_per_iter": 8.0,
+        "disc_hidden": 16,
+        "apt_weight": 0.0,
+        "logit_reward": "contrastive",
+    },
     # One push is ~20 arm steps; the sweep is halved (documented).
     eval_budget={"oracle_skills": 500, "env_cem_samples": 16, "env_cem_elites": 4},
 )

@@ -45,6 +45,7 @@ PLANAR = EnvSpec(
     shipped_library=ShippedLibrary(dir="planar-cic", name="planar-default"),
 )
 
+
 def planar_step(pos: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """Shared transition: both implementations call this, so they cannot drift apart."""
     return (pos + ACTION_SCALE * action.clamp(-1.0, 1.0)).clamp(-BOUND, BOUND)

@@ -64,12 +64,7 @@ def _quadratic(p: MixtureParams) -> Tensor:
     log_w, mean, log_std = p
     lam = torch.exp(-2.0 * log_std)
     lam_mu = lam * mean
-    const = (
-        log_w
-        - 0.5 * (lam_mu * mean).sum(-1)
-        - log_std.sum(-1)
-        - mean.shape[-1] * _HALF_LOG_2PI
-    )
+    const = log_w - 0.5 * (lam_mu * mean).sum(-1) - log_std.sum(-1) - mean.shape[-1] * _HALF_LOG_2PI
     return torch.cat([-0.5 * lam, lam_mu, const.unsqueeze(-1)], dim=-1)
 
 

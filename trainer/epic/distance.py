@@ -67,9 +67,7 @@ def canonicalize(
         s = samples.s[start : start + rows]
         s_next = samples.s_next[start : start + rows]
         direct = _eval_reward(reward_fn, s, s_next)
-        from_next = _mean_over_canonical(
-            reward_fn, s_next, samples, samples.next_anchor(s, s_next)
-        )
+        from_next = _mean_over_canonical(reward_fn, s_next, samples, samples.next_anchor(s, s_next))
         from_s = _mean_over_canonical(reward_fn, s, samples)
         out.append(direct + samples.gamma * from_next - from_s)
     return torch.cat(out)

@@ -27,12 +27,7 @@ import torch
 from torch import Tensor
 
 from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, _embed, _param_dtype
-from trainer.epic.distance import (
-    RewardFn,
-    _pairs_reward,
-    canonicalize,
-    pearson_distance_batched,
-)
+from trainer.epic.distance import RewardFn, _pairs_reward, canonicalize, pearson_distance_batched
 from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
@@ -94,8 +89,15 @@ class CICKernelContext:
     Same interface as ``trainer.epic.cic.CICMatchingContext`` (trainer.epic.MatchingContext).
     """
 
-    def __init__(self, disc: CICLike, samples: EpicSamples, tau: float,
-                 g_direct: Tensor, g_next: Tensor, g_s: Tensor) -> None:
+    def __init__(
+        self,
+        disc: CICLike,
+        samples: EpicSamples,
+        tau: float,
+        g_direct: Tensor,
+        g_next: Tensor,
+        g_s: Tensor,
+    ) -> None:
         self.disc = disc
         self.samples = samples
         self.tau = tau
@@ -118,11 +120,16 @@ class CICKernelContext:
                 g = disc.combine(first_enc.unsqueeze(1), next_enc)
                 return g.reshape(-1, g.shape[-1]).contiguous()
 
-            g_next = canonical_pairs(disc.encode_state(samples.s_next),
-                                     samples.next_anchor(samples.s, samples.s_next))
+            g_next = canonical_pairs(
+                disc.encode_state(samples.s_next), samples.next_anchor(samples.s, samples.s_next)
+            )
             g_s = canonical_pairs(enc_s, samples.s)
-        logger.debug("CIC kernel context: N=%d M=%d in %.1f ms", samples.n, samples.m,
-                     1e3 * (time.perf_counter() - t0))
+        logger.debug(
+            "CIC kernel context: N=%d M=%d in %.1f ms",
+            samples.n,
+            samples.m,
+            1e3 * (time.perf_counter() - t0),
+        )
         return cls(disc, samples, float(tau), g_direct, g_next, g_s)
 
     def task(self, c_ext: Tensor) -> KernelTaskMatcher:

@@ -69,7 +69,8 @@ class SamplingConfig:
     def __post_init__(self) -> None:
         if self.skill_reward not in SKILL_REWARDS:
             raise ValueError(
-                f"unknown skill_reward {self.skill_reward!r}; valid: {', '.join(SKILL_REWARDS)}")
+                f"unknown skill_reward {self.skill_reward!r}; valid: {', '.join(SKILL_REWARDS)}"
+            )
         if self.offsets not in OFFSETS:
             raise ValueError(f"unknown offsets {self.offsets!r}; valid: {', '.join(OFFSETS)}")
         if self.offsets == "transitions" and self.kind != "local":
@@ -215,7 +216,9 @@ class EpicSamples:
             gamma=float(tensors[f"{prefix}gamma"]),
             clip_low=tensors.get(f"{prefix}clip_low"),
             clip_high=tensors.get(f"{prefix}clip_high"),
-            anchor="first" if int(tensors.get(f"{prefix}anchor_first", torch.tensor(0))) else "each",
+            anchor="first"
+            if int(tensors.get(f"{prefix}anchor_first", torch.tensor(0)))
+            else "each",
         )
 
 
@@ -264,14 +267,20 @@ def make_samples(
     offset_rows: Tensor | None = None
     if cfg.offsets == "transitions":
         if offset_pool is None:
-            raise ValueError("offsets 'transitions' needs stored pretraining transitions "
-                             "(offset_pool); use offsets 'cube'")
+            raise ValueError(
+                "offsets 'transitions' needs stored pretraining transitions "
+                "(offset_pool); use offsets 'cube'"
+            )
         offset_rows = _as_pool(offset_pool, d, "offset_pool")
 
     def offsets(k: int) -> Tensor:
         return cube(k) if offset_rows is None else draw(offset_rows, k)
 
-    s = uniform(n) if pearson_states is None else draw(_as_pool(pearson_states, d, "pearson_states"), n)
+    s = (
+        uniform(n)
+        if pearson_states is None
+        else draw(_as_pool(pearson_states, d, "pearson_states"), n)
+    )
 
     clip_low: Tensor | None = None
     clip_high: Tensor | None = None
@@ -287,6 +296,12 @@ def make_samples(
         canonical = cfg.gaussian_sigma * torch.randn(m, d, generator=gen, dtype=torch.float64)
         mode = "offset"
     return EpicSamples(
-        s.to(dtype), s_next.to(dtype), canonical.to(dtype), mode, cfg.gamma, clip_low, clip_high,
+        s.to(dtype),
+        s_next.to(dtype),
+        canonical.to(dtype),
+        mode,
+        cfg.gamma,
+        clip_low,
+        clip_high,
         cfg.anchor,
     )

@@ -39,11 +39,7 @@ class SpecError(Exception):
     location: str | None
 
     def __init__(
-        self,
-        code: str,
-        message: str,
-        span: Span | None = None,
-        location: str | None = None,
+        self, code: str, message: str, span: Span | None = None, location: str | None = None
     ) -> None:
         if code not in ERROR_CODES:
             raise ValueError(f"unknown SpecError code {code!r}")

@@ -117,9 +117,7 @@ def _prescan(src: str) -> None:
         tokens += 1
         if tokens > MAX_TOKENS:
             raise SpecError(
-                "limit",
-                f"the expression has more than {MAX_TOKENS} tokens",
-                (m.start(), len(src)),
+                "limit", f"the expression has more than {MAX_TOKENS} tokens", (m.start(), len(src))
             )
         text = m.group()
         unary = False
@@ -149,9 +147,7 @@ def _prescan(src: str) -> None:
             bracket_depth += 1
             if bracket_depth > MAX_DEPTH:
                 raise SpecError(
-                    "limit",
-                    f"brackets are nested more than {MAX_DEPTH} deep",
-                    (m.start(), m.end()),
+                    "limit", f"brackets are nested more than {MAX_DEPTH} deep", (m.start(), m.end())
                 )
             operand_before = False
         elif text in (")", "]"):
@@ -174,9 +170,7 @@ def _prescan(src: str) -> None:
             prefix_run = 0
         if leaves > MAX_NODES:
             raise SpecError(
-                "limit",
-                f"the expression has more than {MAX_NODES} nodes",
-                (m.start(), m.end()),
+                "limit", f"the expression has more than {MAX_NODES} nodes", (m.start(), m.end())
             )
 
 
@@ -234,9 +228,7 @@ class _Builder(Transformer[Token, _Built]):
         tok: Token = c[0]
         if str(tok).lower() in NONFINITE_NAMES:
             raise SpecError(
-                "number",
-                f"'{tok}' is not allowed: numbers must be finite",
-                _span_of(tok),
+                "number", f"'{tok}' is not allowed: numbers must be finite", _span_of(tok)
             )
         return _make(Feature, str(tok), parts=c, kids=[])
 
@@ -265,9 +257,7 @@ class _Builder(Transformer[Token, _Built]):
         idx: _Built = c[2]
         if not (idx.int_literal and isinstance(idx.node, Number)):
             raise SpecError(
-                "index",
-                "an index must be an integer literal, such as [0] or [-1]",
-                _span_of(idx),
+                "index", "an index must be an integer literal, such as [0] or [-1]", _span_of(idx)
             )
         value = idx.node.value
         if abs(value) > 2**31:

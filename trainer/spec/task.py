@@ -59,8 +59,7 @@ Expression = Annotated[
 ]
 
 Steps = Annotated[
-    int,
-    Field(strict=True, ge=1, le=MAX_SEGMENT_STEPS, description="Env steps of this segment."),
+    int, Field(strict=True, ge=1, le=MAX_SEGMENT_STEPS, description="Env steps of this segment.")
 ]
 
 

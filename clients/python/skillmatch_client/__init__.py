@@ -59,10 +59,17 @@ if TYPE_CHECKING:
 #: The submodule of each lazily loaded name; the rest of ``__all__`` (not imported above) are
 #: the response models of ``types``.
 _LAZY: dict[str, str] = {
-    "Client": "_client", "AsyncClient": "_client",
-    "NOT_GIVEN": "_base", "NotGiven": "_base",
-    "SyncPage": "_pagination", "AsyncPage": "_pagination", "AsyncPaginator": "_pagination",
-    "Goal": "tasks", "Reward": "tasks", "Segment": "tasks", "Waypoints": "tasks",
+    "Client": "_client",
+    "AsyncClient": "_client",
+    "NOT_GIVEN": "_base",
+    "NotGiven": "_base",
+    "SyncPage": "_pagination",
+    "AsyncPage": "_pagination",
+    "AsyncPaginator": "_pagination",
+    "Goal": "tasks",
+    "Reward": "tasks",
+    "Segment": "tasks",
+    "Waypoints": "tasks",
 }
 
 __all__ = [

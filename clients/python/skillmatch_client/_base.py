@@ -124,20 +124,29 @@ class BaseClient(Generic[HttpT]):
     _http: HttpT
     _owns_http: bool  # whether close() closes the httpx client
 
-    def __init__(self, base_url: str | httpx.URL | None = None, token: str | None = None, *,
-                 timeout: Timeout | NotGiven = NOT_GIVEN,
-                 max_retries: int = DEFAULT_MAX_RETRIES,
-                 http_client: HttpT | None = None,
-                 default_headers: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str | httpx.URL | None = None,
+        token: str | None = None,
+        *,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int = DEFAULT_MAX_RETRIES,
+        http_client: HttpT | None = None,
+        default_headers: Mapping[str, str] | None = None,
+    ) -> None:
         if max_retries < 0:
             raise ValueError("max_retries must be >= 0")
         self.base_url = resolve_url(base_url)
         self.token = resolve_token(token)
-        if isinstance(timeout, NotGiven) and http_client is not None \
-                and http_client.timeout != httpx.Timeout(5.0):
+        if (
+            isinstance(timeout, NotGiven)
+            and http_client is not None
+            and http_client.timeout != httpx.Timeout(5.0)
+        ):
             timeout = http_client.timeout  # a custom httpx client's own timeout wins
-        self.timeout: httpx.Timeout = DEFAULT_TIMEOUT if isinstance(timeout, NotGiven) \
-            else as_timeout(timeout)
+        self.timeout: httpx.Timeout = (
+            DEFAULT_TIMEOUT if isinstance(timeout, NotGiven) else as_timeout(timeout)
+        )
         self.max_retries = max_retries
         self._default_headers = dict(default_headers or {})
         self._owns_http = http_client is None
@@ -150,8 +159,10 @@ class BaseClient(Generic[HttpT]):
         return self.base_url + p
 
     def _headers(self, extra: Mapping[str, str] | None) -> dict[str, str]:
-        h = {"Accept": "application/json",
-             "User-Agent": f"skillmatch-client/{__version__} httpx/{httpx.__version__}"}
+        h = {
+            "Accept": "application/json",
+            "User-Agent": f"skillmatch-client/{__version__} httpx/{httpx.__version__}",
+        }
         if self.token:
             h["Authorization"] = f"Bearer {self.token}"
         h.update(self._default_headers)
@@ -168,8 +179,13 @@ class BaseClient(Generic[HttpT]):
         """Bind the resource namespaces (libraries, jobs, selections) to this client."""
         raise NotImplementedError
 
-    def with_options(self, *, timeout: Timeout | NotGiven = NOT_GIVEN,
-                     max_retries: int | None = None, token: str | None = None) -> Self:
+    def with_options(
+        self,
+        *,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int | None = None,
+        token: str | None = None,
+    ) -> Self:
         """A copy with other defaults, sharing this client's connection pool."""
         new = type(self).__new__(type(self))
         new.__dict__.update(self.__dict__)
@@ -209,22 +225,44 @@ class BaseClient(Generic[HttpT]):
             after = parse_retry_after(response.headers)
             if after is not None and 0 <= after <= MAX_RETRY_AFTER:
                 return after
-        delay = min(self.initial_retry_delay * 2.0 ** retries_done, self.max_retry_delay)
+        delay = min(self.initial_retry_delay * 2.0**retries_done, self.max_retry_delay)
         return delay * (1.0 - 0.25 * random.random())  # noqa: S311 - jitter, not crypto
 
-    def _log_retry(self, request: httpx.Request, why: str, delay: float, retries_done: int,
-                   max_retries: int) -> None:
-        log.info("retrying %s %s in %.2f s (%s; retry %d of %d)", request.method, request.url,
-                 delay, why, retries_done + 1, max_retries)
+    def _log_retry(
+        self, request: httpx.Request, why: str, delay: float, retries_done: int, max_retries: int
+    ) -> None:
+        log.info(
+            "retrying %s %s in %.2f s (%s; retry %d of %d)",
+            request.method,
+            request.url,
+            delay,
+            why,
+            retries_done + 1,
+            max_retries,
+        )
 
-    def _attempts(self, method: str, p: str, *, params: Mapping[str, Any] | None, json: Any,
-                  headers: Mapping[str, str] | None, timeout: Timeout | NotGiven,
-                  max_retries: int | None) -> Attempts:
+    def _attempts(
+        self,
+        method: str,
+        p: str,
+        *,
+        params: Mapping[str, Any] | None,
+        json: Any,
+        headers: Mapping[str, str] | None,
+        timeout: Timeout | NotGiven,
+        max_retries: int | None,
+    ) -> Attempts:
         """The attempts of one :meth:`request` (its arguments, resolved)."""
-        return Attempts(self, method, self._url(p), params=self._clean_params(params),
-                        json=json, headers=self._headers(headers),
-                        timeout=self._timeout(timeout),
-                        max_retries=self.max_retries if max_retries is None else max_retries)
+        return Attempts(
+            self,
+            method,
+            self._url(p),
+            params=self._clean_params(params),
+            json=json,
+            headers=self._headers(headers),
+            timeout=self._timeout(timeout),
+            max_retries=self.max_retries if max_retries is None else max_retries,
+        )
 
     # --- responses -------------------------------------------------------------------------
 
@@ -238,22 +276,23 @@ class BaseClient(Generic[HttpT]):
             return model.model_validate(obj)
         except ValidationError as e:
             raise APIResponseValidationError(
-                f"response does not match {model.__name__}: {e}", response=response,
-                body=obj) from None
+                f"response does not match {model.__name__}: {e}", response=response, body=obj
+            ) from None
 
-    def _page_body(self, response: httpx.Response, model: type[M]
-                   ) -> tuple[list[M], str | None]:
+    def _page_body(self, response: httpx.Response, model: type[M]) -> tuple[list[M], str | None]:
         body, items = self._page_items(response, model, "a page ({items, next_cursor})")
         cursor = body.get("next_cursor")
         return items, cursor if isinstance(cursor, str) and cursor else None
 
-    def _page_items(self, response: httpx.Response, model: type[M], what: str
-                    ) -> tuple[dict[str, Any], list[M]]:
+    def _page_items(
+        self, response: httpx.Response, model: type[M], what: str
+    ) -> tuple[dict[str, Any], list[M]]:
         """The JSON object of a page and its ``items``, each validated as ``model``."""
         body = self._json(response)
         if not isinstance(body, dict) or not isinstance(body.get("items"), list):
-            raise APIResponseValidationError(f"response is not {what}", response=response,
-                                             body=body)
+            raise APIResponseValidationError(
+                f"response is not {what}", response=response, body=body
+            )
         return body, [self._validate(x, model, response) for x in body["items"]]
 
     @staticmethod
@@ -261,12 +300,15 @@ class BaseClient(Generic[HttpT]):
         try:
             return response.json()
         except ValueError as e:
-            raise APIResponseValidationError(f"response is not JSON: {e}", response=response,
-                                             body=response.text) from None
+            raise APIResponseValidationError(
+                f"response is not JSON: {e}", response=response, body=response.text
+            ) from None
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(base_url={self.base_url!r}, " \
-               f"token={'***' if self.token else None}, max_retries={self.max_retries})"
+        return (
+            f"{type(self).__name__}(base_url={self.base_url!r}, "
+            f"token={'***' if self.token else None}, max_retries={self.max_retries})"
+        )
 
 
 class Attempts:
@@ -280,9 +322,18 @@ class Attempts:
     returns None when the response is the answer (below 400). Close a response before retrying.
     """
 
-    def __init__(self, client: BaseClient[Any], method: str, url: str, *,
-                 params: dict[str, Any] | None, json: Any, headers: dict[str, str],
-                 timeout: httpx.Timeout, max_retries: int) -> None:
+    def __init__(
+        self,
+        client: BaseClient[Any],
+        method: str,
+        url: str,
+        *,
+        params: dict[str, Any] | None,
+        json: Any,
+        headers: dict[str, str],
+        timeout: httpx.Timeout,
+        max_retries: int,
+    ) -> None:
         self._client = client
         self._method, self._url, self._params, self._json = method, url, params, json
         self._headers, self._timeout = headers, timeout
@@ -293,18 +344,27 @@ class Attempts:
         """The request of the next attempt (a retry carries its number in a header)."""
         if self.retries_done:
             self._headers[RETRY_COUNT_HEADER] = str(self.retries_done)
-        return http.build_request(self._method, self._url, params=self._params, json=self._json,
-                                  headers=self._headers, timeout=self._timeout)
+        return http.build_request(
+            self._method,
+            self._url,
+            params=self._params,
+            json=self._json,
+            headers=self._headers,
+            timeout=self._timeout,
+        )
 
     def after_error(self, request: httpx.Request, error: httpx.TransportError) -> float:
         timed_out = isinstance(error, httpx.TimeoutException)
         if self.retries_done < self.max_retries:
             return self._retry(request, "timeout" if timed_out else type(error).__name__, None)
         if timed_out:
-            raise APITimeoutError(f"request timed out: {self._method} {request.url}",
-                                  request=request) from error
-        raise APIConnectionError(f"connection error: {error or type(error).__name__} "
-                                 f"({self._method} {request.url})", request=request) from error
+            raise APITimeoutError(
+                f"request timed out: {self._method} {request.url}", request=request
+            ) from error
+        raise APIConnectionError(
+            f"connection error: {error or type(error).__name__} ({self._method} {request.url})",
+            request=request,
+        ) from error
 
     def after_response(self, request: httpx.Request, response: httpx.Response) -> float | None:
         if response.status_code < 400:

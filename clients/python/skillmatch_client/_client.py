@@ -42,13 +42,27 @@ class Client(BaseClient[httpx.Client]):
 
     # --- the one request loop --------------------------------------------------------------
 
-    def request(self, method: str, path: str, *, params: Mapping[str, Any] | None = None,
-                json: Any = None, headers: Mapping[str, str] | None = None,
-                timeout: Timeout | NotGiven = NOT_GIVEN,
-                max_retries: int | None = None) -> httpx.Response:
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int | None = None,
+    ) -> httpx.Response:
         """Send one API request (with retries); the response of a 2xx/3xx, else raise."""
-        attempts = self._attempts(method, path, params=params, json=json, headers=headers,
-                                  timeout=timeout, max_retries=max_retries)
+        attempts = self._attempts(
+            method,
+            path,
+            params=params,
+            json=json,
+            headers=headers,
+            timeout=timeout,
+            max_retries=max_retries,
+        )
         return self._send(attempts)
 
     def _send(self, attempts: Attempts) -> httpx.Response:
@@ -67,16 +81,32 @@ class Client(BaseClient[httpx.Client]):
 
     # --- top-level operations --------------------------------------------------------------
 
-    def select(self, library: str, task: TaskLike, method: str = "cem", *,
-               metric: str | None = None, variant: str | None = None, seed: int | None = None,
-               sampling: Mapping[str, Any] | None = None,
-               budget: Mapping[str, Any] | None = None,
-               timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+    def select(
+        self,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        *,
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> Selection:
         """Select the skill (or one skill per waypoint) whose intrinsic reward best matches
         ``task``. ``library`` is ``name`` (latest), ``name@3`` or ``name:alias``."""
-        return self.selections.create(library=library, task=task, method=method,
-                                      metric=metric, variant=variant, seed=seed,
-                                      sampling=sampling, budget=budget, timeout=timeout)
+        return self.selections.create(
+            library=library,
+            task=task,
+            method=method,
+            metric=metric,
+            variant=variant,
+            seed=seed,
+            sampling=sampling,
+            budget=budget,
+            timeout=timeout,
+        )
 
     def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         """``GET /healthz`` (``{"status": "ok", "version": ...}``)."""
@@ -95,8 +125,12 @@ class Client(BaseClient[httpx.Client]):
     def __enter__(self: C) -> C:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
 
@@ -112,12 +146,26 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     _http_class = httpx.AsyncClient
     _sleep: Callable[[float], Awaitable[None]] = staticmethod(anyio.sleep)
 
-    async def request(self, method: str, path: str, *, params: Mapping[str, Any] | None = None,
-                      json: Any = None, headers: Mapping[str, str] | None = None,
-                      timeout: Timeout | NotGiven = NOT_GIVEN,
-                      max_retries: int | None = None) -> httpx.Response:
-        attempts = self._attempts(method, path, params=params, json=json, headers=headers,
-                                  timeout=timeout, max_retries=max_retries)
+    async def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int | None = None,
+    ) -> httpx.Response:
+        attempts = self._attempts(
+            method,
+            path,
+            params=params,
+            json=json,
+            headers=headers,
+            timeout=timeout,
+            max_retries=max_retries,
+        )
         return await self._send(attempts)
 
     async def _send(self, attempts: Attempts) -> httpx.Response:
@@ -134,14 +182,30 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
             await response.aclose()
             await self._sleep(delay)
 
-    async def select(self, library: str, task: TaskLike, method: str = "cem", *,
-                     metric: str | None = None, variant: str | None = None,
-                     seed: int | None = None, sampling: Mapping[str, Any] | None = None,
-                     budget: Mapping[str, Any] | None = None,
-                     timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
-        return await self.selections.create(library=library, task=task, method=method,
-                                            metric=metric, variant=variant, seed=seed,
-                                            sampling=sampling, budget=budget, timeout=timeout)
+    async def select(
+        self,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        *,
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> Selection:
+        return await self.selections.create(
+            library=library,
+            task=task,
+            method=method,
+            metric=metric,
+            variant=variant,
+            seed=seed,
+            sampling=sampling,
+            budget=budget,
+            timeout=timeout,
+        )
 
     async def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         body = self._json(await self.request("GET", "/healthz", timeout=timeout))
@@ -159,6 +223,10 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     async def __aenter__(self: AC) -> AC:
         return self
 
-    async def __aexit__(self, exc_type: type[BaseException] | None,
-                        exc: BaseException | None, tb: TracebackType | None) -> None:
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         await self.close()

@@ -32,16 +32,18 @@ class APIError(SkillmatchError):
 class APIConnectionError(APIError):
     """The server could not be reached, or the connection broke before an answer came."""
 
-    def __init__(self, message: str = "connection error", *,
-                 request: httpx.Request | None = None) -> None:
+    def __init__(
+        self, message: str = "connection error", *, request: httpx.Request | None = None
+    ) -> None:
         super().__init__(message, request=request)
 
 
 class APITimeoutError(APIConnectionError):
     """The request timed out (after the retries, if any)."""
 
-    def __init__(self, message: str = "request timed out", *,
-                 request: httpx.Request | None = None) -> None:
+    def __init__(
+        self, message: str = "request timed out", *, request: httpx.Request | None = None
+    ) -> None:
         super().__init__(message, request=request)
 
 
@@ -127,8 +129,11 @@ class SpecError(UnprocessableEntityError):
         super().__init__(message, response=response, body=body)
         d = self.detail if isinstance(self.detail, dict) else {}
         span = d.get("span")
-        self.span = (int(span[0]), int(span[1])) if isinstance(span, list | tuple) \
-            and len(span) == 2 else None
+        self.span = (
+            (int(span[0]), int(span[1]))
+            if isinstance(span, list | tuple) and len(span) == 2
+            else None
+        )
         loc = d.get("location")
         self.location = loc if isinstance(loc, str) else None
         sc = d.get("code")
@@ -183,8 +188,11 @@ def status_error(response: httpx.Response) -> APIStatusError:
     err = body.get("error") if isinstance(body, dict) else None
     message = err.get("message") if isinstance(err, dict) else None
     if not isinstance(message, str) or not message:
-        message = (body if isinstance(body, str) and body else None) \
-            or response.reason_phrase or f"HTTP {response.status_code}"
+        message = (
+            (body if isinstance(body, str) and body else None)
+            or response.reason_phrase
+            or f"HTTP {response.status_code}"
+        )
     cls: type[APIStatusError]
     if response.status_code == 422 and isinstance(err, dict) and err.get("code") == "spec_error":
         cls = SpecError
@@ -196,5 +204,8 @@ def status_error(response: httpx.Response) -> APIStatusError:
 
 
 #: Every exception class above, in the order defined, and :func:`status_error`.
-__all__ = [name for name, obj in list(globals().items())
-           if isinstance(obj, type) and issubclass(obj, SkillmatchError)] + ["status_error"]
+__all__ = [
+    name
+    for name, obj in list(globals().items())
+    if isinstance(obj, type) and issubclass(obj, SkillmatchError)
+] + ["status_error"]

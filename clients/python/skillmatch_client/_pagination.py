@@ -16,8 +16,9 @@ __all__ = ["SyncPage", "AsyncPage", "AsyncPaginator"]
 class SyncPage(Generic[T]):
     """One page (``items``, ``next_cursor``); ``for x in page`` runs over all pages."""
 
-    def __init__(self, items: list[T], next_cursor: str | None,
-                 fetch: Callable[[str], SyncPage[T]]) -> None:
+    def __init__(
+        self, items: list[T], next_cursor: str | None, fetch: Callable[[str], SyncPage[T]]
+    ) -> None:
         self.items = items
         self.next_cursor = next_cursor
         self._fetch = fetch
@@ -49,8 +50,12 @@ class SyncPage(Generic[T]):
 class AsyncPage(Generic[T]):
     """One page; ``async for x in page`` runs over all pages."""
 
-    def __init__(self, items: list[T], next_cursor: str | None,
-                 fetch: Callable[[str], Awaitable[AsyncPage[T]]]) -> None:
+    def __init__(
+        self,
+        items: list[T],
+        next_cursor: str | None,
+        fetch: Callable[[str], Awaitable[AsyncPage[T]]],
+    ) -> None:
         self.items = items
         self.next_cursor = next_cursor
         self._fetch = fetch

@@ -28,8 +28,14 @@ class TqdmBar:
     def __init__(self, desc: str, file: TextIO | None = None) -> None:
         from tqdm import tqdm
 
-        self._bar: Any = tqdm(total=None, desc=desc, unit="step", dynamic_ncols=True,
-                              file=file if file is not None else sys.stderr, leave=True)
+        self._bar: Any = tqdm(
+            total=None,
+            desc=desc,
+            unit="step",
+            dynamic_ncols=True,
+            file=file if file is not None else sys.stderr,
+            leave=True,
+        )
 
     def update(self, job: Job) -> None:
         step, total = _numbers(job)
@@ -63,8 +69,11 @@ class PlainBar:
             frac = min(1.0, step / total)
             filled = int(self.width * frac)
             bar = "#" * filled + "-" * (self.width - filled)
-            return (f"{self.desc} [{bar}] {frac * 100:5.1f}% {step}/{total} "
-                    f"{job.status} {elapsed:.0f}s", int(frac * 10))
+            return (
+                f"{self.desc} [{bar}] {frac * 100:5.1f}% {step}/{total} "
+                f"{job.status} {elapsed:.0f}s",
+                int(frac * 10),
+            )
         return f"{self.desc} {step} steps {job.status} {elapsed:.0f}s", -1
 
     def update(self, job: Job) -> None:
@@ -87,8 +96,7 @@ class PlainBar:
             self._open = False
 
 
-def make_bar(desc: str, file: TextIO | None = None, *, prefer_tqdm: bool = True
-             ) -> JobProgressBar:
+def make_bar(desc: str, file: TextIO | None = None, *, prefer_tqdm: bool = True) -> JobProgressBar:
     if prefer_tqdm:
         try:
             return TqdmBar(desc, file)

@@ -159,9 +159,11 @@ def _add_server_args(g: argparse._ArgumentGroup, *, url_help: str, timeout_help:
 
 def _remote_parent() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
-    _add_server_args(p.add_argument_group("server"),
-                     url_help="server URL (default $SKILLMATCH_URL, else http://127.0.0.1:8000)",
-                     timeout_help="per-request timeout, seconds")
+    _add_server_args(
+        p.add_argument_group("server"),
+        url_help="server URL (default $SKILLMATCH_URL, else http://127.0.0.1:8000)",
+        timeout_help="per-request timeout, seconds",
+    )
     p.add_argument("--json", action="store_true", help="machine-readable: one JSON document")
     return p
 
@@ -185,22 +187,33 @@ def cmd_select(args: argparse.Namespace) -> int:
     sampling = _json_arg(args.sampling, "--sampling") if args.sampling else None
     budget = _json_arg(args.budget, "--budget") if getattr(args, "budget", None) else None
     with _client(args) as client:
-        sel = client.select(library=str(args.library), task=task, method=args.method,
-                            metric=getattr(args, "metric", None), variant=args.variant,
-                            seed=args.seed, sampling=sampling, budget=budget)
+        sel = client.select(
+            library=str(args.library),
+            task=task,
+            method=args.method,
+            metric=getattr(args, "metric", None),
+            variant=args.variant,
+            seed=args.seed,
+            sampling=sampling,
+            budget=budget,
+        )
     _write(sel.to_dict(), args.json)
     return 0
 
 
 def _add_select_remote_args(p: argparse.ArgumentParser, *, standalone: bool) -> None:
     g = p.add_argument_group("remote (with --url or $SKILLMATCH_URL)")
-    _add_server_args(g, url_help="run on this server instead of locally (default $SKILLMATCH_URL)",
-                     timeout_help="request timeout, seconds")
+    _add_server_args(
+        g,
+        url_help="run on this server instead of locally (default $SKILLMATCH_URL)",
+        timeout_help="request timeout, seconds",
+    )
     g.add_argument("--metric", default=None, choices=METRICS)
     g.add_argument("--budget", default=None, help="JSON search budget of the method")
     if not standalone:
-        g.add_argument("--local", action="store_true",
-                       help="run locally even when $SKILLMATCH_URL is set")
+        g.add_argument(
+            "--local", action="store_true", help="run locally even when $SKILLMATCH_URL is set"
+        )
 
 
 def _augment_select(p: argparse.ArgumentParser) -> None:
@@ -215,15 +228,18 @@ def _augment_select(p: argparse.ArgumentParser) -> None:
         return local(args)
 
     p.set_defaults(func=select)
-    p.epilog = ((p.epilog or "") + " With --url or $SKILLMATCH_URL the selection runs on "
-                "the server and --library is a registry reference (name, name@3, "
-                "name:alias).").strip()
+    p.epilog = (
+        (p.epilog or "") + " With --url or $SKILLMATCH_URL the selection runs on "
+        "the server and --library is a registry reference (name, name@3, "
+        "name:alias)."
+    ).strip()
 
 
 def _add_select(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("select", help="select the skill that best matches a task (server)")
-    p.add_argument("--library", required=True,
-                   help="registry reference: name (latest), name@3 or name:alias")
+    p.add_argument(
+        "--library", required=True, help="registry reference: name (latest), name@3 or name:alias"
+    )
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
     p.add_argument("--method", default="cem", choices=METHODS)
     p.add_argument("--variant", default=None, choices=VARIANTS)
@@ -247,8 +263,9 @@ def _job_row(job: Job) -> dict[str, Any]:
 
 
 def _wait_and_report(client: Client, args: argparse.Namespace, job: Job) -> int:
-    done = client.jobs.wait(job.id, timeout=args.wait_timeout, poll_interval=args.poll,
-                            progress=not args.no_progress)
+    done = client.jobs.wait(
+        job.id, timeout=args.wait_timeout, poll_interval=args.poll, progress=not args.no_progress
+    )
     _write(done.to_dict(), args.json)
     if done.status != "succeeded":
         err = f": {done.error.message}" if done.error else ""
@@ -264,8 +281,9 @@ def cmd_jobs_create(args: argparse.Namespace) -> int:
         raise SystemExit("--params must be a JSON object")
     params.update(_kv(args.param))
     with _client(args) as client:
-        job = client.jobs.create(args.kind, params, max_attempts=args.max_attempts,
-                                 idempotency_key=args.idempotency_key)
+        job = client.jobs.create(
+            args.kind, params, max_attempts=args.max_attempts, idempotency_key=args.idempotency_key
+        )
         if args.wait:
             return _wait_and_report(client, args, job)
     _write(job.to_dict(), args.json)
@@ -312,8 +330,11 @@ def cmd_jobs_wait(args: argparse.Namespace) -> int:
 @_guard
 def cmd_jobs_events(args: argparse.Namespace) -> int:
     with _client(args) as client:
-        events = client.jobs.follow(args.id, after=args.after, poll_interval=args.poll) \
-            if args.follow else iter(client.jobs.events(args.id, after=args.after))
+        events = (
+            client.jobs.follow(args.id, after=args.after, poll_interval=args.poll)
+            if args.follow
+            else iter(client.jobs.events(args.id, after=args.after))
+        )
         for e in events:
             if args.json:
                 _write(e.to_dict(), True)
@@ -326,24 +347,37 @@ def cmd_jobs_events(args: argparse.Namespace) -> int:
 
 
 def _add_wait_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--wait-timeout", type=float, default=None,
-                   help="give up waiting after this many seconds (exit 124)")
+    p.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=None,
+        help="give up waiting after this many seconds (exit 124)",
+    )
     p.add_argument("--poll", type=float, default=1.0, help="poll interval, seconds")
 
 
-def _add_jobs(sub: argparse._SubParsersAction[argparse.ArgumentParser],
-              parent: argparse.ArgumentParser) -> None:
+def _add_jobs(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parent: argparse.ArgumentParser
+) -> None:
     jobs = sub.add_parser("jobs", help="submit, follow and cancel jobs on a server")
     js = jobs.add_subparsers(dest="jobs_command", required=True, metavar="COMMAND")
 
     p = js.add_parser("create", parents=[parent], help="submit a job (prints it, or --wait)")
     p.add_argument("kind", choices=["pretrain", "finetune", "evaluate"])
     p.add_argument("--params", default=None, help="params JSON object, or @file.json")
-    p.add_argument("-p", "--param", action="append", metavar="KEY=VALUE",
-                   help="one param (value parsed as JSON when it is); repeatable")
+    p.add_argument(
+        "-p",
+        "--param",
+        action="append",
+        metavar="KEY=VALUE",
+        help="one param (value parsed as JSON when it is); repeatable",
+    )
     p.add_argument("--max-attempts", type=int, default=None)
-    p.add_argument("--idempotency-key", default=None,
-                   help="resubmitting with the same key returns the same job")
+    p.add_argument(
+        "--idempotency-key",
+        default=None,
+        help="resubmitting with the same key returns the same job",
+    )
     p.add_argument("--wait", action="store_true", help="wait for the job to finish")
     p.add_argument("--no-progress", action="store_true", help="no progress bar with --wait")
     _add_wait_args(p)
@@ -354,8 +388,7 @@ def _add_jobs(sub: argparse._SubParsersAction[argparse.ArgumentParser],
     p.set_defaults(func=cmd_jobs_get)
 
     p = js.add_parser("list", parents=[parent], help="jobs, newest first")
-    p.add_argument("--status", choices=["queued", "running", "succeeded", "failed",
-                                        "canceled"])
+    p.add_argument("--status", choices=["queued", "running", "succeeded", "failed", "canceled"])
     p.add_argument("--kind", choices=["pretrain", "finetune", "evaluate"])
     p.add_argument("--limit", type=int, default=None, help="page size")
     p.add_argument("--all", action="store_true", help="every page, not just the first")
@@ -367,8 +400,9 @@ def _add_jobs(sub: argparse._SubParsersAction[argparse.ArgumentParser],
     _add_wait_args(p)
     p.set_defaults(func=cmd_jobs_cancel)
 
-    p = js.add_parser("wait", parents=[parent],
-                      help="wait for a job to finish (progress bar on stderr)")
+    p = js.add_parser(
+        "wait", parents=[parent], help="wait for a job to finish (progress bar on stderr)"
+    )
     p.add_argument("id")
     p.add_argument("--no-progress", action="store_true")
     _add_wait_args(p)
@@ -392,8 +426,10 @@ def cmd_libraries_list(args: argparse.Namespace) -> int:
     if args.json:
         _write([x.to_dict() for x in libs], True)
     else:
-        _table([x.to_dict() for x in libs],
-               ("name", "latest_version", "version_count", "aliases", "description"))
+        _table(
+            [x.to_dict() for x in libs],
+            ("name", "latest_version", "version_count", "aliases", "description"),
+        )
     return 0
 
 
@@ -415,21 +451,33 @@ def cmd_libraries_versions(args: argparse.Namespace) -> int:
         _write([v.to_dict() for v in versions], True)
     else:
         rows = [{**v.to_dict(), "digest": v.digest[:12]} for v in versions]
-        _table(rows, ("version", "ref", "env", "algo", "skill_dim", "aliases", "tags",
-                      "digest", "created_at"))
+        _table(
+            rows,
+            (
+                "version",
+                "ref",
+                "env",
+                "algo",
+                "skill_dim",
+                "aliases",
+                "tags",
+                "digest",
+                "created_at",
+            ),
+        )
     return 0
 
 
 @_guard
 def cmd_libraries_set_alias(args: argparse.Namespace) -> int:
     with _client(args) as client:
-        _write(client.libraries.set_alias(args.name, args.alias, args.version).to_dict(),
-               args.json)
+        _write(client.libraries.set_alias(args.name, args.alias, args.version).to_dict(), args.json)
     return 0
 
 
-def _add_libraries(sub: argparse._SubParsersAction[argparse.ArgumentParser],
-                   parent: argparse.ArgumentParser) -> None:
+def _add_libraries(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parent: argparse.ArgumentParser
+) -> None:
     libs = sub.add_parser("libraries", help="browse the skill-library registry of a server")
     ls = libs.add_subparsers(dest="libraries_command", required=True, metavar="COMMAND")
 
@@ -455,8 +503,7 @@ def _add_libraries(sub: argparse._SubParsersAction[argparse.ArgumentParser],
 # --- mounting ------------------------------------------------------------------------------
 
 
-def add_remote_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
-                        ) -> None:
+def add_remote_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``jobs`` and ``libraries``, and make ``select`` remote-capable: an existing
     ``select`` (the local one of ``skillmatch``) gains ``--url``/``--token``/... and runs on
     the server when a URL is given; without one, a remote-only ``select`` is added."""
@@ -472,7 +519,8 @@ def add_remote_commands(subparsers: argparse._SubParsersAction[argparse.Argument
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="skillmatch-remote",
-        description="The skillmatch CLI's remote commands, over the HTTP API.")
+        description="The skillmatch CLI's remote commands, over the HTTP API.",
+    )
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_remote_commands(sub)
@@ -481,8 +529,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     func: Command = args.func
     return int(func(args))
 

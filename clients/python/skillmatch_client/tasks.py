@@ -40,8 +40,7 @@ class Goal:
     tolerance: float | None = None
 
     def spec(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"feature": self.feature,
-                               "target": [float(x) for x in self.target]}
+        out: dict[str, Any] = {"feature": self.feature, "target": [float(x) for x in self.target]}
         if self.shape is not None:
             out["shape"] = self.shape
         if self.tolerance is not None:
@@ -66,7 +65,9 @@ class Segment:
         return {**inner, "steps": int(self.steps)}
 
 
-SegmentLike: TypeAlias = "Segment | tuple[Reward | Goal | str | Mapping[str, Any], int] | Mapping[str, Any]"
+SegmentLike: TypeAlias = (
+    "Segment | tuple[Reward | Goal | str | Mapping[str, Any], int] | Mapping[str, Any]"
+)
 
 
 @dataclass(frozen=True)
@@ -106,8 +107,10 @@ def task_to_dict(task: TaskLike) -> dict[str, Any]:
     if isinstance(task, Mapping):
         return _jsonable(task)
     if isinstance(task, Iterable):
-        raise TypeError("a task is a dict, a str, or Reward/Goal/Waypoints; "
-                        "wrap a list of segments in Waypoints([...])")
+        raise TypeError(
+            "a task is a dict, a str, or Reward/Goal/Waypoints; "
+            "wrap a list of segments in Waypoints([...])"
+        )
     raise TypeError(f"not a task: {task!r}")
 
 

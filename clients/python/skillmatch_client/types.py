@@ -68,8 +68,10 @@ class LibraryVersion(Model):
     lineage: dict[str, Any] | None = None
     manifest: dict[str, Any] = Field(default_factory=dict)
     created_at: dt.datetime | None = None
-    created: bool | None = Field(default=None, description="Set by register: False when the "
-                                 "identical content was already registered.")
+    created: bool | None = Field(
+        default=None,
+        description="Set by register: False when the identical content was already registered.",
+    )
 
 
 class Alias(Model):

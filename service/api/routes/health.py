@@ -20,8 +20,12 @@ def healthz() -> HealthRead:
     return HealthRead(status="ok", version=__version__)
 
 
-@router.get("/readyz", response_model=ReadyRead, summary="DB reachable and migrations current",
-            responses={503: {"model": ReadyRead, "description": "Not ready"}})
+@router.get(
+    "/readyz",
+    response_model=ReadyRead,
+    summary="DB reachable and migrations current",
+    responses={503: {"model": ReadyRead, "description": "Not ready"}},
+)
 def readyz(state: StateDep) -> Response:
     checks: dict[str, str] = {}
     try:
@@ -38,7 +42,11 @@ def readyz(state: StateDep) -> Response:
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 
 
-@router.get("/metrics", response_class=Response, summary="Prometheus metrics",
-            responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text"}})
+@router.get(
+    "/metrics",
+    response_class=Response,
+    summary="Prometheus metrics",
+    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text"}},
+)
 def metrics(state: StateDep) -> Response:
     return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

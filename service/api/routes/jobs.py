@@ -28,24 +28,36 @@ JobId = Annotated[str, Path(max_length=64, description="Job id.")]
 MAX_EVENTS = 1000
 
 # One example request per kind (JOB_KINDS): its summary and its params model's example.
-_EXAMPLES = {k.name: {"summary": k.summary, "value": {"kind": k.name, "params": k.example}}
-             for k in JOB_KINDS.values()}
+_EXAMPLES = {
+    k.name: {"summary": k.summary, "value": {"kind": k.name, "params": k.example}}
+    for k in JOB_KINDS.values()
+}
 _KINDS = [*JOB_KINDS]
 
 
-@router.post("", response_model=JobRead, status_code=202, dependencies=[WriteAuth],
-             responses=errors(401, 409),
-             summary=f"Submit a {', '.join(_KINDS[:-1])} or {_KINDS[-1]} job (queued; 202)")
-def submit(session: SessionDep, response: Response,
-           body: Annotated[JobCreate, Body(openapi_examples=_EXAMPLES)],
-           idempotency_key: Annotated[IdempotencyKey | None, Header(
-               alias="Idempotency-Key",
-               description="Same key + same body: the same job. Same key + another body: "
-                           "422. Scoped per bearer token.")] = None,
-           authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
-           ) -> JobRead:
-    job, created = submit_job(session, body, idempotency_key,
-                              idempotency_scope(authorization))
+@router.post(
+    "",
+    response_model=JobRead,
+    status_code=202,
+    dependencies=[WriteAuth],
+    responses=errors(401, 409),
+    summary=f"Submit a {', '.join(_KINDS[:-1])} or {_KINDS[-1]} job (queued; 202)",
+)
+def submit(
+    session: SessionDep,
+    response: Response,
+    body: Annotated[JobCreate, Body(openapi_examples=_EXAMPLES)],
+    idempotency_key: Annotated[
+        IdempotencyKey | None,
+        Header(
+            alias="Idempotency-Key",
+            description="Same key + same body: the same job. Same key + another body: "
+            "422. Scoped per bearer token.",
+        ),
+    ] = None,
+    authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
+) -> JobRead:
+    job, created = submit_job(session, body, idempotency_key, idempotency_scope(authorization))
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
     response.headers["Location"] = f"/jobs/{job.id}"
@@ -53,10 +65,13 @@ def submit(session: SessionDep, response: Response,
 
 
 @router.get("", response_model=Page[JobRead], summary="Jobs, newest first")
-def list_jobs(session: SessionDep,
-              limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = DEFAULT_LIMIT,
-              cursor: Annotated[str | None, Query(max_length=512)] = None,
-              kind: JobKind | None = None, status: JobStatus | None = None) -> Page[JobRead]:
+def list_jobs(
+    session: SessionDep,
+    limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = DEFAULT_LIMIT,
+    cursor: Annotated[str | None, Query(max_length=512)] = None,
+    kind: JobKind | None = None,
+    status: JobStatus | None = None,
+) -> Page[JobRead]:
     return queue.list_jobs(session, limit, cursor, kind, status)
 
 
@@ -65,21 +80,31 @@ def get_job(session: SessionDep, job_id: JobId) -> JobRead:
     return queue.job_read(queue.get_job(session, job_id))
 
 
-@router.get("/{job_id}/events", response_model=JobEventPage,
-            summary="A job's log lines and metric points, oldest first (incremental)")
-def job_events(session: SessionDep, job_id: JobId,
-               after: Annotated[int | None, Query(ge=0, le=MAX_INT,
-                                                  description="Only events with id > after")]
-               = None,
-               limit: Annotated[int, Query(ge=1, le=MAX_EVENTS)] = 200,
-               type: Annotated[str | None, Query(pattern="^(log|metric)$")] = None,
-               attempt: Annotated[int | None, Query(ge=0, le=MAX_INT)] = None,
-               ) -> JobEventPage:
+@router.get(
+    "/{job_id}/events",
+    response_model=JobEventPage,
+    summary="A job's log lines and metric points, oldest first (incremental)",
+)
+def job_events(
+    session: SessionDep,
+    job_id: JobId,
+    after: Annotated[
+        int | None, Query(ge=0, le=MAX_INT, description="Only events with id > after")
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_EVENTS)] = 200,
+    type: Annotated[str | None, Query(pattern="^(log|metric)$")] = None,
+    attempt: Annotated[int | None, Query(ge=0, le=MAX_INT)] = None,
+) -> JobEventPage:
     return queue.list_events(session, job_id, after, limit, type, attempt)
 
 
-@router.post("/{job_id}/cancel", response_model=JobRead, status_code=202,
-             dependencies=[WriteAuth], responses=errors(401, 409),
-             summary="Cancel a job (queued: now; running: at the worker's next heartbeat)")
+@router.post(
+    "/{job_id}/cancel",
+    response_model=JobRead,
+    status_code=202,
+    dependencies=[WriteAuth],
+    responses=errors(401, 409),
+    summary="Cancel a job (queued: now; running: at the worker's next heartbeat)",
+)
 def cancel(session: SessionDep, job_id: JobId) -> JobRead:
     return queue.job_read(queue.request_cancel(session, job_id))

@@ -19,38 +19,55 @@ table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #ccc;p
 text-align:left;font-size:.9em}code{font-size:.85em}h2{margin-top:1.5em}"""
 
 
-@router.get("/", response_class=HTMLResponse, summary="Browse libraries and selections",
-            responses={200: {"content": {"text/html": {}}, "description": "HTML page"}})
+@router.get(
+    "/",
+    response_class=HTMLResponse,
+    summary="Browse libraries and selections",
+    responses={200: {"content": {"text/html": {}}, "description": "HTML page"}},
+)
 def index(session: SessionDep) -> HTMLResponse:
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>skillmatch</title>"
-             f"<style>{_STYLE}</style></head><body><h1>skillmatch</h1>"
-             "<p><a href='/docs'>API docs</a> · <a href='/metrics'>metrics</a></p>"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>skillmatch</title>"
+        f"<style>{_STYLE}</style></head><body><h1>skillmatch</h1>"
+        "<p><a href='/docs'>API docs</a> · <a href='/metrics'>metrics</a></p>"
+    ]
     libs = list(session.scalars(select(Library).order_by(Library.name).limit(100)))
     if not libs:
         parts.append("<p>No libraries registered yet.</p>")
     for read in registry.library_reads(session, libs):
         aliases = ", ".join(f"{escape(a)} → {v}" for a, v in read.aliases.items()) or "—"
-        parts.append(f"<h2>{escape(read.name)}</h2><p>{escape(read.description)}</p>"
-                     f"<p>aliases: {aliases}</p><table><tr><th>version</th><th>digest</th>"
-                     "<th>env</th><th>algo</th><th>skill dim</th><th>tags</th><th>created</th></tr>")
+        parts.append(
+            f"<h2>{escape(read.name)}</h2><p>{escape(read.description)}</p>"
+            f"<p>aliases: {aliases}</p><table><tr><th>version</th><th>digest</th>"
+            "<th>env</th><th>algo</th><th>skill dim</th><th>tags</th><th>created</th></tr>"
+        )
         lib = next(x for x in libs if x.name == read.name)
-        rows = session.scalars(select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
-                               .order_by(LibraryVersion.version.desc()).limit(50))
+        rows = session.scalars(
+            select(LibraryVersion)
+            .where(LibraryVersion.library_id == lib.id)
+            .order_by(LibraryVersion.version.desc())
+            .limit(50)
+        )
         for v in rows:
             parts.append(
                 f"<tr><td>{v.version}</td><td><code>{v.digest[:16]}…</code></td>"
                 f"<td>{escape(v.env)}</td><td>{escape(v.algo)}</td><td>{v.skill_dim}</td>"
-                f"<td>{escape(', '.join(v.tags))}</td><td>{v.created_at:%Y-%m-%d %H:%M}</td></tr>")
+                f"<td>{escape(', '.join(v.tags))}</td><td>{v.created_at:%Y-%m-%d %H:%M}</td></tr>"
+            )
         parts.append("</table>")
     sels = list(session.scalars(select(Selection).order_by(Selection.created_at.desc()).limit(20)))
     if sels:
-        parts.append("<h2>Recent selections</h2><table><tr><th>id</th><th>method</th>"
-                     "<th>loss</th><th>ms</th><th>landscape</th></tr>")
+        parts.append(
+            "<h2>Recent selections</h2><table><tr><th>id</th><th>method</th>"
+            "<th>loss</th><th>ms</th><th>landscape</th></tr>"
+        )
         for s in sels:
             loss = "—" if s.epic_loss is None else f"{s.epic_loss:.4f}"
-            parts.append(f"<tr><td><a href='/selections/{s.id}'><code>{s.id[:12]}</code></a></td>"
-                         f"<td>{escape(s.method)}</td><td>{loss}</td><td>{s.elapsed_ms:.1f}</td>"
-                         f"<td><a href='/selections/{s.id}/landscape.png'>png</a></td></tr>")
+            parts.append(
+                f"<tr><td><a href='/selections/{s.id}'><code>{s.id[:12]}</code></a></td>"
+                f"<td>{escape(s.method)}</td><td>{loss}</td><td>{s.elapsed_ms:.1f}</td>"
+                f"<td><a href='/selections/{s.id}/landscape.png'>png</a></td></tr>"
+            )
         parts.append("</table>")
     parts.append("</body></html>")
     return HTMLResponse("".join(parts))

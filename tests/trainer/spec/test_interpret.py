@@ -38,10 +38,7 @@ PLANAR_CASES: list[tuple[str, Ref]] = [
     ("log(1 + pos.x ** 2)", lambda s, n: torch.log(1 + n[:, 0] ** 2)),
     ("min(pos.x, pos.y, 3)", lambda s, n: n[:, 0].minimum(n[:, 1]).clamp(max=3)),
     ("max(pos, prev.pos).y", lambda s, n: torch.maximum(n, s)[:, 1]),
-    (
-        "sum(clip(pos, -10, [5, 20]))",
-        lambda s, n: n[:, 0].clamp(-10, 5) + n[:, 1].clamp(-10, 20),
-    ),
+    ("sum(clip(pos, -10, [5, 20]))", lambda s, n: n[:, 0].clamp(-10, 5) + n[:, 1].clamp(-10, 20)),
     ("dot(pos, prev.pos)", lambda s, n: (n * s).sum(-1)),
     ("where(pos.x > prev.pos.x, 1, -1)", lambda s, n: torch.where(n[:, 0] > s[:, 0], 1.0, -1.0)),
     ("within(pos, [1, 2], 50)", lambda s, n: (_norm(n - t([1, 2], n)) <= 50).to(n.dtype)),

@@ -189,11 +189,7 @@ def test_too_long_expression_in_a_task_is_a_limit() -> None:
             "within(pos, [1.5, 2], 0.05)",
             PLANAR,
         ),
-        (
-            {"feature": "grip", "target": [1.3, 0.75, 0.55]},
-            "-dist(grip, [1.3, 0.75, 0.55])",
-            FETCH,
-        ),
+        ({"feature": "grip", "target": [1.3, 0.75, 0.55]}, "-dist(grip, [1.3, 0.75, 0.55])", FETCH),
         (
             {"feature": "block", "target": [1.3, -0.75, 1e-5], "shape": "sparse", "tolerance": 0.1},
             "within(block, [1.3, -0.75, 0.00001], 0.1)",

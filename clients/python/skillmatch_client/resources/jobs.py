@@ -36,8 +36,12 @@ def new_idempotency_key() -> str:
     return f"skm-{uuid.uuid4().hex}"
 
 
-def _create_body(kind: str, params: Mapping[str, Any] | None, max_attempts: int | None,
-                 extra: Mapping[str, Any] | None) -> dict[str, Any]:
+def _create_body(
+    kind: str,
+    params: Mapping[str, Any] | None,
+    max_attempts: int | None,
+    extra: Mapping[str, Any] | None,
+) -> dict[str, Any]:
     body: dict[str, Any] = {"kind": kind, "params": dict(params or {})}
     if max_attempts is not None:
         body["max_attempts"] = max_attempts
@@ -91,13 +95,15 @@ class _Deadline:
         if time.monotonic() >= self.at:
             if job is None:
                 raise WaitTimeoutError(f"job {self.job_id} is still running after {self.timeout} s")
-            raise WaitTimeoutError(f"job {job.id} is still {job.status} after {self.timeout} s",
-                                   job=job)
+            raise WaitTimeoutError(
+                f"job {job.id} is still {job.status} after {self.timeout} s", job=job
+            )
         return max(0.0, min(interval, self.at - time.monotonic()))
 
 
-def _event_page(client: BaseClient[Any], response: httpx.Response
-                ) -> tuple[list[JobEvent], str | None]:
+def _event_page(
+    client: BaseClient[Any], response: httpx.Response
+) -> tuple[list[JobEvent], str | None]:
     """``{items, next_after, has_more}``: the cursor is ``next_after`` while ``has_more``."""
     body, items = client._page_items(response, JobEvent, "an event page")
     nxt = body.get("next_after")
@@ -106,9 +112,16 @@ def _event_page(client: BaseClient[Any], response: httpx.Response
 
 
 class Jobs(SyncResource):
-    def create(self, kind: str, params: Mapping[str, Any] | None = None, *,
-               max_attempts: int | None = None, idempotency_key: str | None = None,
-               extra_body: Mapping[str, Any] | None = None, timeout: T = NOT_GIVEN) -> Job:
+    def create(
+        self,
+        kind: str,
+        params: Mapping[str, Any] | None = None,
+        *,
+        max_attempts: int | None = None,
+        idempotency_key: str | None = None,
+        extra_body: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> Job:
         """Submit a job (``pretrain`` | ``finetune`` | ``evaluate``): 202 and the queued job.
 
         Every submission carries an ``Idempotency-Key`` (a fresh one unless you pass yours),
@@ -116,44 +129,71 @@ class Jobs(SyncResource):
         key again yourself to get the original job back.
         """
         key = idempotency_key or new_idempotency_key()
-        return self._call("POST", "/jobs", Job,
-                          json=_create_body(kind, params, max_attempts, extra_body),
-                          headers={IDEMPOTENCY_HEADER: key}, timeout=timeout)
+        return self._call(
+            "POST",
+            "/jobs",
+            Job,
+            json=_create_body(kind, params, max_attempts, extra_body),
+            headers={IDEMPOTENCY_HEADER: key},
+            timeout=timeout,
+        )
 
     def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(self, *, status: str | None = None, kind: str | None = None,
-             limit: int | None = None, timeout: T = NOT_GIVEN) -> SyncPage[Job]:
+    def list(
+        self,
+        *,
+        status: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> SyncPage[Job]:
         """Jobs, newest first, optionally filtered; iterate the page for all of them."""
-        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit},
-                          timeout)
+        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit}, timeout)
 
     def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         """Ask for cancellation: a queued job is canceled at once, a running one at its next
         heartbeat (``wait()`` for the final state)."""
         return self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    def events(self, job: str | Job, *, after: int | None = None, limit: int | None = None,
-               type: str | None = None, attempt: int | None = None,
-               timeout: T = NOT_GIVEN) -> SyncPage[JobEvent]:
+    def events(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        limit: int | None = None,
+        type: str | None = None,
+        attempt: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> SyncPage[JobEvent]:
         """The job's logs and metrics (``type="log"`` | ``"metric"`` for one kind; ``attempt``
         for one attempt), oldest first, with ids above ``after``; iterating the page runs
         over every event there is now (see :meth:`follow` to keep listening)."""
         p = path("jobs", _job_id(job), "events")
         response = self._client.request(
-            "GET", p, params={"after": after, "limit": limit, "type": type,
-                              "attempt": attempt}, timeout=timeout)
+            "GET",
+            p,
+            params={"after": after, "limit": limit, "type": type, "attempt": attempt},
+            timeout=timeout,
+        )
         items, nxt = _event_page(self._client, response)
 
         def fetch(cursor: str) -> SyncPage[JobEvent]:
-            return self.events(job, after=int(cursor), limit=limit, type=type,
-                               attempt=attempt, timeout=timeout)
+            return self.events(
+                job, after=int(cursor), limit=limit, type=type, attempt=attempt, timeout=timeout
+            )
 
         return SyncPage(items, nxt, fetch)
 
-    def follow(self, job: str | Job, *, after: int | None = None, poll_interval: float = 1.0,
-               timeout: float | None = None) -> Iterator[JobEvent]:
+    def follow(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        poll_interval: float = 1.0,
+        timeout: float | None = None,
+    ) -> Iterator[JobEvent]:
         """Yield the job's events as they come, until the job is done (then the last ones)."""
         job_id = _job_id(job)
         deadline = _Deadline(job_id, timeout)
@@ -166,9 +206,15 @@ class Jobs(SyncResource):
                 return
             self._client._sleep(deadline.next_sleep(poll_interval))
 
-    def wait(self, job: str | Job, *, timeout: float | None = None,
-             poll_interval: float = 1.0, progress: Progress = False,
-             file: TextIO | None = None) -> Job:
+    def wait(
+        self,
+        job: str | Job,
+        *,
+        timeout: float | None = None,
+        poll_interval: float = 1.0,
+        progress: Progress = False,
+        file: TextIO | None = None,
+    ) -> Job:
         """Poll until the job is succeeded, failed or canceled, and return it (check
         ``job.status``). ``timeout`` (seconds, None: no limit) raises
         :class:`WaitTimeoutError`; the job goes on. ``progress=True`` draws a bar on stderr
@@ -188,29 +234,45 @@ class Jobs(SyncResource):
 
 
 class AsyncJobs(AsyncResource):
-    async def create(self, kind: str, params: Mapping[str, Any] | None = None, *,
-                     max_attempts: int | None = None, idempotency_key: str | None = None,
-                     extra_body: Mapping[str, Any] | None = None,
-                     timeout: T = NOT_GIVEN) -> Job:
+    async def create(
+        self,
+        kind: str,
+        params: Mapping[str, Any] | None = None,
+        *,
+        max_attempts: int | None = None,
+        idempotency_key: str | None = None,
+        extra_body: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> Job:
         key = idempotency_key or new_idempotency_key()
-        return await self._call("POST", "/jobs", Job,
-                                json=_create_body(kind, params, max_attempts, extra_body),
-                                headers={IDEMPOTENCY_HEADER: key}, timeout=timeout)
+        return await self._call(
+            "POST",
+            "/jobs",
+            Job,
+            json=_create_body(kind, params, max_attempts, extra_body),
+            headers={IDEMPOTENCY_HEADER: key},
+            timeout=timeout,
+        )
 
     async def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return await self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(self, *, status: str | None = None, kind: str | None = None,
-             limit: int | None = None, timeout: T = NOT_GIVEN) -> AsyncPaginator[Job]:
-        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit},
-                          timeout)
+    def list(
+        self,
+        *,
+        status: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> AsyncPaginator[Job]:
+        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit}, timeout)
 
     async def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
-        return await self._call("POST", path("jobs", _job_id(job), "cancel"), Job,
-                                timeout=timeout)
+        return await self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    async def _events(self, job: str | Job, params: dict[str, Any],
-                      timeout: T) -> AsyncPage[JobEvent]:
+    async def _events(
+        self, job: str | Job, params: dict[str, Any], timeout: T
+    ) -> AsyncPage[JobEvent]:
         p = path("jobs", _job_id(job), "events")
         response = await self._client.request("GET", p, params=params, timeout=timeout)
         items, nxt = _event_page(self._client, response)
@@ -220,15 +282,27 @@ class AsyncJobs(AsyncResource):
 
         return AsyncPage(items, nxt, fetch)
 
-    def events(self, job: str | Job, *, after: int | None = None, limit: int | None = None,
-               type: str | None = None, attempt: int | None = None,
-               timeout: T = NOT_GIVEN) -> AsyncPaginator[JobEvent]:
+    def events(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        limit: int | None = None,
+        type: str | None = None,
+        attempt: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> AsyncPaginator[JobEvent]:
         params = {"after": after, "limit": limit, "type": type, "attempt": attempt}
         return AsyncPaginator(lambda: self._events(job, params, timeout))
 
-    async def follow(self, job: str | Job, *, after: int | None = None,
-                     poll_interval: float = 1.0, timeout: float | None = None
-                     ) -> AsyncIterator[JobEvent]:
+    async def follow(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        poll_interval: float = 1.0,
+        timeout: float | None = None,
+    ) -> AsyncIterator[JobEvent]:
         job_id = _job_id(job)
         deadline = _Deadline(job_id, timeout)
         while True:
@@ -240,9 +314,15 @@ class AsyncJobs(AsyncResource):
                 return
             await self._client._sleep(deadline.next_sleep(poll_interval))
 
-    async def wait(self, job: str | Job, *, timeout: float | None = None,
-                   poll_interval: float = 1.0, progress: Progress = False,
-                   file: TextIO | None = None) -> Job:
+    async def wait(
+        self,
+        job: str | Job,
+        *,
+        timeout: float | None = None,
+        poll_interval: float = 1.0,
+        progress: Progress = False,
+        file: TextIO | None = None,
+    ) -> Job:
         job_id = _job_id(job)
         deadline = _Deadline(job_id, timeout)
         watcher = _Watcher(job_id, progress, file)

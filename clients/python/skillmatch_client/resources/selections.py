@@ -14,9 +14,16 @@ from skillmatch_client.types import Selection
 __all__ = ["Selections", "AsyncSelections", "select_body"]
 
 
-def select_body(library: str, task: TaskLike, method: str, metric: str | None,
-                variant: str | None, seed: int | None, sampling: Mapping[str, Any] | None,
-                budget: Mapping[str, Any] | None) -> dict[str, Any]:
+def select_body(
+    library: str,
+    task: TaskLike,
+    method: str,
+    metric: str | None,
+    variant: str | None,
+    seed: int | None,
+    sampling: Mapping[str, Any] | None,
+    budget: Mapping[str, Any] | None,
+) -> dict[str, Any]:
     body: dict[str, Any] = {"library": library, "task": task_to_dict(task), "method": method}
     for key, value in (("metric", metric), ("variant", variant), ("seed", seed)):
         if value is not None:
@@ -29,11 +36,19 @@ def select_body(library: str, task: TaskLike, method: str, metric: str | None,
 
 
 class Selections(SyncResource):
-    def create(self, *, library: str, task: TaskLike, method: str = "cem",
-               metric: str | None = None, variant: str | None = None, seed: int | None = None,
-               sampling: Mapping[str, Any] | None = None,
-               budget: Mapping[str, Any] | None = None,
-               timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+    def create(
+        self,
+        *,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> Selection:
         """``POST /select`` (also ``client.select(...)``)."""
         body = select_body(library, task, method, metric, variant, seed, sampling, budget)
         return self._call("POST", "/select", Selection, json=body, timeout=timeout)
@@ -41,42 +56,69 @@ class Selections(SyncResource):
     def get(self, selection_id: str, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
         return self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(self, *, limit: int | None = None,
-             timeout: Timeout | NotGiven = NOT_GIVEN) -> SyncPage[Selection]:
+    def list(
+        self, *, limit: int | None = None, timeout: Timeout | NotGiven = NOT_GIVEN
+    ) -> SyncPage[Selection]:
         """Stored selections, newest first (iterate for all of them)."""
         return self._page("/selections", Selection, {"limit": limit}, timeout)
 
-    def landscape(self, selection_id: str, *, segment: int = 0, resolution: int = 41,
-                  timeout: Timeout | NotGiven = NOT_GIVEN) -> bytes:
+    def landscape(
+        self,
+        selection_id: str,
+        *,
+        segment: int = 0,
+        resolution: int = 41,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> bytes:
         """PNG of the EPIC loss over a 2-D slice of skill space through z*."""
-        r = self._client.request("GET", path("selections", selection_id, "landscape.png"),
-                                 params={"segment": segment, "resolution": resolution},
-                                 headers={"Accept": "image/png"}, timeout=timeout)
+        r = self._client.request(
+            "GET",
+            path("selections", selection_id, "landscape.png"),
+            params={"segment": segment, "resolution": resolution},
+            headers={"Accept": "image/png"},
+            timeout=timeout,
+        )
         return r.content
 
 
 class AsyncSelections(AsyncResource):
-    async def create(self, *, library: str, task: TaskLike, method: str = "cem",
-                     metric: str | None = None, variant: str | None = None,
-                     seed: int | None = None, sampling: Mapping[str, Any] | None = None,
-                     budget: Mapping[str, Any] | None = None,
-                     timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+    async def create(
+        self,
+        *,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> Selection:
         body = select_body(library, task, method, metric, variant, seed, sampling, budget)
         return await self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
-    async def get(self, selection_id: str, *,
-                  timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
-        return await self._call("GET", path("selections", selection_id), Selection,
-                                timeout=timeout)
+    async def get(self, selection_id: str, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+        return await self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(self, *, limit: int | None = None,
-             timeout: Timeout | NotGiven = NOT_GIVEN) -> AsyncPaginator[Selection]:
+    def list(
+        self, *, limit: int | None = None, timeout: Timeout | NotGiven = NOT_GIVEN
+    ) -> AsyncPaginator[Selection]:
         return self._page("/selections", Selection, {"limit": limit}, timeout)
 
-    async def landscape(self, selection_id: str, *, segment: int = 0, resolution: int = 41,
-                        timeout: Timeout | NotGiven = NOT_GIVEN) -> bytes:
+    async def landscape(
+        self,
+        selection_id: str,
+        *,
+        segment: int = 0,
+        resolution: int = 41,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+    ) -> bytes:
         r = await self._client.request(
-            "GET", path("selections", selection_id, "landscape.png"),
+            "GET",
+            path("selections", selection_id, "landscape.png"),
             params={"segment": segment, "resolution": resolution},
-            headers={"Accept": "image/png"}, timeout=timeout)
+            headers={"Accept": "image/png"},
+            timeout=timeout,
+        )
         return r.content
