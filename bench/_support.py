@@ -1,4 +1,5 @@
-"""What the bench scripts share: a skillmatch server of their own on a free loopback port.
+"""What the bench scripts share: a skillmatch server of their own on a free loopback port
+(``service.devserver``), and the options the EPIC benches share.
 
 The scripts run as ``python bench/<name>.py``, so this directory is ``sys.path[0]`` and they
 ``import _support``.
@@ -6,33 +7,11 @@ The scripts run as ``python bench/<name>.py``, so this directory is ``sys.path[0
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
-import time
-from collections.abc import Iterable, Mapping, Sequence
+import argparse
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import httpx
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def server_env(workdir: Path, settings: Mapping[str, str], unset: Iterable[str]) -> dict[str, str]:
-    """This process's environment with the server's data under ``workdir``, ``settings`` set
-    and the variables in ``unset`` removed (so that an outer database, artifact store or token
-    list does not leak into the bench)."""
-    env = {**os.environ, "SKILLMATCH_DATA_DIR": str(workdir), **settings}
-    for name in unset:
-        env.pop(name, None)
-    return env
+from service import devserver
 
 
 def start_server(
@@ -41,43 +20,29 @@ def start_server(
     *,
     ready_path: str = "/readyz",
     uvicorn_args: Sequence[str] = (),
-) -> tuple[subprocess.Popen[bytes], str]:
+) -> devserver.Server:
     """``uvicorn service.app:create_app`` on a free port, logging to ``workdir/server.log``;
     returns once ``ready_path`` answers 200 (exits if the server dies or takes over 120 s)."""
-    port = free_port()
-    log_path = workdir / "server.log"
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "service.app:create_app",
-                "--factory",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                *uvicorn_args,
-                "--log-level",
-                "warning",
-                "--no-access-log",
-            ],
-            env=dict(env),
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            cwd=ROOT,
-        )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited: {log_path.read_text()[-2000:]}")
-        try:
-            if httpx.get(url + ready_path, timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("server did not come up")
+    server = devserver.start_server(env, workdir / "server.log", uvicorn_args)
+    try:
+        server.wait_ready(ready_path, timeout=120)
+    except devserver.ServerNotReady as e:
+        raise SystemExit(f"{e.reason}: {e.log[-2000:]}") from None
+    return server
+
+
+def epic_parser(
+    doc: str, *, n: int, m: int, kind: str, skill_dim: int = 8, hidden: int = 64
+) -> argparse.ArgumentParser:
+    """The parser of an EPIC bench (described by the first line of its ``doc``) with the
+    options they all take: the random network's size, the EPIC samples, the seed."""
+    from trainer.epic import SAMPLING_KINDS
+
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--skill-dim", type=int, default=skill_dim)
+    p.add_argument("--hidden", type=int, default=hidden)
+    p.add_argument("--n", type=int, default=n, help="Pearson pairs")
+    p.add_argument("--m", type=int, default=m, help="canonical samples")
+    p.add_argument("--kind", default=kind, choices=SAMPLING_KINDS)
+    p.add_argument("--seed", type=int, default=0)
+    return p

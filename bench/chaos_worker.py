@@ -16,11 +16,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,19 +28,13 @@ from typing import Any
 import _support
 import httpx
 
-TINY_HP = {
-    "n_envs": 32,
-    "batch_size": 128,
-    "learning_starts": 1024,
-    "buffer_size": 20000,
-    "hidden": 64,
-    "log_every": 20,
-}
+from service import devserver
+
 LIBRARY = "chaos"
 
 
 def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str, str]:
-    env = _support.server_env(
+    env = devserver.environment(
         workdir,
         {
             "SKILLMATCH_WORKER": "false",
@@ -58,30 +50,8 @@ def base_env(workdir: Path, database_url: str | None, lease: float) -> dict[str,
     return env
 
 
-def start_worker(env: dict[str, str], workdir: Path, name: str) -> subprocess.Popen[bytes]:
-    with (workdir / f"worker-{name}.log").open("wb") as log:
-        return subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service.cli",
-                "worker",
-                "--poll-interval",
-                "0.2",
-                "--worker-id",
-                name,
-            ],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            cwd=_support.ROOT,
-        )
-
-
-def kill9(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+def start_worker(env: dict[str, str], workdir: Path, name: str) -> devserver.Process:
+    return devserver.start_worker(env, workdir / f"worker-{name}.log", name)
 
 
 def job(c: httpx.Client, job_id: str) -> dict[str, Any]:
@@ -106,7 +76,7 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
                     "steps": args.steps,
                     "seed": i,
                     "library": LIBRARY,
-                    "hyperparameters": TINY_HP,
+                    "hyperparameters": devserver.TINY_PRETRAIN_HP,
                 },
             }
             job_id = c.post("/jobs", json=body).json()["id"]
@@ -128,7 +98,7 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
                         time.sleep(rng.uniform(0.0, 1.5))
                     break
                 time.sleep(0.02)
-            kill9(worker)
+            worker.kill()
             n_worker += 1
             worker = start_worker(env, workdir, f"w{n_worker}")
             while time.monotonic() - t0 < args.timeout:
@@ -162,7 +132,7 @@ def run(args: argparse.Namespace, url: str, env: dict[str, str], workdir: Path) 
             )
             print(json.dumps(rounds[-1]), file=sys.stderr)
     finally:
-        kill9(worker)
+        worker.kill()
     lost = sum(not r["ok"] for r in rounds)
     killed = [r for r in rounds if r["killed_at"] is not None and r["attempt"] >= 2]
     return {
@@ -206,12 +176,11 @@ def main() -> None:
         workdir = Path(tmp)
         env = base_env(workdir, args.database_url, args.lease)
         server_env = {**env, "SKILLMATCH_AUTO_MIGRATE": "true"}  # the server migrates, not workers
-        server, url = _support.start_server(server_env, workdir)
+        server = _support.start_server(server_env, workdir)
         try:
-            out = run(args, url, env, workdir)
+            out = run(args, server.url, env, workdir)
         finally:
-            server.send_signal(signal.SIGTERM)
-            server.wait(timeout=30)
+            server.stop(timeout=30)
     print(json.dumps(out))
 
 

@@ -17,12 +17,12 @@ Usage: python bench/epic.py [--skill-dim 8] [--n 1024] [--m 1024] [--loop-candid
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import statistics
 import time
 
+import _support
 import torch
 
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
@@ -38,16 +38,10 @@ from trainer.select import select_cem
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--skill-dim", type=int, default=8)
-    p.add_argument("--hidden", type=int, default=64)
+    p = _support.epic_parser(__doc__, n=1024, m=1024, kind="workspace")
     p.add_argument("--embed", type=int, default=64)
-    p.add_argument("--n", type=int, default=1024, help="Pearson pairs")
-    p.add_argument("--m", type=int, default=1024, help="canonical samples")
-    p.add_argument("--kind", default="workspace", choices=["workspace", "local", "gaussian"])
     p.add_argument("--cem-repeats", type=int, default=7)
     p.add_argument("--loop-candidates", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--vmf-m", type=int, default=16, help="canonical samples of the vmf path")
     p.add_argument("--vmf-tau", type=float, default=0.05)
     args = p.parse_args()

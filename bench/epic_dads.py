@@ -17,12 +17,12 @@ Usage: python bench/epic_dads.py [--n 512] [--m 64] [--components 4] [--loop-can
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import statistics
 import time
 
+import _support
 import torch
 
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
@@ -33,20 +33,14 @@ log = logging.getLogger("bench.epic_dads")
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = _support.epic_parser(__doc__, n=512, m=64, kind="local")
     p.add_argument("--state-dim", type=int, default=3)
-    p.add_argument("--skill-dim", type=int, default=8)
-    p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--components", type=int, default=4)
-    p.add_argument("--n", type=int, default=512, help="Pearson pairs")
-    p.add_argument("--m", type=int, default=64, help="canonical samples")
-    p.add_argument("--kind", default="local", choices=["workspace", "local", "gaussian"])
     p.add_argument("--candidates", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--loop-candidates", type=int, default=5)
     p.add_argument("--density-dtype", default="float64", choices=["float64", "float32"])
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
 

@@ -16,7 +16,6 @@ import json
 import random
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,9 +25,11 @@ from typing import Any
 import _support
 import httpx
 
+from service import devserver
 
-def start_server(library: Path, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    env = _support.server_env(
+
+def start_server(library: Path, workdir: Path) -> devserver.Server:
+    env = devserver.environment(
         workdir,
         {
             "SKILLMATCH_AUTO_MIGRATE": "true",
@@ -63,9 +64,9 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="ft-bench-") as tmp:
-        server, url = start_server(lib, Path(tmp))
+        server = start_server(lib, Path(tmp))
         try:
-            c = httpx.Client(base_url=url, timeout=60)
+            c = httpx.Client(base_url=server.url, timeout=60)
             skill_dim = c.get("/libraries/planar-default/versions/1").json()["skill_dim"]
             jobs = []
             for goal in goals:
@@ -111,8 +112,7 @@ def main() -> None:
                 )
                 print(json.dumps(rows[-1]), file=sys.stderr)
         finally:
-            server.send_signal(signal.SIGTERM)
-            server.wait(timeout=120)
+            server.stop(timeout=120)
     summary: dict[str, Any] = {}
     for arm in ("irm_cem", "random"):
         mine = [r for r in rows if r["arm"] == arm]

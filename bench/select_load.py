@@ -21,7 +21,6 @@ import json
 import os
 import random
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +28,8 @@ from typing import Any
 
 import _support
 import httpx
+
+from service import devserver
 
 
 def pct(values: list[float], q: float) -> float:
@@ -47,10 +48,8 @@ def make_task(rng: random.Random) -> dict[str, Any]:
     }
 
 
-def start_server(
-    library_path: Path, workdir: Path, workers: int = 1
-) -> tuple[subprocess.Popen[bytes], str]:
-    env = _support.server_env(
+def start_server(library_path: Path, workdir: Path, workers: int = 1) -> devserver.Server:
+    env = devserver.environment(
         workdir,
         {
             "SKILLMATCH_AUTO_MIGRATE": "true",
@@ -61,9 +60,7 @@ def start_server(
     )
     if workers > 1:
         # migrate and register the default library once, so N processes do not race on it
-        first, _ = start_server(library_path, workdir, 1)
-        first.terminate()
-        first.wait(30)
+        start_server(library_path, workdir, 1).stop(timeout=30)
         env["SKILLMATCH_AUTO_MIGRATE"] = "false"
     return _support.start_server(
         env, workdir, ready_path="/healthz", uvicorn_args=["--workers", str(workers)]
@@ -157,7 +154,7 @@ def main() -> None:
         help="uvicorn processes when the bench starts its own server",
     )
     args = ap.parse_args()
-    proc = None
+    server = None
     tmp = None
     url = args.url
     if url is None:
@@ -167,13 +164,13 @@ def main() -> None:
         if not (lib / "manifest.json").is_file():
             raise SystemExit(f"no library at {lib}: pass --library-path or --url")
         tmp = tempfile.TemporaryDirectory(prefix="select-load-")
-        proc, url = start_server(lib, Path(tmp.name), args.server_workers)
+        server = start_server(lib, Path(tmp.name), args.server_workers)
+        url = server.url
     try:
         print(json.dumps(asyncio.run(run(args, url))), flush=True)
     finally:
-        if proc is not None:
-            proc.terminate()
-            proc.wait(timeout=20)
+        if server is not None:
+            server.stop(timeout=20)
         if tmp is not None:
             tmp.cleanup()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -11,18 +12,31 @@ from service.errors import error_response
 from service.metrics import Metrics
 
 
-class BodyLimitMiddleware:
+@dataclass
+class _HTTPMiddleware:
+    """Pure ASGI: ``handle`` sees the HTTP requests; other scopes (lifespan, websocket) go
+    straight to the app."""
+
+    app: ASGIApp
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            await self.handle(scope, receive, send)
+        else:
+            await self.app(scope, receive, send)
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        raise NotImplementedError
+
+
+@dataclass
+class BodyLimitMiddleware(_HTTPMiddleware):
     """Reject bodies over ``max_bytes`` with 413: by Content-Length before reading, and by
     counting the bytes actually received (chunked or lying clients), before the app runs."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app = app
-        self.max_bytes = max_bytes
+    max_bytes: int
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         headers = dict(scope.get("headers") or [])
         length = headers.get(b"content-length")
         if length is not None:
@@ -72,15 +86,13 @@ class BodyLimitMiddleware:
         await response(scope, receive, send)
 
 
-class MetricsMiddleware:
-    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
-        self.app = app
-        self.metrics = metrics
+@dataclass
+class MetricsMiddleware(_HTTPMiddleware):
+    """Requests in flight, and per route and status: counts and latencies."""
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    metrics: Metrics
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         status = 500
         t0 = time.perf_counter()
 

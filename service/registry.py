@@ -17,11 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import Select, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.artifacts import ArtifactStore
+from service.db.base import to_read
 from service.db.models import Alias, AliasEvent, Library, LibraryVersion
 from service.errors import Conflict, Invalid, NotFound
 from service.jsonsafe import json_safe
@@ -119,16 +120,21 @@ def get_version(session: Session, lib: Library, version: int) -> LibraryVersion:
     return row
 
 
+def _versions_of(lib: Library) -> Select[LibraryVersion]:
+    return select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
+
+
+def newest_versions(session: Session, lib: Library, limit: int) -> list[LibraryVersion]:
+    """The ``limit`` newest versions of ``lib``, newest first."""
+    q = _versions_of(lib).order_by(*VERSIONS_NEWEST_FIRST.order()).limit(limit)
+    return list(session.scalars(q))
+
+
 def latest_version(session: Session, lib: Library) -> LibraryVersion:
-    row = session.scalar(
-        select(LibraryVersion)
-        .where(LibraryVersion.library_id == lib.id)
-        .order_by(LibraryVersion.version.desc())
-        .limit(1)
-    )
-    if row is None:
+    rows = newest_versions(session, lib, 1)
+    if not rows:
         raise NotFound(f"library {lib.name!r} has no versions", code="version_not_found")
-    return row
+    return rows[0]
 
 
 def find_alias(session: Session, lib: Library, alias: str) -> Alias | None:
@@ -177,14 +183,12 @@ def library_reads(session: Session, libs: list[Library]) -> list[LibraryRead]:
         for lib_id, alias, version in session.execute(aq):
             aliases[lib_id][alias] = version
     return [
-        LibraryRead(
-            name=lib.name,
-            description=lib.description,
+        to_read(
+            LibraryRead,
+            lib,
             latest_version=stats.get(lib.id, (None, 0))[0],
             version_count=stats.get(lib.id, (None, 0))[1],
             aliases=aliases[lib.id],
-            created_at=lib.created_at,
-            updated_at=lib.updated_at,
         )
         for lib in libs
     ]
@@ -203,21 +207,8 @@ def version_read(session: Session, lib: Library, row: LibraryVersion) -> Version
     names = list(
         session.scalars(select(Alias.name).where(Alias.version_id == row.id).order_by(Alias.name))
     )
-    return VersionRead(
-        library=lib.name,
-        version=row.version,
-        ref=f"{lib.name}@{row.version}",
-        digest=row.digest,
-        env=row.env,
-        algo=row.algo,
-        skill_dim=row.skill_dim,
-        size_bytes=row.size_bytes,
-        tags=list(row.tags),
-        description=row.description,
-        aliases=names,
-        lineage=row.lineage,
-        manifest=row.manifest,
-        created_at=row.created_at,
+    return to_read(
+        VersionRead, row, library=lib.name, ref=f"{lib.name}@{row.version}", aliases=names
     )
 
 
@@ -229,20 +220,14 @@ def read_version(session: Session, name: str, version: int) -> VersionRead:
 def list_versions(session: Session, name: str, limit: int, cursor: str | None) -> Page[VersionRead]:
     """Versions of a library, newest first."""
     lib = get_library(session, name)
-    q = select(LibraryVersion).where(LibraryVersion.library_id == lib.id)
-    rows, nxt = paginate(session, q, VERSIONS_NEWEST_FIRST, cursor, limit)
+    rows, nxt = paginate(session, _versions_of(lib), VERSIONS_NEWEST_FIRST, cursor, limit)
     return Page(items=[version_read(session, lib, r) for r in rows], next_cursor=nxt)
 
 
 def _alias_read(lib: Library, alias: Alias, version: int | None = None) -> AliasRead:
     v = alias.version.version if version is None else version
-    return AliasRead(
-        library=lib.name,
-        alias=alias.name,
-        version=v,
-        ref=f"{lib.name}:{alias.name}",
-        updated_at=alias.updated_at,
-    )
+    ref = f"{lib.name}:{alias.name}"
+    return to_read(AliasRead, alias, library=lib.name, alias=alias.name, version=v, ref=ref)
 
 
 def list_aliases(session: Session, name: str, limit: int, cursor: str | None) -> Page[AliasRead]:
@@ -267,18 +252,7 @@ def alias_history(
     if alias is not None:
         q = q.where(AliasEvent.alias == alias)
     rows, nxt = paginate(session, q, ALIAS_EVENTS_NEWEST_FIRST, cursor, limit)
-    return Page(
-        items=[
-            AliasEventRead(
-                alias=e.alias,
-                from_version=e.from_version,
-                to_version=e.to_version,
-                created_at=e.created_at,
-            )
-            for e in rows
-        ],
-        next_cursor=nxt,
-    )
+    return Page(items=[to_read(AliasEventRead, e) for e in rows], next_cursor=nxt)
 
 
 # --- writes --------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service import plots, registry
+from service.db.base import to_read
 from service.db.models import LibraryVersion, Selection
 from service.errors import Invalid, NotFound
 from service.jsonsafe import json_safe
@@ -199,29 +200,17 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
             SegmentSkill(skill=s["skill"], epic_loss=s.get("epic_loss"), steps=s.get("steps"))
             for s in res["skills"]
         ]
-    return SelectionRead(
-        id=row.id,
-        created_at=row.created_at,
+    ref = f"{library_name}@{version.version}"
+    return to_read(
+        SelectionRead,
+        row,
         library=LibraryRef(
-            name=library_name,
-            version=version.version,
-            digest=version.digest,
-            ref=f"{library_name}@{version.version}",
+            name=library_name, version=version.version, digest=version.digest, ref=ref
         ),
-        task=row.task,
-        spec_hash=row.spec_hash,
-        method=row.method,
-        metric=row.metric,
-        variant=row.variant,
-        seed=row.seed,
-        sampling=row.sampling,
-        budget=row.budget,
         skill=res.get("skill"),
         skills=skills,
-        epic_loss=row.epic_loss,
         candidates_scored=int(res.get("candidates_scored", 0)),
         env_samples=int(res.get("env_samples", 0)),
-        elapsed_ms=row.elapsed_ms,
         timings_ms=res.get("timings_ms", {}),
         cache=res.get("cache", {}),
         landscape_url=f"/selections/{row.id}/landscape.png",

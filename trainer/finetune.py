@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import load_file
 
-from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
+from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.library import (
     FORMAT_VERSION,
@@ -165,9 +165,8 @@ def finetune(
     actor = copy.deepcopy(library.actor)
     actor.requires_grad_(True)
     actor.train()
-    critic = TwinCritic(
-        spec.obs_dim, library.skill_dim, spec.action_dim, cfg.hidden, obs_low, obs_high
-    )
+    critic_shape = PolicyShape(spec.obs_dim, library.skill_dim, spec.action_dim, cfg.hidden)
+    critic = TwinCritic(critic_shape, obs_low, obs_high)
     prior = library.actor  # frozen: the skill as pretrained
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     actor_t.requires_grad_(False)
@@ -290,14 +289,7 @@ def write_finetuned(
         "base_library": {"digest": library.digest, "algo": library.manifest.get("algo")},
         "skill": result.skill,
         "skill_dim": library.skill_dim,
-        "networks": {
-            "policy": {
-                "obs_dim": actor.obs_dim,
-                "skill_dim": actor.skill_dim,
-                "action_dim": actor.action_dim,
-                "hidden": actor.hidden,
-            }
-        },
+        "networks": {"policy": asdict(actor.shape)},
         "finetune": result.config.to_dict(),
         "task": task,
         "curve": result.curve,
@@ -335,7 +327,7 @@ def load_finetuned(path: str | os.PathLike[str]) -> FinetunedPolicy:
     low, high = spec.disc_bounds()
     try:
         p = manifest["networks"]["policy"]
-        actor = SkillActor(p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"], low, high)
+        actor = SkillActor(PolicyShape.from_dict(p), low, high)
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
     except (KeyError, TypeError, RuntimeError) as e:
         raise LibraryError(f"{path}: cannot build the policy from the manifest ({e})") from None

@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from trainer.agents.actor_critic import SkillActor
+from trainer.agents.actor_critic import PolicyShape, SkillActor
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.envs import EnvSpec, get_env_spec
@@ -163,15 +163,7 @@ def write_library(
         "skill_dim": discriminator.skill_dim,
         "skill_support": {"low": low.tolist(), "high": high.tolist()},
         "disc_features": list(env.disc_features),
-        "networks": {
-            "policy": {
-                "obs_dim": actor.obs_dim,
-                "skill_dim": actor.skill_dim,
-                "action_dim": actor.action_dim,
-                "hidden": actor.hidden,
-            },
-            "discriminator": asdict(shape),
-        },
+        "networks": {"policy": asdict(actor.shape), "discriminator": asdict(shape)},
         "hyperparameters": hyperparameters,
         "matching": matching,
         "seed": seed,
@@ -238,9 +230,7 @@ def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
     disc_cls, shape_cls = ALGOS[algo]
     try:
         p = manifest["networks"]["policy"]
-        actor = SkillActor(
-            p["obs_dim"], p["skill_dim"], p["action_dim"], p["hidden"], *env.obs_bounds()
-        )
+        actor = SkillActor(PolicyShape.from_dict(p), *env.obs_bounds())
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
         disc = disc_cls(shape_cls(**manifest["networks"]["discriminator"]), *env.disc_bounds())
         disc.load_state_dict(load_file(str(Path(path) / DISCRIMINATOR)))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from trainer.select import LossFn, SelectionResult
+    from trainer.select import SelectionResult
 
 # What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
 # (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
@@ -119,17 +119,6 @@ class SelectionMethod:
         if self.cross_check is not None:
             self.cross_check({**self.defaults(), **given})
         return dict(given)
-
-    def run(
-        self,
-        loss_fn: LossFn,
-        skill_dim: int,
-        low: Any = 0.0,
-        high: Any = 1.0,
-        seed: Any = 0,
-        **budget: Any,
-    ) -> SelectionResult:
-        return self.search(loss_fn, skill_dim, low, high, seed, **budget)
 
 
 def _cem_elites(b: Mapping[str, Any]) -> None:

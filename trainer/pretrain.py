@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trainer.agents.actor_critic import SkillActor, TwinCritic, soft_update
+from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
 from trainer.envs import DEFAULT_ENV, EnvSpec, can_reset_to, get_env_spec, make_batched_env
 from trainer.replay import ReplayBuffer
 
@@ -140,11 +140,11 @@ def run_pretraining(
     obs_dim, act_dim, d = spec.obs_dim, spec.action_dim, cfg.skill_dim
     disc_in = spec.disc_state
 
-    actor = SkillActor(obs_dim, d, act_dim, cfg.hidden, low, high)
+    actor = SkillActor(PolicyShape(obs_dim, d, act_dim, cfg.hidden), low, high)
     critic_in = obs_dim * (2 if cfg.pair_mode == "start" else 1)
     crit_low = torch.cat([low, low]) if cfg.pair_mode == "start" else low
     crit_high = torch.cat([high, high]) if cfg.pair_mode == "start" else high
-    critic = TwinCritic(critic_in, d, act_dim, cfg.hidden, crit_low, crit_high)
+    critic = TwinCritic(PolicyShape(critic_in, d, act_dim, cfg.hidden), crit_low, crit_high)
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     objective = make_objective(spec)  # after the actor-critic: keeps the seeded init order
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.lr)

@@ -222,7 +222,7 @@ def select(
     **budget: Any,
 ) -> SelectionResult:
     """Run one registered selection method (trainer.methods) by name; ``budget`` goes to it."""
-    return get_method(method).run(loss_fn, skill_dim, low, high, seed, **budget)
+    return get_method(method).search(loss_fn, skill_dim, low, high, seed, **budget)
 
 
 def select_sequence(

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, TypeVar
 
+from pydantic import BaseModel
 from sqlalchemy import JSON, DateTime, MetaData, TypeDecorator
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.engine import Dialect
@@ -49,3 +50,15 @@ def utcnow() -> dt.datetime:
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def to_read(model: type[M], row: Base, /, **computed: Any) -> M:
+    """The read model ``model`` of ``row``: every field named like one of the row's columns
+    holds that column's value, unless ``computed`` gives it (with the fields that are not
+    columns)."""
+    columns = row.__mapper__.column_attrs.keys()
+    copied = {name: getattr(row, name) for name in model.model_fields if name in columns}
+    return model(**{**copied, **computed})

@@ -29,8 +29,8 @@ from sqlalchemy.orm import Session
 
 from service import registry
 from service.db.models import Library, LibraryVersion
+from service.jobs.params import EvaluateParams, FinetuneParams, PretrainParams
 from service.jobs.runner import JobContext, JobFailed
-from service.jobs.schemas import EvaluateParams, FinetuneParams, PretrainParams
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
 from trainer.evaluate import EvalBudget, evaluate_task

@@ -28,36 +28,25 @@ import hashlib
 import json
 import logging
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import ColumnElement, Result, Row, insert, select, update
+from sqlalchemy import ColumnElement, Result, Row, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db.base import utcnow
-from service.errors import Conflict, Invalid, NotFound
-from service.jobs.models import (
-    CANCELED,
-    FAILED,
-    QUEUED,
-    RUNNING,
-    SUCCEEDED,
-    TERMINAL,
-    Job,
-    JobEvent,
-)
-from service.jobs.schemas import JobError, JobEventPage, JobEventRead, JobProgress, JobRead
+from service.errors import Conflict, Invalid
+from service.jobs.events import Event, append, log_event
+from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, TERMINAL, Job
+from service.jobs.reads import get_job
+from service.jobs.schemas import JobError
 from service.jsonsafe import json_safe
-from service.pagination import Keyset, aware_datetime, page_after, paginate
-from service.schemas import Page
 
 log = logging.getLogger(__name__)
 
 Sessions = sessionmaker[Session]
-# (type, message, data): one event to append.
-Event = tuple[str, str | None, dict[str, Any] | None]
 
 
 class LeaseLost(Exception):
@@ -79,37 +68,6 @@ class Claimed:
     worker_id: str
 
 
-def log_event(message: str, level: str = "info", **data: Any) -> Event:
-    return ("log", message, json_safe({"level": level, **data}))
-
-
-def metric_event(step: int, values: dict[str, Any]) -> Event:
-    return ("metric", None, json_safe({"step": step, **values}))
-
-
-def _event_rows(
-    job_id: str, attempt: int, events: Sequence[Event], now: dt.datetime
-) -> list[dict[str, Any]]:
-    return [
-        {
-            "job_id": job_id,
-            "attempt": attempt,
-            "type": t,
-            "message": m,
-            "data": d,
-            "created_at": now,
-        }
-        for t, m, d in events
-    ]
-
-
-def _append(
-    session: Session, job_id: str, attempt: int, events: Sequence[Event], now: dt.datetime
-) -> None:
-    if events:
-        session.execute(insert(JobEvent), _event_rows(job_id, attempt, events, now))
-
-
 def _update(
     session: Session,
     where: Sequence[ColumnElement[bool]],
@@ -127,7 +85,14 @@ def _update(
     )
 
 
-# --- submit and read (API side) ------------------------------------------------------------
+def _progress(progress: tuple[int, int | None] | None) -> dict[str, Any]:
+    """The columns of a progress report (none when there is no report)."""
+    if progress is None:
+        return {}
+    return {"progress_step": progress[0], "progress_total": progress[1]}
+
+
+# --- submit and cancel (API side) ----------------------------------------------------------
 
 
 def request_hash(body: Any) -> str:
@@ -187,7 +152,7 @@ def submit(
     session.add(job)
     try:
         session.flush()
-        _append(session, job.id, 0, [log_event(f"{kind} job queued")], now)
+        append(session, job.id, 0, [log_event(f"{kind} job queued")], now)
         session.commit()
     except IntegrityError:
         session.rollback()  # a concurrent request with the same key won
@@ -196,101 +161,6 @@ def submit(
             raise
         return same_request(found, body_hash), False
     return job, True
-
-
-def get_job(session: Session, job_id: str) -> Job:
-    job = session.get(Job, job_id, populate_existing=True)
-    if job is None:
-        raise NotFound(f"job {job_id!r} does not exist", code="job_not_found")
-    return job
-
-
-def job_read(job: Job) -> JobRead:
-    progress = None
-    if job.progress_step is not None:
-        progress = JobProgress(step=job.progress_step, total=job.progress_total)
-    error = JobError(**job.error) if job.error else None
-    return JobRead(
-        id=job.id,
-        kind=job.kind,
-        status=job.status,  # type: ignore[arg-type]
-        params=job.params,
-        attempt=job.attempt,
-        max_attempts=job.max_attempts,
-        progress=progress,
-        result=job.result,
-        error=error,
-        cancel_requested=job.cancel_requested,
-        worker=job.worker_id,
-        created_at=job.created_at,
-        started_at=job.started_at,
-        heartbeat_at=job.heartbeat_at,
-        finished_at=job.finished_at,
-        events_url=f"/jobs/{job.id}/events",
-    )
-
-
-def _job_cursor_key(value: str) -> tuple[dt.datetime, str]:
-    ts_text, last_id = value.split("|", 1)
-    return aware_datetime(ts_text), last_id
-
-
-# Newest first; a cursor holds "<created_at ISO 8601>|<id>" of a page's last job.
-JOBS_NEWEST_FIRST = Keyset(
-    (Job.created_at, Job.id),
-    descending=True,
-    kind=str,
-    dump=lambda key: f"{key[0].isoformat()}|{key[1]}",
-    load=_job_cursor_key,
-)
-# Oldest first; the event API pages by the last event id seen (?after=), not a cursor.
-EVENTS_IN_ORDER = Keyset((JobEvent.id,), kind=int)
-
-
-def list_jobs(
-    session: Session,
-    limit: int,
-    cursor: str | None,
-    kind: str | None = None,
-    status: str | None = None,
-) -> Page[JobRead]:
-    """Jobs, newest first; keyset cursor on (created_at, id)."""
-    q = select(Job)
-    if kind is not None:
-        q = q.where(Job.kind == kind)
-    if status is not None:
-        q = q.where(Job.status == status)
-    rows, nxt = paginate(session, q, JOBS_NEWEST_FIRST, cursor, limit)
-    return Page(items=[job_read(j) for j in rows], next_cursor=nxt)
-
-
-def list_events(
-    session: Session,
-    job_id: str,
-    after: int | None,
-    limit: int,
-    type_: str | None = None,
-    attempt: int | None = None,
-) -> JobEventPage:
-    get_job(session, job_id)
-    q = select(JobEvent).where(JobEvent.job_id == job_id)
-    if type_ is not None:
-        q = q.where(JobEvent.type == type_)
-    if attempt is not None:
-        q = q.where(JobEvent.attempt == attempt)
-    rows, more = page_after(session, q, EVENTS_IN_ORDER, None if after is None else (after,), limit)
-    items = [
-        JobEventRead(
-            id=e.id,
-            attempt=e.attempt,
-            type=e.type,  # type: ignore[arg-type]
-            message=e.message,
-            data=e.data,
-            created_at=e.created_at,
-        )
-        for e in rows
-    ]
-    return JobEventPage(items=items, next_after=rows[-1].id if rows else after, has_more=more)
 
 
 def request_cancel(session: Session, job_id: str) -> Job:
@@ -310,7 +180,7 @@ def request_cancel(session: Session, job_id: str) -> Job:
         Job.attempt,
     ).one_or_none()
     if done is not None:
-        _append(session, job_id, done.attempt, [log_event("canceled before it ran")], now)
+        append(session, job_id, done.attempt, [log_event("canceled before it ran")], now)
         session.commit()
         return get_job(session, job_id)
     flagged = _update(
@@ -320,13 +190,8 @@ def request_cancel(session: Session, job_id: str) -> Job:
         Job.attempt,
     ).one_or_none()
     if flagged is not None:
-        _append(
-            session,
-            job_id,
-            flagged.attempt,
-            [log_event("cancel requested; the worker stops at its next heartbeat")],
-            now,
-        )
+        message = "cancel requested; the worker stops at its next heartbeat"
+        append(session, job_id, flagged.attempt, [log_event(message)], now)
     session.commit()
     job = get_job(session, job_id)
     if job.status in (SUCCEEDED, FAILED):
@@ -379,18 +244,8 @@ def claim(sessions: Sessions, worker_id: str) -> Claimed | None:
         if row is None:
             s.rollback()
             return None
-        _append(
-            s,
-            row.id,
-            row.attempt,
-            [
-                log_event(
-                    f"attempt {row.attempt}/{row.max_attempts} started on {worker_id}",
-                    worker=worker_id,
-                )
-            ],
-            now,
-        )
+        started = f"attempt {row.attempt}/{row.max_attempts} started on {worker_id}"
+        append(s, row.id, row.attempt, [log_event(started, worker=worker_id)], now)
         s.commit()
     return Claimed(
         row.id, row.kind, dict(row.params), row.attempt, row.max_attempts, token, worker_id
@@ -422,6 +277,22 @@ def _fenced_update(
     return row
 
 
+def _fenced_write(
+    sessions: Sessions,
+    c: Claimed,
+    values: Mapping[str, Any],
+    events: Sequence[Event],
+    now: dt.datetime,
+    *returning: Any,
+) -> Row[Any]:
+    """One transaction: the fenced update of the job row, then ``events`` of this attempt."""
+    with sessions() as s:
+        row = _fenced_update(s, c, values, *returning)
+        append(s, c.id, c.attempt, events, now)
+        s.commit()
+    return row
+
+
 def fence(session: Session, c: Claimed) -> None:
     """Open the session's transaction with a fenced write (heartbeat) on the job row: the rest
     of the transaction commits only while this worker holds the lease (the row stays locked:
@@ -441,14 +312,9 @@ def heartbeat(
 ) -> bool:
     """Renew the lease, store progress and events; returns whether cancel was requested."""
     now = utcnow()
-    values: dict[str, Any] = {"heartbeat_at": now, "updated_at": now}
-    if progress is not None:
-        values.update(progress_step=progress[0], progress_total=progress[1])
-    with sessions() as s:
-        row = _fenced_update(s, c, values, Job.cancel_requested)
-        _append(s, c.id, c.attempt, events, now)
-        s.commit()
-        return bool(row.cancel_requested)
+    values = {"heartbeat_at": now, "updated_at": now, **_progress(progress)}
+    row = _fenced_write(sessions, c, values, events, now, Job.cancel_requested)
+    return bool(row.cancel_requested)
 
 
 def finish(
@@ -473,30 +339,17 @@ def finish(
         "lease_token": None,
         "result": json_safe(result) if result is not None else None,
         "error": error.model_dump() if error is not None else None,
+        **_progress(progress),
     }
-    if progress is not None:
-        values.update(progress_step=progress[0], progress_total=progress[1])
-    with sessions() as s:
-        _fenced_update(s, c, values)
-        _append(s, c.id, c.attempt, [*events, log_event(f"attempt {c.attempt} {status}")], now)
-        s.commit()
+    _fenced_write(sessions, c, values, [*events, log_event(f"attempt {c.attempt} {status}")], now)
 
 
 def release(sessions: Sessions, c: Claimed, events: Sequence[Event] = ()) -> None:
     """Hand the job back (worker shutting down): queued again, this attempt not counted."""
     now = utcnow()
-    with sessions() as s:
-        _fenced_update(
-            s, c, dict(status=QUEUED, lease_token=None, attempt=Job.attempt - 1, updated_at=now)
-        )
-        _append(
-            s,
-            c.id,
-            c.attempt,
-            [*events, log_event(f"worker {c.worker_id} shut down; job re-queued")],
-            now,
-        )
-        s.commit()
+    values = dict(status=QUEUED, lease_token=None, attempt=Job.attempt - 1, updated_at=now)
+    shut_down = log_event(f"worker {c.worker_id} shut down; job re-queued")
+    _fenced_write(sessions, c, values, [*events, shut_down], now)
 
 
 def retry_or_fail(
@@ -512,19 +365,8 @@ def retry_or_fail(
             only_if=(Job.attempt < Job.max_attempts,),
         )
         if row is not None:
-            _append(
-                s,
-                c.id,
-                c.attempt,
-                [
-                    *events,
-                    log_event(
-                        f"attempt {c.attempt} failed ({error.code}: {error.message}); re-queued",
-                        level="error",
-                    ),
-                ],
-                now,
-            )
+            failed = f"attempt {c.attempt} failed ({error.code}: {error.message}); re-queued"
+            append(s, c.id, c.attempt, [*events, log_event(failed, level="error")], now)
             s.commit()
             return QUEUED
     finish(sessions, c, FAILED, error=error, events=events)
@@ -536,75 +378,60 @@ def reap(sessions: Sessions, lease_seconds: float) -> list[tuple[str, str]]:
     now = utcnow()
     cutoff = now - dt.timedelta(seconds=lease_seconds)
     stale = (Job.status == RUNNING, Job.heartbeat_at < cutoff)
+    no_attempts_left = (
+        f"the worker stopped heartbeating (lease of {lease_seconds:g} s expired) "
+        "and no attempts are left"
+    )
     with sessions() as s:
         if s.scalar(select(Job.id).where(*stale).limit(1)) is None:
             return []
         s.rollback()
-        out: list[tuple[str, str]] = []
-        canceled = _update(
-            s,
-            (*stale, Job.cancel_requested.is_(True)),
-            dict(status=CANCELED, lease_token=None, finished_at=now, updated_at=now),
-            Job.id,
-            Job.attempt,
-        ).all()
-        for r in canceled:
-            _append(
+
+        def expire(
+            only_if: Sequence[ColumnElement[bool]],
+            status: str,
+            message: Callable[[Row[Any]], str],
+            level: str,
+            **values: Any,
+        ) -> list[tuple[str, str]]:
+            """Give the stale jobs that match ``only_if`` the status ``status`` and each a
+            log line; the UPDATEs run in turn, each on the stale rows the last one left."""
+            rows = _update(
                 s,
-                r.id,
-                r.attempt,
-                [
-                    log_event(
-                        "the worker stopped heartbeating after a cancel request; canceled",
-                        level="warning",
-                    )
-                ],
-                now,
-            )
-            out.append((r.id, CANCELED))
-        requeued = _update(
-            s,
-            (*stale, Job.attempt < Job.max_attempts),
-            dict(status=QUEUED, lease_token=None, updated_at=now),
-            Job.id,
-            Job.attempt,
-            Job.worker_id,
-        ).all()
-        for q in requeued:
-            _append(
-                s,
-                q.id,
-                q.attempt,
-                [
-                    log_event(
-                        f"attempt {q.attempt} lost its lease (no heartbeat from {q.worker_id} for "
-                        f"{lease_seconds:g} s); re-queued",
-                        level="warning",
-                    )
-                ],
-                now,
-            )
-            out.append((q.id, QUEUED))
-        message = (
-            f"the worker stopped heartbeating (lease of {lease_seconds:g} s expired) "
-            "and no attempts are left"
+                (*stale, *only_if),
+                dict(status=status, lease_token=None, updated_at=now, **values),
+                Job.id,
+                Job.attempt,
+                Job.worker_id,
+            ).all()
+            for r in rows:
+                append(s, r.id, r.attempt, [log_event(message(r), level=level)], now)
+            return [(r.id, status) for r in rows]
+
+        out = expire(
+            (Job.cancel_requested.is_(True),),
+            CANCELED,
+            lambda r: "the worker stopped heartbeating after a cancel request; canceled",
+            "warning",
+            finished_at=now,
         )
-        failed = _update(
-            s,
-            stale,
-            dict(
-                status=FAILED,
-                lease_token=None,
-                finished_at=now,
-                updated_at=now,
-                error={"code": "lease_expired", "message": message},
+        out += expire(
+            (Job.attempt < Job.max_attempts,),
+            QUEUED,
+            lambda r: (
+                f"attempt {r.attempt} lost its lease (no heartbeat from {r.worker_id} for "
+                f"{lease_seconds:g} s); re-queued"
             ),
-            Job.id,
-            Job.attempt,
-        ).all()
-        for f in failed:
-            _append(s, f.id, f.attempt, [log_event(message, level="error")], now)
-            out.append((f.id, FAILED))
+            "warning",
+        )
+        out += expire(
+            (),
+            FAILED,
+            lambda r: no_attempts_left,
+            "error",
+            finished_at=now,
+            error={"code": "lease_expired", "message": no_attempts_left},
+        )
         s.commit()
     for job_id, status in out:
         log.warning("reaped job %s: %s", job_id, status)

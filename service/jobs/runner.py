@@ -29,8 +29,9 @@ from sqlalchemy.orm import Session
 
 from service.errors import ServiceError
 from service.jobs import queue
+from service.jobs.events import Event, log_event, metric_event
 from service.jobs.models import CANCELED, FAILED, SUCCEEDED
-from service.jobs.queue import CancelRequested, Claimed, Event, LeaseLost
+from service.jobs.queue import CancelRequested, Claimed, LeaseLost
 from service.jobs.schemas import JOB_KINDS, JobError
 from service.state import ServiceState
 from trainer.spec import SpecError
@@ -96,11 +97,11 @@ class JobContext:
     def log(self, message: str, level: str = "info", **data: Any) -> None:
         log.log(logging.getLevelName(level.upper()), "job %s: %s", self.job_id, message)
         with self._lock:
-            self._events.append(queue.log_event(message, level, **data))
+            self._events.append(log_event(message, level, **data))
 
     def metric(self, step: int, values: dict[str, Any]) -> None:
         with self._lock:
-            self._events.append(queue.metric_event(step, values))
+            self._events.append(metric_event(step, values))
 
     def drain(self) -> tuple[tuple[int, int | None] | None, list[Event]]:
         with self._lock:
@@ -250,7 +251,7 @@ def _end(
                     FAILED,
                     error=failure,
                     progress=progress,
-                    events=[*events, queue.log_event(failure.message, "error")],
+                    events=[*events, log_event(failure.message, "error")],
                 )
                 return FAILED
             return queue.retry_or_fail(sessions, c, failure, events)

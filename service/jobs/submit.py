@@ -12,7 +12,9 @@ from service import registry
 from service.db.models import LibraryVersion
 from service.errors import Invalid
 from service.jobs import queue
-from service.jobs.schemas import EvaluateParams, FinetuneParams, JobCreate, JobRead, PretrainParams
+from service.jobs.params import EvaluateParams, FinetuneParams, PretrainParams
+from service.jobs.reads import job_read
+from service.jobs.schemas import JobCreate, JobRead
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.methods import DEFAULT_METHOD
@@ -111,7 +113,7 @@ def submit_job(
     if key is not None:  # a replay must not depend on the registry's current state
         found = queue.find_by_key(session, scope, key)
         if found is not None:
-            return queue.job_read(queue.same_request(found, digest)), False
+            return job_read(queue.same_request(found, digest)), False
     params = prepare_params(session, body)
     session.commit()  # end the read transaction before the write
     job, created = queue.submit(
@@ -123,4 +125,4 @@ def submit_job(
         scope=scope,
         key=key,
     )
-    return queue.job_read(job), created
+    return job_read(job), created

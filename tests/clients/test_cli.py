@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import socket
 import subprocess
 import sys
@@ -18,8 +19,10 @@ from tests.clients.test_live import TASK, TINY_PRETRAIN
 from tests.service.support import TOKEN, LiveServer
 
 
-def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    code = service_cli.main(list(argv))
+def run(capsys: pytest.CaptureFixture[str], command: str, *args: str) -> tuple[int, str, str]:
+    """``skillmatch COMMAND ARGS...``: ``command`` split as a shell would, then ``args`` as they
+    are (JSON, paths); the exit status, stdout and stderr."""
+    code = service_cli.main([*shlex.split(command), *args])
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -27,19 +30,8 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 def test_select_url_goes_through_the_sdk(
     server: LiveServer, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, out, _ = run(
-        capsys,
-        "select",
-        "--url",
-        server.url,
-        "--library",
-        "planar-default:stable",
-        "--task",
-        json.dumps(TASK),
-        "--seed",
-        "1",
-        "--json",
-    )
+    select = f"select --url {server.url} --library planar-default:stable"
+    code, out, _ = run(capsys, f"{select} --seed 1 --json", "--task", json.dumps(TASK))
     assert code == 0
     sel = json.loads(out)
     assert sel["library"]["ref"] == "planar-default@1" and sel["id"] and sel["skill"]
@@ -56,20 +48,9 @@ def test_select_url_goes_through_the_sdk(
         )
     )
     try:
-        code, out, _ = run(
-            capsys,
-            "select",
-            "--url",
-            server.url,
-            "--library",
-            "planar-default",
-            "--task",
-            f"@{task_file}",
-            "--method",
-            "random",
-            "--budget",
-            '{"n_candidates": 50}',
-        )
+        select = f"select --url {server.url} --library planar-default --method random"
+        budget = '{"n_candidates": 50}'
+        code, out, _ = run(capsys, select, "--task", f"@{task_file}", "--budget", budget)
     finally:
         task_file.unlink()
     assert code == 0 and len(json.loads(out)["skills"]) == 2
@@ -82,48 +63,25 @@ def test_select_env_url_is_remote_and_local_without(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     monkeypatch.setenv("SKILLMATCH_URL", server.url)
+    task = json.dumps(TASK)
     code, out, _ = run(
-        capsys,
-        "select",
-        "--library",
-        "planar-default",
-        "--task",
-        json.dumps(TASK),
-        "--method",
-        "random",
-        "--json",
+        capsys, "select --library planar-default --method random --json", "--task", task
     )
     assert code == 0 and "landscape_url" in json.loads(out)  # the server's selection
     # --local, or no URL at all: the trainer's local select on a library directory
     for extra in (["--local"], []):
         if not extra:
             monkeypatch.delenv("SKILLMATCH_URL")
-        code, out, _ = run(
-            capsys,
-            "select",
-            "--library",
-            str(library_path),
-            "--task",
-            json.dumps(TASK),
-            "--method",
-            "random",
-            "--json",
-            *extra,
-        )
+        argv = ("--library", str(library_path), "--task", task, *extra)
+        code, out, _ = run(capsys, "select --method random --json", *argv)
         local = json.loads(out)
         assert code == 0 and "landscape_url" not in local and local["library_digest"]
 
 
 def test_select_spec_error(server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
+    task = '{"reward": "-dist(poss, [1, 2])"}'
     code, out, err = run(
-        capsys,
-        "select",
-        "--url",
-        server.url,
-        "--library",
-        "planar-default",
-        "--task",
-        '{"reward": "-dist(poss, [1, 2])"}',
+        capsys, f"select --url {server.url} --library planar-default", "--task", task
     )
     assert code == 1 and out == ""
     assert "unknown_name" in err and "poss" in err and "^^^^" in err
@@ -133,89 +91,53 @@ def test_connection_error_exit_status(capsys: pytest.CaptureFixture[str]) -> Non
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    code, _, err = run(
-        capsys, "libraries", "list", "--url", f"http://127.0.0.1:{port}", "--max-retries", "0"
-    )
+    code, _, err = run(capsys, f"libraries list --max-retries 0 --url http://127.0.0.1:{port}")
     assert code == 1 and "connection error" in err
 
 
 def test_libraries_commands(server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
     url = ["--url", server.url]
-    code, out, _ = run(capsys, "libraries", "list", *url)
+    code, out, _ = run(capsys, "libraries list", *url)
     assert code == 0 and out.splitlines()[0].split()[0] == "NAME" and "planar-default" in out
-    code, out, _ = run(capsys, "libraries", "list", *url, "--json")
+    code, out, _ = run(capsys, "libraries list --json", *url)
     assert "planar-default" in [x["name"] for x in json.loads(out)]
-    code, out, _ = run(capsys, "libraries", "get", "planar-default", *url)
+    code, out, _ = run(capsys, "libraries get planar-default", *url)
     assert json.loads(out)["aliases"]["stable"] == 1
-    code, out, _ = run(capsys, "libraries", "get", "planar-default", "1", *url)
+    code, out, _ = run(capsys, "libraries get planar-default 1", *url)
     assert json.loads(out)["ref"] == "planar-default@1"
-    code, out, _ = run(capsys, "libraries", "versions", "planar-default", *url)
+    code, out, _ = run(capsys, "libraries versions planar-default", *url)
     assert code == 0 and "planar-default@1" in out
-    code, out, err = run(capsys, "libraries", "set-alias", "planar-default", "cli", "1", *url)
+    code, out, err = run(capsys, "libraries set-alias planar-default cli 1", *url)
     assert code == 1 and "401" in err  # writes need the token
-    code, out, _ = run(
-        capsys, "libraries", "set-alias", "planar-default", "cli", "1", *url, "--token", TOKEN
-    )
+    code, out, _ = run(capsys, "libraries set-alias planar-default cli 1", *url, "--token", TOKEN)
     assert code == 0 and json.loads(out)["version"] == 1
-    code, _, err = run(capsys, "libraries", "get", "nope", *url)
+    code, _, err = run(capsys, "libraries get nope", *url)
     assert code == 1 and "404" in err
 
 
 def test_jobs_commands(server_env: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
     params = json.dumps({**TINY_PRETRAIN, "library": f"cli-{uuid.uuid4().hex[:6]}"})
-    code, out, _ = run(
-        capsys,
-        "jobs",
-        "create",
-        "pretrain",
-        "--params",
-        params,
-        "-p",
-        "seed=3",
-        "--wait",
-        "--no-progress",
-        "--poll",
-        "0.25",
-        "--json",
-    )
+    wait = "--wait --no-progress --poll 0.25 --json"
+    code, out, _ = run(capsys, f"jobs create pretrain -p seed=3 {wait}", "--params", params)
     job = json.loads(out)
     assert code == 0 and job["status"] == "succeeded" and job["params"]["seed"] == 3
-    code, out, _ = run(capsys, "jobs", "get", job["id"])
+    code, out, _ = run(capsys, "jobs get", job["id"])
     assert json.loads(out)["id"] == job["id"]
-    code, out, _ = run(capsys, "jobs", "list", "--kind", "pretrain", "--all")
+    code, out, _ = run(capsys, "jobs list --kind pretrain --all")
     assert code == 0 and job["id"] in out and out.startswith("ID")
-    code, out, _ = run(capsys, "jobs", "events", job["id"])
+    code, out, _ = run(capsys, "jobs events", job["id"])
     assert code == 0 and out.strip()
-    code, out, _ = run(capsys, "jobs", "events", job["id"], "--follow", "--json")
+    code, out, _ = run(capsys, "jobs events --follow --json", job["id"])
     assert all(json.loads(line)["id"] for line in out.splitlines())
 
-    code, out, _ = run(
-        capsys,
-        "jobs",
-        "create",
-        "pretrain",
-        "-p",
-        "steps=4000000",
-        "-p",
-        f"library=cli-long-{uuid.uuid4().hex[:6]}",
-    )
+    long = f"library=cli-long-{uuid.uuid4().hex[:6]}"
+    code, out, _ = run(capsys, "jobs create pretrain -p steps=4000000 -p", long)
     long_id = json.loads(out)["id"]
-    code, out, _ = run(capsys, "jobs", "wait", long_id, "--wait-timeout", "0.5", "--no-progress")
+    code, out, _ = run(capsys, "jobs wait --wait-timeout 0.5 --no-progress", long_id)
     assert code == 124
-    code, out, _ = run(
-        capsys,
-        "jobs",
-        "cancel",
-        long_id,
-        "--wait",
-        "--wait-timeout",
-        "120",
-        "--poll",
-        "0.25",
-        "--json",
-    )
+    code, out, _ = run(capsys, "jobs cancel --wait --wait-timeout 120 --poll 0.25 --json", long_id)
     assert code == 0 and json.loads(out)["status"] == "canceled"
-    code, out, err = run(capsys, "jobs", "wait", long_id, "--no-progress")
+    code, out, err = run(capsys, "jobs wait --no-progress", long_id)
     assert code == 1 and "canceled" in err
 
 

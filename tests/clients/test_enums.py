@@ -14,3 +14,14 @@ def test_cli_choices_equal_the_server_enums(server: LiveServer) -> None:
     assert tuple(props["method"]["enum"]) == cli.METHODS
     assert tuple(props["metric"]["enum"]) == cli.METRICS
     assert tuple(props["variant"]["enum"]) == cli.VARIANTS
+
+
+def test_job_kinds_equal_the_servers(server: LiveServer) -> None:
+    from typing import get_args
+
+    from skillmatch_client._cli.jobs import KINDS
+    from skillmatch_client.types import JobKind
+
+    doc = httpx.get(f"{server.url}/openapi.json", timeout=30).json()
+    kinds = tuple(doc["components"]["schemas"]["JobRead"]["properties"]["kind"]["enum"])
+    assert kinds == KINDS == get_args(JobKind)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import venv
 from pathlib import Path
+from subprocess import CompletedProcess
 
 import pytest
 
@@ -35,6 +36,14 @@ print(f"{t1 - t0:.4f} {t2 - t1:.4f}")
 """
 
 
+def sh(*cmd: str | Path, cwd: Path | None = None, timeout: float = 120) -> CompletedProcess[str]:
+    """Run ``cmd`` (its exit status is the caller's to check), stdout and stderr as text."""
+    argv = [str(c) for c in cmd]
+    return subprocess.run(
+        argv, capture_output=True, text=True, cwd=cwd, timeout=timeout, check=False
+    )
+
+
 @pytest.mark.slow
 def test_fresh_venv_install_without_torch(tmp_path: Path) -> None:
     src = tmp_path / "src"  # build from a copy: pip would write build/ into the checkout
@@ -44,38 +53,16 @@ def test_fresh_venv_install_without_torch(tmp_path: Path) -> None:
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True, clear=True).create(env_dir)
     py = env_dir / "bin" / "python"
-    r = subprocess.run(
-        [str(py), "-m", "pip", "install", "-q", "--disable-pip-version-check", str(src)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    r = sh(py, "-m", "pip", "install", "-q", "--disable-pip-version-check", src, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     # no torch, no server, no trainer in that venv
-    r = subprocess.run([str(py), "-c", "import torch"], capture_output=True, text=True, check=False)
+    r = sh(py, "-c", "import torch")
     assert r.returncode != 0 and "No module named 'torch'" in r.stderr
     for mod in ("service", "trainer"):
-        r = subprocess.run(
-            [str(py), "-c", f"import {mod}"], capture_output=True, cwd=tmp_path, check=False
-        )
-        assert r.returncode != 0, mod
-    r = subprocess.run(
-        [str(py), "-c", SMOKE],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=120,
-        check=False,
-    )
+        assert sh(py, "-c", f"import {mod}", cwd=tmp_path).returncode != 0, mod
+    r = sh(py, "-c", SMOKE, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = subprocess.run(
-        [str(env_dir / "bin" / "skillmatch-remote"), "jobs", "--help"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = sh(env_dir / "bin" / "skillmatch-remote", "jobs", "--help", timeout=60)
     assert r.returncode == 0 and "create" in r.stdout
     # `python -c "import skillmatch_client"` (the whole process) in under 0.5 s: best of 3
     # (the first run also writes the .pyc files)
@@ -84,23 +71,12 @@ def test_fresh_venv_install_without_torch(tmp_path: Path) -> None:
     walls, splits = [], []
     for _ in range(3):
         t0 = time.perf_counter()
-        r = subprocess.run(
-            [str(py), "-c", "import skillmatch_client"],
-            cwd=tmp_path,
-            capture_output=True,
-            timeout=60,
-            check=False,
-        )
+        r = sh(py, "-c", "import skillmatch_client", cwd=tmp_path, timeout=60)
         walls.append(time.perf_counter() - t0)
         assert r.returncode == 0
-        out = subprocess.run(
-            [str(py), "-c", TIMING],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=True,
-        ).stdout.split()
+        r = sh(py, "-c", TIMING, cwd=tmp_path, timeout=60)
+        r.check_returncode()
+        out = r.stdout.split()
         splits.append((float(out[0]), float(out[1])))
     sys.stderr.write(
         f"fresh venv: python -c 'import skillmatch_client' wall {min(walls):.3f} s;"

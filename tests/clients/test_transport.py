@@ -68,30 +68,27 @@ class Recorder:
         return a
 
 
+#: How every mock client is made: ``sm.Client(**MOCK, http_client=...)``.
+MOCK: dict[str, Any] = {"base_url": "http://sm.test", "token": "tok"}
+
+
 def make(handler: Handler, **kw: Any) -> tuple[sm.Client, list[float]]:
+    """A client of the mock server ``handler``, and the sleeps of its retries (it sleeps none)."""
     sleeps: list[float] = []
-    c = sm.Client(
-        "http://sm.test",
-        token="tok",
-        http_client=httpx.Client(transport=httpx.MockTransport(handler)),
-        **kw,
-    )
+    c = sm.Client(**MOCK, http_client=httpx.Client(transport=httpx.MockTransport(handler)), **kw)
     c._sleep = sleeps.append
     return c, sleeps
 
 
 def amake(handler: Handler, **kw: Any) -> tuple[sm.AsyncClient, list[float]]:
+    """:func:`make`'s async twin."""
     sleeps: list[float] = []
-    c = sm.AsyncClient(
-        "http://sm.test",
-        token="tok",
-        http_client=httpx.AsyncClient(transport=httpx.MockTransport(handler)),
-        **kw,
-    )
 
     async def sleep(s: float) -> None:
         sleeps.append(s)
 
+    http = httpx.AsyncClient(transport=httpx.MockTransport(handler))
+    c = sm.AsyncClient(**MOCK, http_client=http, **kw)
     c._sleep = sleep
     return c, sleeps
 

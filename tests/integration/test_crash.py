@@ -15,12 +15,12 @@ import httpx
 import pytest
 from sqlalchemy import text
 
-from service.db.engine import make_engine
 from tests.service.support import (
     TOKEN,
     Databases,
     LiveServer,
     backend_params,
+    engine_for,
     library_variant,
     migrated,
 )
@@ -150,7 +150,5 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
     finally:
         server.stop()
     if backend == "sqlite":
-        engine = make_engine(url, pool=False)
-        with engine.connect() as conn:
+        with engine_for(url) as engine, engine.connect() as conn:
             assert conn.execute(text("PRAGMA integrity_check")).scalar() == "ok"
-        engine.dispose()

@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
 
-from tests.service.support import ROOT
+from service import devserver
 
-# A CIC pretraining that takes a few seconds (progress every 20 updates).
-TINY_HP = {
-    "n_envs": 32,
-    "batch_size": 128,
-    "learning_starts": 1024,
-    "buffer_size": 20000,
-    "hidden": 64,
-    "log_every": 20,
-}
+TINY_HP = devserver.TINY_PRETRAIN_HP  # a CIC pretraining that takes a few seconds
 # Finetune hyperparameters for tiny budgets.
 FAST_FT = {
     "n_envs": 16,
@@ -55,64 +42,20 @@ def pretrain_body(steps: int, library: str, seed: int = 0, **extra: Any) -> dict
     }
 
 
-@dataclass
-class WorkerProc:
-    proc: subprocess.Popen[bytes]
-    log_path: Path
-    name: str
-
-    def kill(self) -> None:
-        """kill -9: no handlers, no release, the lease just goes stale."""
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGKILL)
-        self.proc.wait(timeout=30)
-
-    def stop(self, timeout: float = 60) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        return int(self.proc.returncode)
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-
 def start_worker(
     data_dir: Path, database_url: str, name: str, lease_seconds: float = LEASE_S, **env: str
-) -> WorkerProc:
+) -> devserver.Process:
     """``skillmatch worker`` in a subprocess sharing the server's data dir (artifact store)."""
     data_dir.mkdir(parents=True, exist_ok=True)
-    log_path = data_dir / f"worker-{name}-{int(time.time() * 1000)}.log"
-    full_env = {
-        **os.environ,
-        "SKILLMATCH_DATA_DIR": str(data_dir),
+    settings = {
         "SKILLMATCH_DATABASE_URL": database_url,
         "SKILLMATCH_LEASE_SECONDS": str(lease_seconds),
         "OMP_NUM_THREADS": "1",
         "PYTHONUNBUFFERED": "1",
         **env,
     }
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service.cli",
-                "worker",
-                "--poll-interval",
-                "0.2",
-                "--worker-id",
-                name,
-            ],
-            env=full_env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            cwd=ROOT,
-        )
-    return WorkerProc(proc, log_path, name)
+    log_path = data_dir / f"worker-{name}-{int(time.time() * 1000)}.log"
+    return devserver.start_worker(devserver.environment(data_dir, settings), log_path, name)
 
 
 def wait_for(

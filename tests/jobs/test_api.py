@@ -3,7 +3,9 @@ and evaluate / finetune jobs run end to end by ``serve``'s in-process worker."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
+from functools import partial
 from pathlib import Path
 
 import httpx
@@ -11,37 +13,35 @@ import pytest
 import torch
 
 from tests.jobs.support import FAST_FT, GOAL, all_events, pretrain_body, wait_for, wait_terminal
-from tests.service.support import TOKEN, Databases, LiveServer, live_server, migrated
+from tests.service.support import TOKEN, Databases, LiveServer, assert_error, fresh_live_server
 from trainer.library import load_library
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.spec import compile_task
 
 OTHER_TOKEN = "another-token-9876543210"
 LIB = "planar-default"
-
-
-def assert_error(r: httpx.Response, status: int, code: str | None = None) -> dict:
-    assert r.status_code == status, r.text
-    body = r.json()
-    assert set(body) == {"error"} and {"code", "message", "detail"} <= set(body["error"])
-    if code is not None:
-        assert body["error"]["code"] == code, body
-    return body["error"]
+ServerFactory = Callable[..., AbstractContextManager[LiveServer]]
 
 
 @pytest.fixture(scope="module")
-def idle_server(
+def sqlite_server(
     databases: Databases, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
+) -> ServerFactory:
+    """``with sqlite_server(tag, **settings) as s``: a live server with the tiny library on a
+    fresh SQLite database."""
+    return partial(
+        fresh_live_server,
+        backend="sqlite",
+        databases=databases,
+        library_path=tiny_library_path,
+        tmp_path_factory=tmp_path_factory,
+    )
+
+
+@pytest.fixture(scope="module")
+def idle_server(sqlite_server: ServerFactory) -> Iterator[LiveServer]:
     """No worker: submitted jobs stay queued."""
-    url = migrated(databases.new("sqlite", "jobs-api"))
-    with live_server(
-        tmp_path_factory.mktemp("jobs-idle"),
-        url,
-        tiny_library_path,
-        SKILLMATCH_WORKER="false",
-        SKILLMATCH_TOKENS=f"{TOKEN},{OTHER_TOKEN}",
-    ) as s:
+    with sqlite_server("jobs-idle", SKILLMATCH_TOKENS=f"{TOKEN},{OTHER_TOKEN}") as s:
         yield s
 
 
@@ -241,17 +241,9 @@ def test_cancel_a_queued_job_and_404s(c: httpx.Client) -> None:
 
 
 @pytest.fixture(scope="module")
-def busy_server(
-    databases: Databases, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    url = migrated(databases.new("sqlite", "jobs-e2e"))
-    with live_server(
-        tmp_path_factory.mktemp("jobs-busy"),
-        url,
-        tiny_library_path,
-        SKILLMATCH_WORKER="true",
-        SKILLMATCH_LEASE_SECONDS="3",
-    ) as s:
+def busy_server(sqlite_server: ServerFactory) -> Iterator[LiveServer]:
+    """With ``serve``'s in-process worker."""
+    with sqlite_server("jobs-busy", SKILLMATCH_WORKER="true", SKILLMATCH_LEASE_SECONDS="3") as s:
         yield s
 
 

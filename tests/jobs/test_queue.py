@@ -14,7 +14,7 @@ from sqlalchemy import func, select, update
 
 from service.config import Settings
 from service.db.models import LibraryVersion
-from service.jobs import kinds, queue
+from service.jobs import kinds, queue, reads
 from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, Job, JobEvent
 from service.jobs.queue import LeaseLost
 from service.jobs.runner import LEASE_LOST, JobContext, JobStopped, run_job
@@ -69,7 +69,7 @@ def add(
 
 def row(state: ServiceState, job_id: str) -> Job:
     with state.sessions() as s:
-        return queue.get_job(s, job_id)
+        return reads.get_job(s, job_id)
 
 
 def expire(state: ServiceState, job_id: str) -> None:

@@ -7,14 +7,14 @@ import dataclasses
 import pytest
 from pydantic import TypeAdapter, ValidationError
 
-from service.jobs.schemas import (
+from service.jobs.params import (
     MAX_FINETUNE_STEPS,
     MAX_PRETRAIN_STEPS,
     EvalBudgetBody,
     FinetuneHyperparameters,
-    JobCreate,
     PretrainHyperparameters,
 )
+from service.jobs.schemas import JobCreate
 from trainer.evaluate import EvalBudget
 from trainer.finetune import FinetuneConfig
 from trainer.pretrain_cic import CICConfig

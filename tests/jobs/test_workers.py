@@ -10,10 +10,10 @@ from pathlib import Path
 import httpx
 import pytest
 
+from service.devserver import Process
 from service.jobs.runner import heartbeat_interval
 from tests.jobs.support import (
     LEASE_S,
-    WorkerProc,
     all_events,
     pretrain_body,
     start_worker,
@@ -27,12 +27,12 @@ from tests.service.support import Databases, LiveServer, backend_params, live_se
 @pytest.fixture()
 def cluster(
     request: pytest.FixtureRequest, databases: Databases, tiny_library_path: Path, tmp_path: Path
-) -> Iterator[tuple[LiveServer, str, list[WorkerProc]]]:
+) -> Iterator[tuple[LiveServer, str, list[Process]]]:
     """A server without a worker, its DB URL, and a list the test adds workers to (all are
     stopped at the end)."""
     backend = getattr(request, "param", "sqlite")
     url = migrated(databases.new(backend, "workers"))
-    workers: list[WorkerProc] = []
+    workers: list[Process] = []
     with live_server(
         tmp_path / "data",
         url,

@@ -6,7 +6,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.support import Databases, LiveServer, backend_params, live_server, migrated
+from tests.service.support import Databases, LiveServer, backend_params, fresh_live_server
 
 
 @pytest.fixture(scope="session")
@@ -26,8 +26,7 @@ def server(
     backend: str, databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[LiveServer]:
     """A live server with auth on (tests.service.support.TOKEN), migrated fresh DB."""
-    url = migrated(databases.new(backend, "api"))
-    with live_server(tmp_path_factory.mktemp(f"server-{backend}"), url, library_path) as s:
+    with fresh_live_server("api", backend, databases, library_path, tmp_path_factory) as s:
         yield s
 
 

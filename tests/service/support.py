@@ -3,12 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
-import socket
 import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -20,8 +16,9 @@ from typing import Any
 import httpx
 import pytest
 from sqlalchemy import text
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import Engine, make_url
 
+from service import devserver
 from service.db import migrate
 from service.db.engine import make_engine
 
@@ -37,10 +34,20 @@ def backend_params() -> list[Any]:
     ]
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+@contextmanager
+def engine_for(url: str) -> Iterator[Engine]:
+    """An engine without a connection pool, disposed of at the end."""
+    engine = make_engine(url, pool=False)
+    try:
+        yield engine
+    finally:
+        engine.dispose()
+
+
+def _autocommit(url: str, statement: str) -> None:
+    """One statement outside a transaction (CREATE DATABASE and DROP DATABASE need that)."""
+    with engine_for(url) as engine, engine.connect() as conn:
+        conn.execution_options(isolation_level="AUTOCOMMIT").execute(text(statement))
 
 
 class Databases:
@@ -52,9 +59,6 @@ class Databases:
         self.pg_url = pg_url
         self.pg_db: str | None = None
 
-    def _admin(self, url: str) -> Any:
-        return make_engine(url, pool=False)
-
     def new(self, backend: str, tag: str = "db") -> str:
         if backend == "sqlite":
             d = self.tmp / f"{tag}-{uuid.uuid4().hex[:8]}"
@@ -64,42 +68,27 @@ class Databases:
             pytest.skip("SKILLMATCH_TEST_PG_URL is not set")
         if self.pg_db is None:
             name = f"skillmatch_test_{uuid.uuid4().hex[:10]}"
-            admin = self._admin(self.pg_url)
-            try:
-                with admin.connect().execution_options(isolation_level="AUTOCOMMIT") as c:
-                    c.execute(text(f'CREATE DATABASE "{name}"'))
-            finally:
-                admin.dispose()
+            _autocommit(self.pg_url, f'CREATE DATABASE "{name}"')
             self.pg_db = name
         schema = f"{tag}_{uuid.uuid4().hex[:10]}".lower()
         db_url = make_url(self.pg_url).set(database=self.pg_db)
-        engine = self._admin(db_url.render_as_string(hide_password=False))
-        try:
-            with engine.begin() as c:
-                c.execute(text(f'CREATE SCHEMA "{schema}"'))
-        finally:
-            engine.dispose()
+        with (
+            engine_for(db_url.render_as_string(hide_password=False)) as engine,
+            engine.begin() as c,
+        ):
+            c.execute(text(f'CREATE SCHEMA "{schema}"'))
         return db_url.update_query_dict({"options": f"-csearch_path={schema}"}).render_as_string(
             hide_password=False
         )
 
     def drop_all(self) -> None:
-        if not self.pg_url or self.pg_db is None:
-            return
-        admin = self._admin(self.pg_url)
-        try:
-            with admin.connect().execution_options(isolation_level="AUTOCOMMIT") as c:
-                c.execute(text(f'DROP DATABASE IF EXISTS "{self.pg_db}" WITH (FORCE)'))
-        finally:
-            admin.dispose()
+        if self.pg_url and self.pg_db is not None:
+            _autocommit(self.pg_url, f'DROP DATABASE IF EXISTS "{self.pg_db}" WITH (FORCE)')
 
 
 def migrated(url: str) -> str:
-    engine = make_engine(url, pool=False)
-    try:
+    with engine_for(url) as engine:
         migrate.upgrade(engine)
-    finally:
-        engine.dispose()
     return url
 
 
@@ -110,83 +99,50 @@ class LiveServer:
     data_dir: Path
     database_url: str
     env: dict[str, str] = field(default_factory=dict)
-    proc: subprocess.Popen[bytes] | None = None
-    port: int = 0
-    log_path: Path | None = None
+    process: devserver.Server | None = None
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        assert self.process is not None, "the server was not started"
+        return self.process.url
+
+    @property
+    def proc(self) -> subprocess.Popen[bytes] | None:
+        return self.process.proc if self.process else None
 
     @property
     def artifact_dir(self) -> Path:
         return self.data_dir / "artifacts"
 
     def start(self, timeout: float = 90.0, expect_ready: bool = True) -> LiveServer:
-        self.port = free_port()
-        env = {
-            **os.environ,
-            "SKILLMATCH_DATA_DIR": str(self.data_dir),
+        """Start it (again: on a new port); unless ``expect_ready`` is False, wait for
+        /healthz (``devserver.ServerNotReady``, with the server's log, if it never answers)."""
+        settings = {
             "SKILLMATCH_DATABASE_URL": self.database_url,
             "PYTHONUNBUFFERED": "1",
             "OMP_NUM_THREADS": "1",
             **self.env,
         }
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.log_path = self.data_dir / f"server-{int(time.time() * 1000)}.log"
-        log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "service.app:create_app",
-                "--factory",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-                "--log-level",
-                "warning",
-                "--no-access-log",
-            ],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            cwd=ROOT,
+        log_path = self.data_dir / f"server-{int(time.time() * 1000)}.log"
+        self.process = devserver.start_server(
+            devserver.environment(self.data_dir, settings), log_path
         )
-        log.close()
-        if not expect_ready:
-            return self
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited with {self.proc.returncode}:\n{self.log()}")
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError(f"server did not come up in {timeout} s:\n{self.log()}")
+        if expect_ready:
+            self.process.wait_ready(timeout=timeout)
+        return self
 
     def log(self) -> str:
-        return self.log_path.read_text(errors="replace") if self.log_path else ""
+        return self.process.log() if self.process else ""
 
     def kill(self) -> None:
         """SIGKILL: no shutdown handlers, no flushing."""
-        if self.proc is not None and self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(timeout=10)
+        if self.process is not None:
+            self.process.kill()
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.kill()
+        if self.process is not None:
+            self.process.stop(timeout=15)
 
     def client(self, token: str | None = TOKEN, timeout: float = 60.0) -> httpx.Client:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -209,6 +165,32 @@ def live_server(
         yield server
     finally:
         server.stop()
+
+
+@contextmanager
+def fresh_live_server(
+    tag: str,
+    backend: str,
+    databases: Databases,
+    library_path: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    **env: str,
+) -> Iterator[LiveServer]:
+    """``live_server`` on a newly migrated ``backend`` database, with its data in a new
+    temporary directory (both named after ``tag``)."""
+    url = migrated(databases.new(backend, tag))
+    with live_server(tmp_path_factory.mktemp(f"{tag}-{backend}"), url, library_path, **env) as s:
+        yield s
+
+
+def assert_error(r: httpx.Response, status: int, code: str | None = None) -> Any:
+    """``r`` is an error ``status`` (with ``code``) in the one JSON error shape: its "error"."""
+    assert r.status_code == status, r.text
+    body = r.json()
+    assert set(body) == {"error"} and {"code", "message", "detail"} <= set(body["error"]), body
+    if code is not None:
+        assert body["error"]["code"] == code, body
+    return body["error"]
 
 
 def library_variant(src: Path, dst: Path, **extra: Any) -> Path:

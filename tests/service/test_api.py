@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.support import LiveServer, library_variant
+from tests.service.support import LiveServer, assert_error, library_variant
 
 TASK = {"reward": "-dist(pos, [50, -30])"}
 WAYPOINTS = {
@@ -22,17 +22,14 @@ WAYPOINTS = {
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def assert_error(r: httpx.Response, status: int, code: str | None = None) -> dict:
-    assert r.status_code == status, r.text
-    body = r.json()
-    assert set(body) == {"error"} and {"code", "message", "detail"} <= set(body["error"]), body
-    if code is not None:
-        assert body["error"]["code"] == code, body
-    return body["error"]
-
-
 def unique(prefix: str) -> str:
     return f"{prefix}-{uuid.uuid4().hex[:8]}"
+
+
+def select(
+    client: httpx.Client, library: str = "planar-default", task: dict = TASK, **fields: object
+) -> httpx.Response:
+    return client.post("/select", json={"library": library, "task": task, **fields})
 
 
 def register(client: httpx.Client, name: str, path: Path, **extra: object) -> httpx.Response:
@@ -76,7 +73,7 @@ def test_select_resolves_every_ref_form(client: httpx.Client) -> None:
         "planar-default:stable",
         "planar-default:latest",
     ]:
-        r = client.post("/select", json={"library": ref, "task": TASK, "seed": 1})
+        r = select(client, ref, seed=1)
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["library"]["name"] == "planar-default" and body["library"]["version"] == 1
@@ -90,8 +87,8 @@ def test_select_resolves_every_ref_form(client: httpx.Client) -> None:
 
 
 def test_selection_is_stored_and_deterministic(client: httpx.Client) -> None:
-    a = client.post("/select", json={"library": "planar-default", "task": TASK, "seed": 7}).json()
-    b = client.post("/select", json={"library": "planar-default", "task": TASK, "seed": 7}).json()
+    a = select(client, seed=7).json()
+    b = select(client, seed=7).json()
     assert a["id"] != b["id"] and a["skill"] == b["skill"] and a["epic_loss"] == b["epic_loss"]
     assert b["cache"] == {"context": True, "task": True}
     got = client.get(f"/selections/{a['id']}").json()
@@ -113,10 +110,7 @@ def test_selection_is_stored_and_deterministic(client: httpx.Client) -> None:
     ],
 )
 def test_methods_and_budgets(client: httpx.Client, method: str, budget: dict, scored: int) -> None:
-    r = client.post(
-        "/select",
-        json={"library": "planar-default", "task": TASK, "method": method, "budget": budget},
-    )
+    r = select(client, method=method, budget=budget)
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["method"] == method and body["candidates_scored"] == scored
@@ -124,14 +118,8 @@ def test_methods_and_budgets(client: httpx.Client, method: str, budget: dict, sc
 
 
 def test_waypoints_and_landscape(client: httpx.Client) -> None:
-    r = client.post(
-        "/select",
-        json={
-            "library": "planar-default:stable",
-            "task": WAYPOINTS,
-            "method": "random",
-            "budget": {"n_candidates": 500},
-        },
+    r = select(
+        client, "planar-default:stable", WAYPOINTS, method="random", budget={"n_candidates": 500}
     )
     assert r.status_code == 200, r.text
     body = r.json()
@@ -141,43 +129,28 @@ def test_waypoints_and_landscape(client: httpx.Client) -> None:
     assert img.status_code == 200 and img.headers["content-type"] == "image/png"
     assert img.content.startswith(PNG)
     assert_error(client.get(body["landscape_url"], params={"segment": 2}), 422, "invalid_segment")
-    single = client.post("/select", json={"library": "planar-default", "task": TASK}).json()
+    single = select(client).json()
     img = client.get(f"/selections/{single['id']}/landscape.png")
     assert img.status_code == 200 and img.content.startswith(PNG)
     assert_error(client.get("/selections/nope/landscape.png"), 404, "selection_not_found")
 
 
 def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
-    req = {
-        "library": "planar-default",
-        "task": TASK,
-        "method": "grid",
-        "sampling": {"kind": "workspace", "n_pearson": 256, "n_canonical": 128},
-    }
-    first = client.post("/select", json=req).json()
-    second = client.post("/select", json=req).json()
+    workspace = {"kind": "workspace", "n_pearson": 256, "n_canonical": 128}
+    first = select(client, method="grid", sampling=workspace).json()
+    second = select(client, method="grid", sampling=workspace).json()
     assert first["sampling"]["kind"] == "workspace" and first["sampling"]["n_pearson"] == 256
     assert first["cache"]["context"] is False and second["cache"]["context"] is True
     assert first["sampling"]["offsets"] == "cube"  # the recommended offsets went with "local"
     # The planar library's own recommendation: local pairs on its stored transitions' offsets.
-    plain = client.post("/select", json={"library": "planar-default", "task": TASK}).json()
+    plain = select(client).json()
     assert plain["sampling"]["kind"] == "local" and plain["sampling"]["offsets"] == "transitions"
     assert plain["sampling"]["skill_reward"] == "logit"
     # The sharpened vmf reward on request; too many canonical pairs for it is a clear 422.
-    vmf = client.post(
-        "/select",
-        json={
-            "library": "planar-default",
-            "task": TASK,
-            "sampling": {"skill_reward": "vmf", "n_canonical": 16, "n_pearson": 256},
-        },
-    )
+    vmf = select(client, sampling={"skill_reward": "vmf", "n_canonical": 16, "n_pearson": 256})
     assert vmf.status_code == 200, vmf.text
     assert vmf.json()["sampling"]["skill_reward"] == "vmf" and 0 <= vmf.json()["epic_loss"] <= 1
-    bad = client.post(
-        "/select",
-        json={"library": "planar-default", "task": TASK, "sampling": {"skill_reward": "vmf"}},
-    )
+    bad = select(client, sampling={"skill_reward": "vmf"})
     assert_error(bad, 422, "invalid_sampling")
     assert "fewer canonical samples" in bad.json()["error"]["message"]
     metrics = client.get("/metrics").text
@@ -185,90 +158,37 @@ def test_sampling_override_gets_its_own_context(client: httpx.Client) -> None:
     assert 'skillmatch_selections_total{method="grid"}' in metrics
 
 
-def test_select_errors(client: httpx.Client) -> None:
-    err = assert_error(
-        client.post(
-            "/select", json={"library": "planar-default", "task": {"reward": "-dist(poss, [1, 2])"}}
-        ),
-        422,
-        "spec_error",
-    )
+def test_spec_errors_point_at_the_span(client: httpx.Client) -> None:
+    err = assert_error(select(client, task={"reward": "-dist(poss, [1, 2])"}), 422, "spec_error")
     assert err["detail"]["span"] == [6, 10] and err["detail"]["location"] == "reward"
     assert "did you mean 'pos'" in err["message"]
-    err = assert_error(
-        client.post(
-            "/select",
-            json={
-                "library": "planar-default",
-                "task": {
-                    "waypoints": [{"reward": "pos.x", "steps": 5}, {"reward": "1 +", "steps": 5}]
-                },
-            },
-        ),
-        422,
-        "spec_error",
-    )
+    waypoints = {"waypoints": [{"reward": "pos.x", "steps": 5}, {"reward": "1 +", "steps": 5}]}
+    err = assert_error(select(client, task=waypoints), 422, "spec_error")
     assert err["detail"]["location"] == "waypoints[1].reward" and err["detail"]["span"]
-    assert_error(
-        client.post("/select", json={"library": "planar-default", "task": {"x": 1}}),
-        422,
-        "spec_error",
-    )
-    assert_error(
-        client.post("/select", json={"library": "no-such-lib", "task": TASK}),
-        404,
-        "library_not_found",
-    )
-    assert_error(
-        client.post("/select", json={"library": "planar-default@99", "task": TASK}),
-        404,
-        "version_not_found",
-    )
-    assert_error(
-        client.post("/select", json={"library": "planar-default:nope", "task": TASK}),
-        404,
-        "alias_not_found",
-    )
-    assert_error(
-        client.post("/select", json={"library": "Bad Ref!", "task": TASK}), 422, "invalid_reference"
-    )
-    assert_error(
-        client.post(
-            "/select",
-            json={
-                "library": "planar-default",
-                "task": TASK,
-                "method": "cem",
-                "budget": {"n_points": 3},
-            },
-        ),
-        422,
-        "invalid_budget",
-    )
-    assert_error(
-        client.post(
-            "/select",
-            json={
-                "library": "planar-default",
-                "task": TASK,
-                "budget": {"samples": 10, "elites": 20},
-            },
-        ),
-        422,
-        "invalid_budget",
-    )
-    assert_error(
-        client.post(
-            "/select", json={"library": "planar-default", "task": TASK, "method": "annealing"}
-        ),
-        422,
-        "validation_error",
-    )
-    assert_error(
-        client.post("/select", content=b"{not json", headers={"content-type": "application/json"}),
-        422,
-        "validation_error",
-    )
+
+
+@pytest.mark.parametrize(
+    ("library", "fields", "status", "code"),
+    [
+        ("planar-default", {"task": {"x": 1}}, 422, "spec_error"),
+        ("no-such-lib", {}, 404, "library_not_found"),
+        ("planar-default@99", {}, 404, "version_not_found"),
+        ("planar-default:nope", {}, 404, "alias_not_found"),
+        ("Bad Ref!", {}, 422, "invalid_reference"),
+        ("planar-default", {"method": "cem", "budget": {"n_points": 3}}, 422, "invalid_budget"),
+        ("planar-default", {"budget": {"samples": 10, "elites": 20}}, 422, "invalid_budget"),
+        ("planar-default", {"method": "annealing"}, 422, "validation_error"),
+    ],
+)
+def test_select_errors(
+    client: httpx.Client, library: str, fields: dict, status: int, code: str
+) -> None:
+    assert_error(select(client, library, **fields), status, code)
+
+
+def test_select_body_must_be_json(client: httpx.Client) -> None:
+    r = client.post("/select", content=b"{not json", headers={"content-type": "application/json"})
+    assert_error(r, 422, "validation_error")
 
 
 def test_error_shape_for_unknown_routes_and_methods(client: httpx.Client) -> None:
@@ -315,12 +235,7 @@ def test_write_endpoints_need_the_token(server: LiveServer, library_path: Path) 
         assert r.headers.get("www-authenticate") == "Bearer"
         # reads and /select stay open
         assert anon.get("/libraries").status_code == 200
-        assert (
-            anon.post(
-                "/select", json={"library": "planar-default", "task": TASK, "method": "grid"}
-            ).status_code
-            == 200
-        )
+        assert select(anon, method="grid").status_code == 200
 
 
 # --- registry ------------------------------------------------------------------------------
@@ -346,7 +261,7 @@ def test_register_versions_idempotently(
     assert (
         lib["latest_version"] == 2 and lib["version_count"] == 2 and lib["aliases"] == {"beta": 2}
     )
-    r = client.post("/select", json={"library": name, "task": TASK, "method": "grid"}).json()
+    r = select(client, name, method="grid").json()
     assert r["library"]["version"] == 2
     # pagination: newest first, one per page
     p1 = client.get(f"/libraries/{name}/versions", params={"limit": 1}).json()
@@ -411,12 +326,7 @@ def test_aliases_and_history(client: httpx.Client, library_path: Path, tmp_path:
     register(client, name, library_variant(library_path, tmp_path / "b", note="b"))
     r = client.put(f"/libraries/{name}/aliases/prod", json={"version": 1})
     assert r.status_code == 200 and r.json()["ref"] == f"{name}:prod" and r.json()["version"] == 1
-    assert (
-        client.post(
-            "/select", json={"library": f"{name}:prod", "task": TASK, "method": "grid"}
-        ).json()["library"]["version"]
-        == 1
-    )
+    assert select(client, f"{name}:prod", method="grid").json()["library"]["version"] == 1
     client.put(f"/libraries/{name}/aliases/prod", json={"version": 2})
     client.put(f"/libraries/{name}/aliases/prod", json={"version": 2})  # no move: no event
     client.put(f"/libraries/{name}/aliases/canary", json={"version": 2})
@@ -466,7 +376,7 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     name = unique("corrupt")
     src = library_variant(library_path, tmp_path / "c", note="to be corrupted")
     digest = register(client, name, src).json()["digest"]
-    ok = client.post("/select", json={"library": name, "task": TASK, "method": "grid"})
+    ok = select(client, name, method="grid")
     assert ok.status_code == 200
     stored = server.artifact_dir / digest
     manifest = json.loads((stored / "manifest.json").read_text())
@@ -474,9 +384,7 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     victim.write_bytes(bytes(data))
-    err = assert_error(
-        client.post("/select", json={"library": name, "task": TASK}), 409, "artifact_corrupted"
-    )
+    err = assert_error(select(client, name), 409, "artifact_corrupted")
     assert err["detail"]["digest"] == digest
     assert_error(client.get(f"/libraries/{name}/versions/1/verify"), 409, "artifact_corrupted")
     assert_error(
@@ -484,18 +392,10 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     )
     # metadata and other libraries keep working
     assert client.get(f"/libraries/{name}/versions/1").status_code == 200
-    assert (
-        client.post(
-            "/select", json={"library": "planar-default", "task": TASK, "method": "grid"}
-        ).status_code
-        == 200
-    )
+    assert select(client, method="grid").status_code == 200
     # registering the good bytes again heals the stored copy
     assert register(client, name, src).json()["version"] == 1
-    assert (
-        client.post("/select", json={"library": name, "task": TASK, "method": "grid"}).status_code
-        == 200
-    )
+    assert select(client, name, method="grid").status_code == 200
 
 
 # --- other algorithms and envs through the same API ------------------------------------------
@@ -523,11 +423,11 @@ def test_dads_and_fetch_libraries_select_through_the_same_api(
         ),
     ):
         assert register(client, name, path).status_code == 201
-        r = client.post("/select", json={"library": name, "task": task, "method": "cem"})
+        r = select(client, name, task, method="cem")
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["env_samples"] == 0 and 0.0 <= body["epic_loss"] <= 1.0
         lib = client.get(f"/libraries/{name}/versions/1").json()
         assert len(body["skill"]) == lib["skill_dim"]
-    bad = client.post("/select", json={"library": name, "task": TASK})  # pos is not a Fetch feature
+    bad = select(client, name)  # pos is not a Fetch feature
     assert bad.status_code == 422 and "grip" in bad.text

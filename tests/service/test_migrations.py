@@ -8,23 +8,37 @@ import sys
 from pathlib import Path
 
 import pytest
+from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect
+from sqlalchemy.engine import Engine
 
 from service.db import migrate
 from service.db.base import Base
-from service.db.engine import make_engine
-from tests.service.support import ROOT, Databases, LiveServer, backend_params, migrated
+from tests.service.support import (
+    ROOT,
+    Databases,
+    LiveServer,
+    backend_params,
+    engine_for,
+    live_server,
+    migrated,
+)
 
 TABLES = {"libraries", "library_versions", "aliases", "alias_events", "selections"}
 
 
+def downgrade_to_base(engine: Engine) -> None:
+    cfg = migrate.alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.downgrade(cfg, "base")
+
+
 @pytest.mark.parametrize("backend", backend_params())
 def test_upgrade_head_on_empty_db_matches_models(backend: str, databases: Databases) -> None:
-    url = databases.new(backend, "mig")
-    engine = make_engine(url, pool=False)
-    try:
+    with engine_for(databases.new(backend, "mig")) as engine:
         assert not migrate.migration_state(engine).is_current
         migrate.upgrade(engine)
         assert migrate.migration_state(engine).is_current
@@ -34,26 +48,15 @@ def test_upgrade_head_on_empty_db_matches_models(backend: str, databases: Databa
             diff = compare_metadata(ctx, Base.metadata)
         assert diff == [], f"models and migrations disagree: {diff}"
         migrate.upgrade(engine)  # idempotent
-    finally:
-        engine.dispose()
 
 
 @pytest.mark.parametrize("backend", backend_params())
 def test_downgrade_to_base_and_back(backend: str, databases: Databases) -> None:
-    from alembic import command
-
-    url = migrated(databases.new(backend, "down"))
-    engine = make_engine(url, pool=False)
-    try:
-        cfg = migrate.alembic_config()
-        with engine.begin() as conn:
-            cfg.attributes["connection"] = conn
-            command.downgrade(cfg, "base")
+    with engine_for(migrated(databases.new(backend, "down"))) as engine:
+        downgrade_to_base(engine)
         assert not (TABLES & set(inspect(engine).get_table_names()))
         migrate.upgrade(engine)
         assert migrate.migration_state(engine).is_current
-    finally:
-        engine.dispose()
 
 
 def _env(tmp_path: Path, url: str) -> dict[str, str]:
@@ -86,11 +89,8 @@ def test_cli_migrate_and_serve_refuses_unmigrated_db(tmp_path: Path, databases: 
     )
     assert r.returncode == 0, r.stderr
     assert f"-> {', '.join(sorted(migrate.head_revisions()))}" in r.stderr
-    engine = make_engine(url, pool=False)
-    try:
+    with engine_for(url) as engine:
         assert migrate.migration_state(engine).is_current
-    finally:
-        engine.dispose()
 
 
 def test_migrations_dir_is_found_next_to_the_package() -> None:
@@ -100,10 +100,6 @@ def test_migrations_dir_is_found_next_to_the_package() -> None:
 def test_readyz_reports_a_schema_that_is_not_current(
     tmp_path: Path, databases: Databases, library_path: Path
 ) -> None:
-    from alembic import command
-
-    from tests.service.support import live_server
-
     url = migrated(databases.new("sqlite", "ready"))
     with (
         live_server(
@@ -112,14 +108,8 @@ def test_readyz_reports_a_schema_that_is_not_current(
         server.client() as c,
     ):
         assert c.get("/readyz").status_code == 200
-        engine = make_engine(url, pool=False)
-        try:
-            cfg = migrate.alembic_config()
-            with engine.begin() as conn:
-                cfg.attributes["connection"] = conn
-                command.downgrade(cfg, "base")
-        finally:
-            engine.dispose()
+        with engine_for(url) as engine:
+            downgrade_to_base(engine)
         r = c.get("/readyz")
         assert r.status_code == 503
         body = r.json()

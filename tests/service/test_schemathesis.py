@@ -10,12 +10,9 @@ for every operation, its explicit examples plus positive and negative generated 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
-import pytest
 import schemathesis
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
@@ -27,7 +24,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from tests.service.support import TOKEN, Databases, LiveServer, live_server, migrated
+from tests.service.support import TOKEN, LiveServer
 
 MAX_EXAMPLES = 10  # per operation and generation mode
 HEADERS = {"Authorization": f"Bearer {TOKEN}"}
@@ -37,15 +34,6 @@ CHECKS = [
     status_code_conformance,
     content_type_conformance,
 ]
-
-
-@pytest.fixture(scope="module")
-def fuzz_server(
-    backend: str, databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    url = migrated(databases.new(backend, "fuzz"))
-    with live_server(tmp_path_factory.mktemp(f"fuzz-{backend}"), url, library_path) as s:
-        yield s
 
 
 def _run(strategy: Any, base_url: str, counter: list[int]) -> None:
@@ -65,8 +53,9 @@ def _run(strategy: Any, base_url: str, counter: list[int]) -> None:
     check()
 
 
-def test_openapi_contract(fuzz_server: LiveServer) -> None:
-    schema = schemathesis.openapi.from_url(f"{fuzz_server.url}/openapi.json")
+def test_openapi_contract(server: LiveServer) -> None:
+    """Against this module's own server (tests/service/conftest.py: module-scoped)."""
+    schema = schemathesis.openapi.from_url(f"{server.url}/openapi.json")
     failures: list[str] = []
     operations = 0
     calls = [0]
@@ -81,14 +70,14 @@ def test_openapi_contract(fuzz_server: LiveServer) -> None:
         ]
         for strategy, negative in strategies:
             try:
-                _run(strategy, fuzz_server.url, calls)
+                _run(strategy, server.url, calls)
             except Unsatisfiable:
                 if not negative:  # an operation without inputs has no invalid input
                     failures.append(f"{op.label}: no valid input could be generated")
             except Exception as e:  # noqa: BLE001 - collect every operation's failures
                 failures.append(f"{op.label}: {type(e).__name__}: {e}")
     print(f"schemathesis: {operations} operations, {calls[0]} calls, {time.monotonic() - t0:.1f} s")
-    metrics = httpx.get(f"{fuzz_server.url}/metrics").text
+    metrics = httpx.get(f"{server.url}/metrics").text
     statuses = sorted(
         {
             line.split('status="')[1].split('"')[0]

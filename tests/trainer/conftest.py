@@ -1,9 +1,13 @@
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from trainer.epic import SamplingConfig
 from trainer.library import SkillLibrary, load_library
 from trainer.pretrain_cic import CICConfig
 from trainer.train_library import train_library
@@ -17,6 +21,20 @@ TINY = dict(
     hidden=64,
     log_every=50,
 )
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    """``python -m service.cli ARGS`` in a fresh interpreter, as a user runs it (text output)."""
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True
+    )
+
+
+def make_sampling_config(
+    kind: str = "workspace", anchor: str = "each", **fields: Any
+) -> SamplingConfig:
+    """A SamplingConfig whose kind and anchor are the plain strings tests parametrize over."""
+    return SamplingConfig(kind=kind, anchor=anchor, **fields)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="session")

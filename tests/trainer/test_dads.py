@@ -19,6 +19,8 @@ from trainer.agents.dads_dynamics import (
 from trainer.epic import SamplingConfig, canonicalize, make_samples
 from trainer.epic.dads import DADSAblationMatcher, DADSMatchingContext, DADSTaskMatcher
 
+from .conftest import make_sampling_config
+
 LOW = torch.tensor([-10.0, -10.0, -10.0])
 HIGH = torch.tensor([10.0, 10.0, 10.0])
 SCALE = torch.tensor([1.0, 2.0, 0.5])
@@ -38,14 +40,8 @@ def make_dyn(seed: int = 0, components: int = 3, skill_dim: int = 2) -> SkillDyn
 
 
 def cfg(kind: str = "workspace", anchor: str = "each", n: int = 64, m: int = 16) -> SamplingConfig:
-    return SamplingConfig(
-        kind=kind,  # type: ignore[arg-type]
-        anchor=anchor,  # type: ignore[arg-type]
-        n_pearson=n,
-        n_canonical=m,
-        local_scale=2.0,
-        gaussian_sigma=1.5,
-        seed=3,
+    return make_sampling_config(
+        kind, anchor, n_pearson=n, n_canonical=m, local_scale=2.0, gaussian_sigma=1.5, seed=3
     )
 
 

@@ -33,6 +33,8 @@ from trainer.epic import (
     rho_to_distance,
 )
 
+from .conftest import make_sampling_config
+
 LOW = torch.tensor([-128.0, -128.0])
 HIGH = torch.tensor([128.0, 128.0])
 GOAL = torch.tensor([40.0, -20.0], dtype=torch.float64)
@@ -42,14 +44,8 @@ KINDS = ["workspace", "local", "gaussian"]
 def small_cfg(
     kind: str = "workspace", seed: int = 0, n: int = 64, m: int = 48, anchor: str = "each"
 ) -> SamplingConfig:
-    return SamplingConfig(
-        kind=kind,  # type: ignore[arg-type]
-        anchor=anchor,  # type: ignore[arg-type]
-        n_pearson=n,
-        n_canonical=m,
-        local_scale=20.0,
-        gaussian_sigma=8.0,
-        seed=seed,
+    return make_sampling_config(
+        kind, anchor, n_pearson=n, n_canonical=m, local_scale=20.0, gaussian_sigma=8.0, seed=seed
     )
 
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import subprocess
-import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -16,6 +16,8 @@ from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
 from trainer.spec import compile_task, parse_task
+
+from .conftest import run_cli
 
 SMALL = EvalBudget(
     oracle_skills=200,
@@ -156,29 +158,21 @@ def test_waypoints_offline_and_rollout(tiny_library: SkillLibrary) -> None:
     assert roll["env_samples"] == 20 + 40  # segment 1 rolls out 1 segment, segment 2 two
 
 
-def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "select",
-            "--library",
-            str(tiny_library_path),
-            "--task",
-            json.dumps(GOAL),
-            "--method",
-            "random",
-            "--seed",
-            "0",
-            "--json",
-            "--sampling",
-            json.dumps({"n_pearson": 128, "n_canonical": 64}),
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
+def _select_cli(
+    library: Path, task: dict[str, Any], *extra: str
+) -> subprocess.CompletedProcess[str]:
+    """``skillmatch select --json`` of a task on a library."""
+    return run_cli(
+        "select", "--library", str(library), "--task", json.dumps(task), "--json", *extra
     )
+
+
+def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
+    sampling = json.dumps({"n_pearson": 128, "n_canonical": 64})
+    out = _select_cli(
+        tiny_library_path, GOAL, "--method", "random", "--seed", "0", "--sampling", sampling
+    )
+    assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])
     for key in ("skill", "epic_loss", "method", "candidates_scored", "env_samples", "elapsed_ms"):
         assert key in res
@@ -187,19 +181,5 @@ def test_cli_select_prints_the_contract(tiny_library_path: Path) -> None:
 
 def test_cli_select_reports_spec_errors(tiny_library_path: Path) -> None:
     bad = {"reward": "-dist(pso, [1, 2])"}
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "select",
-            "--library",
-            str(tiny_library_path),
-            "--task",
-            json.dumps(bad),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-    )
+    out = _select_cli(tiny_library_path, bad)
     assert out.returncode != 0 and "pos" in out.stderr

@@ -3,7 +3,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,7 +12,7 @@ from trainer.pretrain_cic import CICConfig, pretrain_cic
 from trainer.pretrain_dads import DADSConfig, pretrain_dads
 from trainer.train_library import make_config
 
-from .conftest import TINY
+from .conftest import TINY, run_cli
 
 
 def test_learning_happens_discriminator_rises_well_above_chance() -> None:
@@ -150,24 +149,9 @@ def _pretrain_cli(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[st
         "--set",
         "log_every=5",
     ]
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "pretrain",
-            "--steps",
-            "256",
-            "--seed",
-            "3",
-            "--out",
-            str(tmp_path / "lib"),
-            "--no-progress",
-            *tiny,
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
+    out = str(tmp_path / "lib")
+    return run_cli(
+        "pretrain", "--steps", "256", "--seed", "3", "--out", out, "--no-progress", *tiny, *extra
     )
 
 

@@ -2,53 +2,52 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
 import torch
 from torch import nn
 
 from trainer.agents.nets import BoxNormalizer, center_skill, mlp
 
 
+@dataclass(frozen=True)
+class PolicyShape:
+    """Sizes of a SkillActor, or of a TwinCritic (whose ``obs_dim`` may be a pair of states)."""
+
+    obs_dim: int
+    skill_dim: int
+    action_dim: int
+    hidden: int
+
+    @classmethod
+    def from_dict(cls, entry: Mapping[str, Any]) -> PolicyShape:
+        """From an artifact manifest's ``networks.policy`` entry (``asdict`` of a shape)."""
+        return cls(entry["obs_dim"], entry["skill_dim"], entry["action_dim"], entry["hidden"])
+
+
 class SkillActor(nn.Module):
     """pi(s, z) -> action in [-1, 1]^a. Observations are normalised by the workspace box."""
 
-    def __init__(
-        self,
-        obs_dim: int,
-        skill_dim: int,
-        action_dim: int,
-        hidden: int,
-        low: torch.Tensor,
-        high: torch.Tensor,
-    ) -> None:
+    def __init__(self, shape: PolicyShape, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()
-        self.obs_dim, self.skill_dim, self.action_dim, self.hidden = (
-            obs_dim,
-            skill_dim,
-            action_dim,
-            hidden,
-        )
+        self.shape = shape
+        h = shape.hidden
         self.normalize_obs = BoxNormalizer(low, high)
-        self.net = mlp([obs_dim + skill_dim, hidden, hidden, action_dim])
+        self.net = mlp([shape.obs_dim + shape.skill_dim, h, h, shape.action_dim])
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(torch.cat([self.normalize_obs(obs), center_skill(z)], dim=-1)))
 
 
 class TwinCritic(nn.Module):
-    def __init__(
-        self,
-        obs_dim: int,
-        skill_dim: int,
-        action_dim: int,
-        hidden: int,
-        low: torch.Tensor,
-        high: torch.Tensor,
-    ) -> None:
+    def __init__(self, shape: PolicyShape, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()
         self.normalize_obs = BoxNormalizer(low, high)
-        in_dim = obs_dim + skill_dim + action_dim
-        self.q1 = mlp([in_dim, hidden, hidden, 1])
-        self.q2 = mlp([in_dim, hidden, hidden, 1])
+        in_dim, h = shape.obs_dim + shape.skill_dim + shape.action_dim, shape.hidden
+        self.q1 = mlp([in_dim, h, h, 1])
+        self.q2 = mlp([in_dim, h, h, 1])
 
     def forward(
         self, obs: torch.Tensor, z: torch.Tensor, action: torch.Tensor

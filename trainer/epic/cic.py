@@ -13,18 +13,19 @@ import logging
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Literal, Protocol, cast
 
 import torch
 from torch import Tensor
 
+from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import (
     _EPS64,
     DEFAULT_MAX_PAIRS,
     RewardFn,
     _constant_tol,
     _pairs_reward,
-    canonicalize,
     rho_to_distance,
 )
 from trainer.epic.sampling import EpicSamples
@@ -164,7 +165,8 @@ def _weighted_median(values: Tensor, weights: Tensor) -> Tensor:
     return torch.where(total.squeeze(-1) > 0, med, torch.zeros_like(med))
 
 
-class CICMatchingContext:
+@dataclass(frozen=True, eq=False, repr=False)
+class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
     """State features of a CIC discriminator on fixed EPIC samples, computed once.
 
     Phi_i = g(s_i, s'_i) + gamma mean_j g(s'_i, X_j) - mean_j g(s_i, X_j)   (N, e)
@@ -172,21 +174,12 @@ class CICMatchingContext:
     once; only ``combine`` runs on the 2 N M canonical pairs (chunked, no grad).
     """
 
-    def __init__(
-        self,
-        disc: CICLike,
-        samples: EpicSamples,
-        phi_c: Tensor,
-        sigma: Tensor,
-        g_pairs: Tensor,
-        phi_scale: float,
-    ) -> None:
-        self.disc = disc
-        self.samples = samples
-        self.phi_c = phi_c
-        self.sigma = sigma
-        self.g_pairs = g_pairs
-        self.phi_scale = phi_scale
+    disc: CICLike
+    samples: EpicSamples
+    phi_c: Tensor
+    sigma: Tensor
+    g_pairs: Tensor
+    phi_scale: float
 
     @classmethod
     def build(
@@ -242,11 +235,6 @@ class CICMatchingContext:
         # phi_scale bounds max_i |Phi_i h|, as |h| = 1.
         q_tol = (16.0 * _EPS64 * math.sqrt(self.samples.n) * self.phi_scale) ** 2
         return TaskMatcher(self.disc, self.sigma, self.phi_c.T @ cc, c_norm, q_tol)
-
-    def task_for_reward(self, reward_fn: RewardFn) -> TaskMatcher:
-        """Canonicalise reward_fn on the context's samples and build its matcher."""
-        with torch.no_grad():
-            return self.task(canonicalize(reward_fn, self.samples))
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> AblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""

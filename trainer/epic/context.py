@@ -4,18 +4,22 @@ A context holds a skill discriminator's z-independent work on fixed EPIC samples
 external reward, a matcher whose ``loss`` scores candidate skills. Three satisfy it:
 ``CICMatchingContext`` (the CIC closed form, trainer.epic.cic), ``CICKernelContext`` (the vmf
 skill reward, trainer.epic.kernel) and ``DADSMatchingContext`` (DADS skill dynamics,
-trainer.epic.dads).
+trainer.epic.dads). All three subclass ``CanonicalisingContext``, which gives them
+``task_for_reward`` on top of their own ``task``.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Generic, Protocol, TypeVar
 
+import torch
 from torch import Tensor
 
-from trainer.epic.cic import AblationMetric
-from trainer.epic.distance import RewardFn
+from trainer.epic.distance import RewardFn, canonicalize
 from trainer.epic.sampling import EpicSamples
+
+if TYPE_CHECKING:  # trainer.epic.cic builds on this module
+    from trainer.epic.cic import AblationMetric
 
 
 class Matcher(Protocol):
@@ -41,3 +45,24 @@ class MatchingContext(Protocol):
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> Matcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs, no canonicalisation."""
         ...
+
+
+M = TypeVar("M", bound=Matcher)
+
+
+class CanonicalisingContext(Generic[M]):
+    """The EPIC half of a context: ``task_for_reward`` canonicalises, ``task`` builds the matcher.
+
+    A context subclasses it with its matcher type and defines ``samples`` and ``task``.
+    """
+
+    samples: EpicSamples
+
+    def task(self, c_ext: Tensor) -> M:
+        """Matcher for an external reward given by its canonicalised vector C(r_ext), (N,)."""
+        raise NotImplementedError
+
+    def task_for_reward(self, reward_fn: RewardFn) -> M:
+        """Canonicalise reward_fn on the context's samples and build its matcher."""
+        with torch.no_grad():
+            return self.task(canonicalize(reward_fn, self.samples))

@@ -38,13 +38,8 @@ from torch.utils.checkpoint import checkpoint
 
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
 from trainer.epic.cic import AblationMatcher, AblationMetric, _param_dtype
-from trainer.epic.distance import (
-    RewardFn,
-    _pairs_reward,
-    batched_pearson_rho,
-    canonicalize,
-    rho_to_distance,
-)
+from trainer.epic.context import CanonicalisingContext
+from trainer.epic.distance import RewardFn, _pairs_reward, batched_pearson_rho, rho_to_distance
 from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
@@ -146,7 +141,7 @@ class DADSAblationMatcher(AblationMatcher):
         return self.ctx.intrinsic(z)
 
 
-class DADSMatchingContext:
+class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
     """A SkillDynamics on fixed EPIC samples: the z-independent state encodings, computed once.
 
     Same interface as trainer.epic.cic.CICMatchingContext (``build``, ``task``, ``task_for_reward``,
@@ -300,11 +295,6 @@ class DADSMatchingContext:
     def task(self, c_ext: Tensor) -> DADSTaskMatcher:
         """Matcher for an external reward given by its canonicalised vector C(r_ext), (N,)."""
         return DADSTaskMatcher(self, c_ext)
-
-    def task_for_reward(self, reward_fn: RewardFn) -> DADSTaskMatcher:
-        """Canonicalise reward_fn on the context's samples and build its matcher."""
-        with torch.no_grad():
-            return self.task(canonicalize(reward_fn, self.samples))
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> DADSAblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""

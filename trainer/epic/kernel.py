@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, _embed, _param_dtype
-from trainer.epic.distance import RewardFn, _pairs_reward, canonicalize, pearson_distance_batched
+from trainer.epic.context import CanonicalisingContext
+from trainer.epic.distance import RewardFn, _pairs_reward, pearson_distance_batched
 from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
@@ -81,7 +83,8 @@ class KernelAblationMatcher(AblationMatcher):
         return vmf(_embed(self.disc, z) @ self.g_pairs.T, self.tau)
 
 
-class CICKernelContext:
+@dataclass(frozen=True, eq=False, repr=False)
+class CICKernelContext(CanonicalisingContext[KernelTaskMatcher]):
     """Pair embeddings of a CIC discriminator on fixed EPIC samples, for the vmf reward.
 
     g_direct (N, e) for the Pearson pairs; g_next and g_s (N M, e) for the canonical pairs
@@ -89,21 +92,12 @@ class CICKernelContext:
     Same interface as ``trainer.epic.cic.CICMatchingContext`` (trainer.epic.MatchingContext).
     """
 
-    def __init__(
-        self,
-        disc: CICLike,
-        samples: EpicSamples,
-        tau: float,
-        g_direct: Tensor,
-        g_next: Tensor,
-        g_s: Tensor,
-    ) -> None:
-        self.disc = disc
-        self.samples = samples
-        self.tau = tau
-        self.g_direct = g_direct
-        self.g_next = g_next
-        self.g_s = g_s
+    disc: CICLike
+    samples: EpicSamples
+    tau: float
+    g_direct: Tensor
+    g_next: Tensor
+    g_s: Tensor
 
     @classmethod
     def build(cls, disc: CICLike, samples: EpicSamples, tau: float) -> CICKernelContext:
@@ -136,10 +130,6 @@ class CICKernelContext:
         if c_ext.shape != (self.samples.n,):
             raise ValueError(f"c_ext must be ({self.samples.n},), got {tuple(c_ext.shape)}")
         return KernelTaskMatcher(self, c_ext)
-
-    def task_for_reward(self, reward_fn: RewardFn) -> KernelTaskMatcher:
-        with torch.no_grad():
-            return self.task(canonicalize(reward_fn, self.samples))
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> KernelAblationMatcher:
         return KernelAblationMatcher(self, _pairs_reward(reward_fn, self.samples), metric)

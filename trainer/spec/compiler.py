@@ -193,15 +193,3 @@ def compile_task(
         is_sequence=isinstance(parsed, WaypointsTask),
         spec_hash=spec_hash(parsed),
     )
-
-
-__all__ = [
-    "CompiledSegment",
-    "CompiledTask",
-    "compile_ast",
-    "compile_expression",
-    "compile_goal",
-    "compile_task",
-    "goal_to_ast",
-    "goal_to_source",
-]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -228,6 +229,7 @@ def build(root: Node, schema: FeatureSchema, info: TypeInfo) -> tuple[Fn, bool]:
     return fold(root, make)
 
 
+@dataclass(eq=False, repr=False, slots=True)
 class CompiledReward:
     """A reward ``r(s, s_next) -> (B,)``, compiled once from an expression.
 
@@ -237,25 +239,13 @@ class CompiledReward:
     float dtype. The whole batch is evaluated with vectorised torch ops.
     """
 
-    __slots__ = ("source", "ast", "schema", "uses_prev", "spec_hash", "_fn", "_const")
-
-    def __init__(
-        self,
-        source: str,
-        ast: Node,
-        schema: FeatureSchema,
-        fn: Fn,
-        const: bool,
-        uses_prev: bool,
-        spec_hash: str,
-    ) -> None:
-        self.source = source
-        self.ast = ast
-        self.schema = schema
-        self.uses_prev = uses_prev
-        self.spec_hash = spec_hash
-        self._fn = fn
-        self._const = const
+    source: str
+    ast: Node
+    schema: FeatureSchema
+    _fn: Fn
+    _const: bool
+    uses_prev: bool
+    spec_hash: str
 
     def __call__(self, s: Tensor, s_next: Tensor) -> Tensor:
         s, s_next = self._check(s, s_next)

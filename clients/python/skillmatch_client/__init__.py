@@ -72,49 +72,17 @@ _LAZY: dict[str, str] = {
     "Waypoints": "tasks",
 }
 
-__all__ = [
-    "__version__",
-    "Client",
-    "AsyncClient",
-    "NOT_GIVEN",
-    "NotGiven",
-    "SyncPage",
-    "AsyncPage",
-    "AsyncPaginator",
-    "Goal",
-    "Reward",
-    "Segment",
-    "Waypoints",
-    "SkillmatchError",
-    "APIError",
-    "APIConnectionError",
-    "APITimeoutError",
-    "APIResponseValidationError",
-    "APIStatusError",
-    "BadRequestError",
-    "AuthenticationError",
-    "PermissionDeniedError",
-    "NotFoundError",
-    "ConflictError",
-    "PayloadTooLargeError",
-    "UnprocessableEntityError",
-    "SpecError",
-    "RateLimitError",
-    "InternalServerError",
-    "WaitTimeoutError",
-    "Library",
-    "LibraryVersion",
-    "Alias",
-    "AliasEvent",
-    "Verification",
-    "LibraryRef",
-    "SegmentSkill",
-    "Selection",
-    "Job",
-    "JobError",
-    "JobEvent",
-    "JobProgress",
-]
+# One group a line (what a type checker reads as ``__all__`` too): the clients and pages, the
+# task builders, the exceptions, the response models.
+__all__ = ["__version__", "Client", "AsyncClient", "NOT_GIVEN", "NotGiven"]
+__all__ += ["SyncPage", "AsyncPage", "AsyncPaginator", "Goal", "Reward", "Segment", "Waypoints"]
+__all__ += ["SkillmatchError", "APIError", "APIConnectionError", "APITimeoutError"]
+__all__ += ["APIResponseValidationError", "APIStatusError", "BadRequestError"]
+__all__ += ["AuthenticationError", "PermissionDeniedError", "NotFoundError", "ConflictError"]
+__all__ += ["PayloadTooLargeError", "UnprocessableEntityError", "SpecError", "RateLimitError"]
+__all__ += ["InternalServerError", "WaitTimeoutError"]
+__all__ += ["Library", "LibraryVersion", "Alias", "AliasEvent", "Verification", "LibraryRef"]
+__all__ += ["SegmentSkill", "Selection", "Job", "JobError", "JobEvent", "JobProgress"]
 
 
 def __getattr__(name: str) -> Any:

@@ -8,7 +8,7 @@ import os
 import random
 import time
 from collections.abc import Mapping
-from typing import Any, Generic, Self, TypeVar
+from typing import Any, Generic, Self, TypedDict, TypeVar
 from urllib.parse import quote
 
 import httpx
@@ -61,6 +61,34 @@ class NotGiven:
 
 NOT_GIVEN = NotGiven()
 Timeout = float | httpx.Timeout | None
+
+
+class RequestOptions(TypedDict, total=False):
+    """The keyword options of :meth:`Client.request` (each optional): query ``params`` (None
+    values dropped), a ``json`` body, extra ``headers``, ``timeout`` and ``max_retries`` of this
+    call instead of the client's."""
+
+    params: Mapping[str, Any] | None
+    json: Any
+    headers: Mapping[str, str] | None
+    timeout: Timeout | NotGiven
+    max_retries: int | None
+
+
+class SendArgs(TypedDict):
+    """What every attempt of one request sends (keywords of ``httpx.Client.build_request``)."""
+
+    params: dict[str, Any] | None
+    json: Any
+    headers: dict[str, str]
+    timeout: httpx.Timeout
+
+
+def check_options(fn: str, options: Mapping[str, object], spec: Any) -> None:
+    """Raise Python's ``TypeError`` for a keyword that is no key of ``spec``, the ``TypedDict``
+    of a method's ``**options`` (which only a type checker enforces)."""
+    for key in options.keys() - spec.__required_keys__ - spec.__optional_keys__:
+        raise TypeError(f"{fn}() got an unexpected keyword argument {key!r}")
 
 
 def path(*segments: str | int) -> str:
@@ -241,28 +269,17 @@ class BaseClient(Generic[HttpT]):
             max_retries,
         )
 
-    def _attempts(
-        self,
-        method: str,
-        p: str,
-        *,
-        params: Mapping[str, Any] | None,
-        json: Any,
-        headers: Mapping[str, str] | None,
-        timeout: Timeout | NotGiven,
-        max_retries: int | None,
-    ) -> Attempts:
-        """The attempts of one :meth:`request` (its arguments, resolved)."""
-        return Attempts(
-            self,
-            method,
-            self._url(p),
-            params=self._clean_params(params),
-            json=json,
-            headers=self._headers(headers),
-            timeout=self._timeout(timeout),
-            max_retries=self.max_retries if max_retries is None else max_retries,
-        )
+    def _attempts(self, method: str, p: str, options: RequestOptions) -> Attempts:
+        """The attempts of one :meth:`request` (its options, resolved)."""
+        check_options("request", options, RequestOptions)
+        args: SendArgs = {
+            "params": self._clean_params(options.get("params")),
+            "json": options.get("json"),
+            "headers": self._headers(options.get("headers")),
+            "timeout": self._timeout(options.get("timeout", NOT_GIVEN)),
+        }
+        retries = options.get("max_retries")
+        return Attempts(self, method, self._url(p), args, retries)
 
     # --- responses -------------------------------------------------------------------------
 
@@ -327,31 +344,19 @@ class Attempts:
         client: BaseClient[Any],
         method: str,
         url: str,
-        *,
-        params: dict[str, Any] | None,
-        json: Any,
-        headers: dict[str, str],
-        timeout: httpx.Timeout,
-        max_retries: int,
+        args: SendArgs,
+        max_retries: int | None,
     ) -> None:
         self._client = client
-        self._method, self._url, self._params, self._json = method, url, params, json
-        self._headers, self._timeout = headers, timeout
-        self.max_retries = max_retries
+        self._method, self._url, self._args = method, url, args
+        self.max_retries = client.max_retries if max_retries is None else max_retries
         self.retries_done = 0
 
     def build(self, http: httpx.Client | httpx.AsyncClient) -> httpx.Request:
         """The request of the next attempt (a retry carries its number in a header)."""
         if self.retries_done:
-            self._headers[RETRY_COUNT_HEADER] = str(self.retries_done)
-        return http.build_request(
-            self._method,
-            self._url,
-            params=self._params,
-            json=self._json,
-            headers=self._headers,
-            timeout=self._timeout,
-        )
+            self._args["headers"][RETRY_COUNT_HEADER] = str(self.retries_done)
+        return http.build_request(self._method, self._url, **self._args)
 
     def after_error(self, request: httpx.Request, error: httpx.TransportError) -> float:
         timed_out = isinstance(error, httpx.TimeoutException)

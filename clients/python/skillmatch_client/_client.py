@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Awaitable, Callable, Mapping
-from types import TracebackType
-from typing import Any, TypeVar
+from collections.abc import Awaitable, Callable
+from typing import Any, TypeVar, Unpack
 
 import anyio
 import httpx
 
-from skillmatch_client._base import NOT_GIVEN, Attempts, BaseClient, NotGiven, Timeout
+from skillmatch_client._base import (
+    NOT_GIVEN,
+    Attempts,
+    BaseClient,
+    NotGiven,
+    RequestOptions,
+    Timeout,
+)
 from skillmatch_client.resources.jobs import AsyncJobs, Jobs
 from skillmatch_client.resources.libraries import AsyncLibraries, Libraries
-from skillmatch_client.resources.selections import AsyncSelections, Selections
+from skillmatch_client.resources.selections import AsyncSelections, Selections, SelectOptions
 from skillmatch_client.tasks import TaskLike
 from skillmatch_client.types import Selection
 
@@ -42,28 +48,11 @@ class Client(BaseClient[httpx.Client]):
 
     # --- the one request loop --------------------------------------------------------------
 
-    def request(
-        self,
-        method: str,
-        path: str,
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-        max_retries: int | None = None,
-    ) -> httpx.Response:
-        """Send one API request (with retries); the response of a 2xx/3xx, else raise."""
-        attempts = self._attempts(
-            method,
-            path,
-            params=params,
-            json=json,
-            headers=headers,
-            timeout=timeout,
-            max_retries=max_retries,
-        )
-        return self._send(attempts)
+    def request(self, method: str, path: str, **options: Unpack[RequestOptions]) -> httpx.Response:
+        """Send one API request (with retries); the response of a 2xx/3xx, else raise. The
+        options (:class:`RequestOptions`): ``params``, ``json``, ``headers``, ``timeout``,
+        ``max_retries``."""
+        return self._send(self._attempts(method, path, options))
 
     def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
@@ -82,31 +71,13 @@ class Client(BaseClient[httpx.Client]):
     # --- top-level operations --------------------------------------------------------------
 
     def select(
-        self,
-        library: str,
-        task: TaskLike,
-        method: str = "cem",
-        *,
-        metric: str | None = None,
-        variant: str | None = None,
-        seed: int | None = None,
-        sampling: Mapping[str, Any] | None = None,
-        budget: Mapping[str, Any] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
     ) -> Selection:
         """Select the skill (or one skill per waypoint) whose intrinsic reward best matches
-        ``task``. ``library`` is ``name`` (latest), ``name@3`` or ``name:alias``."""
-        return self.selections.create(
-            library=library,
-            task=task,
-            method=method,
-            metric=metric,
-            variant=variant,
-            seed=seed,
-            sampling=sampling,
-            budget=budget,
-            timeout=timeout,
-        )
+        ``task``. ``library`` is ``name`` (latest), ``name@3`` or ``name:alias``; the options
+        (:class:`SelectOptions`): ``metric``, ``variant``, ``seed``, ``sampling``, ``budget``,
+        ``timeout``."""
+        return self.selections.create(library=library, task=task, method=method, **options)
 
     def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         """``GET /healthz`` (``{"status": "ok", "version": ...}``)."""
@@ -125,12 +96,7 @@ class Client(BaseClient[httpx.Client]):
     def __enter__(self: C) -> C:
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
 
@@ -147,26 +113,9 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     _sleep: Callable[[float], Awaitable[None]] = staticmethod(anyio.sleep)
 
     async def request(
-        self,
-        method: str,
-        path: str,
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-        max_retries: int | None = None,
+        self, method: str, path: str, **options: Unpack[RequestOptions]
     ) -> httpx.Response:
-        attempts = self._attempts(
-            method,
-            path,
-            params=params,
-            json=json,
-            headers=headers,
-            timeout=timeout,
-            max_retries=max_retries,
-        )
-        return await self._send(attempts)
+        return await self._send(self._attempts(method, path, options))
 
     async def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
@@ -183,29 +132,9 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
             await self._sleep(delay)
 
     async def select(
-        self,
-        library: str,
-        task: TaskLike,
-        method: str = "cem",
-        *,
-        metric: str | None = None,
-        variant: str | None = None,
-        seed: int | None = None,
-        sampling: Mapping[str, Any] | None = None,
-        budget: Mapping[str, Any] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
     ) -> Selection:
-        return await self.selections.create(
-            library=library,
-            task=task,
-            method=method,
-            metric=metric,
-            variant=variant,
-            seed=seed,
-            sampling=sampling,
-            budget=budget,
-            timeout=timeout,
-        )
+        return await self.selections.create(library=library, task=task, method=method, **options)
 
     async def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         body = self._json(await self.request("GET", "/healthz", timeout=timeout))
@@ -223,10 +152,5 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     async def __aenter__(self: AC) -> AC:
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def __aexit__(self, *exc_info: object) -> None:
         await self.close()

@@ -13,23 +13,36 @@ T = TypeVar("T")
 __all__ = ["SyncPage", "AsyncPage", "AsyncPaginator"]
 
 
-class SyncPage(Generic[T]):
+class _Page(Generic[T]):
+    """What both kinds of page hold: the items, and the cursor of the next page."""
+
+    def __init__(self, items: list[T], next_cursor: str | None) -> None:
+        self.items = items
+        self.next_cursor = next_cursor
+
+    def has_next_page(self) -> bool:
+        return bool(self.next_cursor)
+
+    def _cursor(self) -> str:
+        if not self.next_cursor:
+            raise RuntimeError("this is the last page (has_next_page() is False)")
+        return self.next_cursor
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(items={len(self.items)}, next_cursor={self.next_cursor!r})"
+
+
+class SyncPage(_Page[T]):
     """One page (``items``, ``next_cursor``); ``for x in page`` runs over all pages."""
 
     def __init__(
         self, items: list[T], next_cursor: str | None, fetch: Callable[[str], SyncPage[T]]
     ) -> None:
-        self.items = items
-        self.next_cursor = next_cursor
+        super().__init__(items, next_cursor)
         self._fetch = fetch
 
-    def has_next_page(self) -> bool:
-        return bool(self.next_cursor)
-
     def get_next_page(self) -> SyncPage[T]:
-        if not self.next_cursor:
-            raise RuntimeError("this is the last page (has_next_page() is False)")
-        return self._fetch(self.next_cursor)
+        return self._fetch(self._cursor())
 
     def iter_pages(self) -> Iterator[SyncPage[T]]:
         page: SyncPage[T] = self
@@ -43,11 +56,8 @@ class SyncPage(Generic[T]):
         for page in self.iter_pages():
             yield from page.items
 
-    def __repr__(self) -> str:
-        return f"SyncPage(items={len(self.items)}, next_cursor={self.next_cursor!r})"
 
-
-class AsyncPage(Generic[T]):
+class AsyncPage(_Page[T]):
     """One page; ``async for x in page`` runs over all pages."""
 
     def __init__(
@@ -56,17 +66,11 @@ class AsyncPage(Generic[T]):
         next_cursor: str | None,
         fetch: Callable[[str], Awaitable[AsyncPage[T]]],
     ) -> None:
-        self.items = items
-        self.next_cursor = next_cursor
+        super().__init__(items, next_cursor)
         self._fetch = fetch
 
-    def has_next_page(self) -> bool:
-        return bool(self.next_cursor)
-
     async def get_next_page(self) -> AsyncPage[T]:
-        if not self.next_cursor:
-            raise RuntimeError("this is the last page (has_next_page() is False)")
-        return await self._fetch(self.next_cursor)
+        return await self._fetch(self._cursor())
 
     async def iter_pages(self) -> AsyncIterator[AsyncPage[T]]:
         page: AsyncPage[T] = self
@@ -80,9 +84,6 @@ class AsyncPage(Generic[T]):
         async for page in self.iter_pages():
             for item in page.items:
                 yield item
-
-    def __repr__(self) -> str:
-        return f"AsyncPage(items={len(self.items)}, next_cursor={self.next_cursor!r})"
 
 
 class AsyncPaginator(Generic[T]):

@@ -8,6 +8,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import text
 
 from service.api.deps import StateDep
+from service.api.routes import non_json
 from service.db.migrate import migration_state
 from service.schemas import HealthRead, ReadyRead
 from trainer import __version__
@@ -43,10 +44,7 @@ def readyz(state: StateDep) -> Response:
 
 
 @router.get(
-    "/metrics",
-    response_class=Response,
-    summary="Prometheus metrics",
-    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text"}},
+    "/metrics", summary="Prometheus metrics", **non_json(Response, "text/plain", "Prometheus text")
 )
 def metrics(state: StateDep) -> Response:
     return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

@@ -6,9 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Header, Path, Query, Response
 
-from service.api.deps import SessionDep, WriteAuth
-from service.api.routes import errors
-from service.jobs import queue
+from service.api.deps import SessionDep
+from service.api.routes import errors, writes
+from service.jobs import events, queue, reads
 from service.jobs.schemas import (
     JOB_KINDS,
     IdempotencyKey,
@@ -33,15 +33,14 @@ _EXAMPLES = {
     for k in JOB_KINDS.values()
 }
 _KINDS = [*JOB_KINDS]
+# The two POSTs that change a job: writes that answer 202 with the job (409: it cannot change).
+_CHANGES_A_JOB = {"response_model": JobRead, "status_code": 202, **writes(409)}
 
 
 @router.post(
     "",
-    response_model=JobRead,
-    status_code=202,
-    dependencies=[WriteAuth],
-    responses=errors(401, 409),
     summary=f"Submit a {', '.join(_KINDS[:-1])} or {_KINDS[-1]} job (queued; 202)",
+    **_CHANGES_A_JOB,
 )
 def submit(
     session: SessionDep,
@@ -72,12 +71,12 @@ def list_jobs(
     kind: JobKind | None = None,
     status: JobStatus | None = None,
 ) -> Page[JobRead]:
-    return queue.list_jobs(session, limit, cursor, kind, status)
+    return reads.list_jobs(session, limit, cursor, kind, status)
 
 
 @router.get("/{job_id}", response_model=JobRead, summary="One job: status, progress, result")
 def get_job(session: SessionDep, job_id: JobId) -> JobRead:
-    return queue.job_read(queue.get_job(session, job_id))
+    return reads.job_read(reads.get_job(session, job_id))
 
 
 @router.get(
@@ -95,16 +94,13 @@ def job_events(
     type: Annotated[str | None, Query(pattern="^(log|metric)$")] = None,
     attempt: Annotated[int | None, Query(ge=0, le=MAX_INT)] = None,
 ) -> JobEventPage:
-    return queue.list_events(session, job_id, after, limit, type, attempt)
+    return events.list_events(session, job_id, after, limit, type, attempt)
 
 
 @router.post(
     "/{job_id}/cancel",
-    response_model=JobRead,
-    status_code=202,
-    dependencies=[WriteAuth],
-    responses=errors(401, 409),
     summary="Cancel a job (queued: now; running: at the worker's next heartbeat)",
+    **_CHANGES_A_JOB,
 )
 def cancel(session: SessionDep, job_id: JobId) -> JobRead:
-    return queue.job_read(queue.request_cancel(session, job_id))
+    return reads.job_read(queue.request_cancel(session, job_id))

@@ -11,7 +11,7 @@ from fastapi import APIRouter, Depends, Path, Query, Response
 
 from service import selection
 from service.api.deps import SessionDep, StateDep, select_auth
-from service.api.routes import errors
+from service.api.routes import errors, non_json
 from service.pagination import DEFAULT_LIMIT, MAX_LIMIT
 from service.schemas import Page, SelectionRead, SelectRequest
 from service.state import ServiceState
@@ -62,15 +62,8 @@ def get_selection(session: SessionDep, selection_id: SelectionId) -> SelectionRe
 
 @router.get(
     "/selections/{selection_id}/landscape.png",
-    response_class=Response,
-    responses={
-        200: {
-            "content": {"image/png": {}},
-            "description": "PNG: loss over skill dims 0 and 1 through z*",
-        },
-        **errors(409),
-    },
     summary="EPIC loss over a 2-D slice of skill space through z*",
+    **non_json(Response, "image/png", "PNG: loss over skill dims 0 and 1 through z*", 409),
 )
 async def landscape(
     state: StateDep,

@@ -10,7 +10,8 @@ from sqlalchemy import select
 
 from service import registry
 from service.api.deps import SessionDep
-from service.db.models import Library, LibraryVersion, Selection
+from service.api.routes import non_json
+from service.db.models import Library, Selection
 
 router = APIRouter(tags=["ui"])
 
@@ -21,9 +22,8 @@ text-align:left;font-size:.9em}code{font-size:.85em}h2{margin-top:1.5em}"""
 
 @router.get(
     "/",
-    response_class=HTMLResponse,
     summary="Browse libraries and selections",
-    responses={200: {"content": {"text/html": {}}, "description": "HTML page"}},
+    **non_json(HTMLResponse, "text/html", "HTML page"),
 )
 def index(session: SessionDep) -> HTMLResponse:
     parts = [
@@ -42,13 +42,7 @@ def index(session: SessionDep) -> HTMLResponse:
             "<th>env</th><th>algo</th><th>skill dim</th><th>tags</th><th>created</th></tr>"
         )
         lib = next(x for x in libs if x.name == read.name)
-        rows = session.scalars(
-            select(LibraryVersion)
-            .where(LibraryVersion.library_id == lib.id)
-            .order_by(LibraryVersion.version.desc())
-            .limit(50)
-        )
-        for v in rows:
+        for v in registry.newest_versions(session, lib, 50):
             parts.append(
                 f"<tr><td>{v.version}</td><td><code>{v.digest[:16]}…</code></td>"
                 f"<td>{escape(v.env)}</td><td>{escape(v.algo)}</td><td>{v.skill_dim}</td>"

@@ -13,20 +13,10 @@ from trainer.spec import (
     ERROR_CODES,
     FUNCTIONS,
     SpecError,
+    ast,
     compile_expression,
     parse_expression,
     to_source,
-)
-from trainer.spec.ast import (
-    BINARY_OPS,
-    Binary,
-    Call,
-    Component,
-    Feature,
-    Node,
-    Number,
-    Unary,
-    Vector,
 )
 
 from .conftest import FETCH, PLANAR, batch
@@ -86,7 +76,7 @@ LEAVES = [
 
 def _grow(children: st.SearchStrategy[str]) -> st.SearchStrategy[str]:
     return st.one_of(
-        st.tuples(children, st.sampled_from(BINARY_OPS), children).map(
+        st.tuples(children, st.sampled_from(ast.BINARY_OPS), children).map(
             lambda t: f"({t[0]} {t[1]} {t[2]})"
         ),
         st.tuples(st.sampled_from(["-", "not ", "+", "- -"]), children).map(lambda t: t[0] + t[1]),
@@ -219,7 +209,7 @@ def _typed(depth: int) -> st.SearchStrategy[tuple[str, int]]:
     )
     return st.one_of(
         base,
-        st.tuples(sub, st.sampled_from(BINARY_OPS), sub).map(binop),
+        st.tuples(sub, st.sampled_from(ast.BINARY_OPS), sub).map(binop),
         st.tuples(st.sampled_from(["-", "not "]), sub).map(
             lambda t: (f"({t[0]}{t[1][0]})", t[1][1])
         ),
@@ -239,23 +229,23 @@ def _scalar_reward(t: tuple[str, int]) -> str:
 typed_rewards = _typed(3).map(_scalar_reward)
 
 
-def _np_eval(node: Node, s: np.ndarray, n: np.ndarray, schema) -> np.ndarray:
+def _np_eval(node: ast.Node, s: np.ndarray, n: np.ndarray, schema) -> np.ndarray:
     """Independent reference: numpy, float64, (B,) for scalars and (B, d) for vectors."""
     ev = lambda x: _np_eval(x, s, n, schema)  # noqa: E731
     b = n.shape[0]
-    if isinstance(node, Number):
+    if isinstance(node, ast.Number):
         return np.full(b, node.value)
-    if isinstance(node, Feature):
+    if isinstance(node, ast.Feature):
         sl = schema.slice(node.name)
         return (s if node.prev else n)[:, sl]
-    if isinstance(node, Vector):
+    if isinstance(node, ast.Vector):
         return np.stack([np.broadcast_to(ev(i), (b,)) for i in node.items], axis=1)
-    if isinstance(node, Component):
+    if isinstance(node, ast.Component):
         return ev(node.operand)[:, node.index]
-    if isinstance(node, Unary):
+    if isinstance(node, ast.Unary):
         x = ev(node.operand)
         return -x if node.op == "-" else (x == 0).astype(float)
-    if isinstance(node, Binary):
+    if isinstance(node, ast.Binary):
         x, y = _bcast(ev(node.left), ev(node.right))
         ops = {
             "+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "**": np.power,
@@ -263,7 +253,7 @@ def _np_eval(node: Node, s: np.ndarray, n: np.ndarray, schema) -> np.ndarray:
             "==": np.equal, "!=": np.not_equal, "and": np.logical_and, "or": np.logical_or,
         }  # fmt: skip
         return ops[node.op](x, y).astype(float)
-    assert isinstance(node, Call)
+    assert isinstance(node, ast.Call)
     args = [ev(a) for a in node.args]
     f = node.func
 

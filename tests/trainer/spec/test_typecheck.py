@@ -27,6 +27,14 @@ def span_text(src: str, e: SpecError) -> str:
     return src[e.span[0] : e.span[1]]
 
 
+def err_at(src: str, code: str, culprit: str, schema=PLANAR) -> SpecError:
+    """The error of src, checked to carry ``code`` and a span over exactly ``culprit``."""
+    e = err(src, schema)
+    assert e.code == code
+    assert span_text(src, e) == culprit
+    return e
+
+
 @pytest.mark.parametrize(
     ("src", "culprit", "suggestion"),
     [
@@ -37,16 +45,13 @@ def span_text(src: str, e: SpecError) -> str:
     ],
 )
 def test_unknown_name_did_you_mean(src: str, culprit: str, suggestion: str) -> None:
-    e = err(src)
-    assert e.code == "unknown_name"
-    assert span_text(src, e) == culprit
+    e = err_at(src, "unknown_name", culprit)
     assert f"did you mean '{suggestion}'?" in e.message
 
 
 def test_unknown_name_fetch() -> None:
     src = "-dist(blok, [1.3, 0.75, 0.42])"
-    e = err(src, FETCH)
-    assert e.code == "unknown_name" and span_text(src, e) == "blok"
+    e = err_at(src, "unknown_name", "blok", FETCH)
     assert "did you mean 'block'?" in e.message
     e = err("norm(grip_velocity)", FETCH)
     assert "did you mean 'grip_vel'?" in e.message
@@ -73,9 +78,7 @@ def test_function_used_as_name_and_feature_called() -> None:
     ],
 )
 def test_unknown_function(src: str, culprit: str, suggestion: str | None) -> None:
-    e = err(src)
-    assert e.code == "unknown_function"
-    assert span_text(src, e) == culprit
+    e = err_at(src, "unknown_function", culprit)
     if suggestion:
         assert f"did you mean '{suggestion}'?" in e.message
 
@@ -93,9 +96,7 @@ def test_unknown_function(src: str, culprit: str, suggestion: str | None) -> Non
     ],
 )
 def test_dimension_mismatch(src: str, culprit: str) -> None:
-    e = err(src)
-    assert e.code == "dimension"
-    assert span_text(src, e) == culprit
+    e = err_at(src, "dimension", culprit)
     assert "vector(2)" in e.message and "vector(3)" in e.message
 
 
@@ -121,9 +122,7 @@ def test_dimension_mismatch_fetch() -> None:
     ],
 )
 def test_arity(src: str, culprit: str, expect: str) -> None:
-    e = err(src)
-    assert e.code == "arity"
-    assert span_text(src, e) == culprit
+    e = err_at(src, "arity", culprit)
     assert expect in e.message
 
 
@@ -137,9 +136,7 @@ def test_arity(src: str, culprit: str, expect: str) -> None:
     ],
 )
 def test_index_out_of_range(src: str, culprit: str) -> None:
-    e = err(src)
-    assert e.code == "index"
-    assert span_text(src, e) == culprit
+    e = err_at(src, "index", culprit)
     assert "vector(2)" in e.message
 
 
@@ -163,9 +160,7 @@ def test_index_in_range_fetch() -> None:
     ],
 )
 def test_type_errors(src: str, culprit: str) -> None:
-    e = err(src)
-    assert e.code == "type"
-    assert span_text(src, e) == culprit
+    err_at(src, "type", culprit)
 
 
 def test_scalar_reward_message() -> None:

@@ -1,55 +1,85 @@
-"""Base classes of the resources: typed GET/POST/... helpers over the client's request loop."""
+"""Base classes of the resources: typed GET/POST/... helpers over the client's request loop.
+
+A sync resource and its async twin describe their requests alike (module-level builders, a
+:class:`Listing` for a paged GET); only sending them differs.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, TypeVar
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Generic, TypedDict, TypeVar, Unpack
 
+import httpx
 from pydantic import BaseModel
 
-from skillmatch_client._base import NOT_GIVEN, NotGiven, Timeout
+from skillmatch_client._base import (
+    NOT_GIVEN,
+    BaseClient,
+    NotGiven,
+    RequestOptions,
+    Timeout,
+    check_options,
+)
 from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
 
 if TYPE_CHECKING:
     from skillmatch_client._client import AsyncClient, Client
 
 M = TypeVar("M", bound=BaseModel)
+#: The ``timeout=`` of a request: seconds, an ``httpx.Timeout``, None (none), or the client's.
+T = Timeout | NotGiven
+
+
+class PageOptions(TypedDict, total=False):
+    """The keyword options of a list method: ``limit`` (the page size), ``timeout``."""
+
+    limit: int | None
+    timeout: T
+
+
+@dataclass(frozen=True)
+class Listing(Generic[M]):
+    """One GET of a paged collection; :meth:`next` is the GET of the page after."""
+
+    path: str
+    model: type[M]
+    params: Mapping[str, Any]
+    timeout: T = NOT_GIVEN
+    cursor: str = "cursor"  # the query parameter that asks for the next page
+
+    def next(self, cursor: str) -> Listing[M]:
+        return replace(self, params={**self.params, self.cursor: cursor})
+
+    def read(self, client: BaseClient[Any], response: httpx.Response) -> tuple[list[M], str | None]:
+        """The page's items and the cursor of the next page (None on the last one)."""
+        return client._page_body(response, self.model)
+
+
+def listing(
+    path: str, model: type[M], page: PageOptions, fn: str = "list", spec: Any = PageOptions
+) -> Listing[M]:
+    """The first page of the list method ``fn``: its options but ``timeout`` are the query, in
+    the order of ``spec``, the ``TypedDict`` of those options (:class:`PageOptions`, or one with
+    filters besides)."""
+    check_options(fn, page, spec)
+    params = {key: page.get(key) for key in spec.__annotations__ if key != "timeout"}
+    return Listing(path, model, params, page.get("timeout", NOT_GIVEN))
 
 
 class SyncResource:
     def __init__(self, client: Client) -> None:
         self._client = client
 
-    def _call(
-        self,
-        method: str,
-        path: str,
-        model: type[M],
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-    ) -> M:
-        response = self._client.request(
-            method, path, params=params, json=json, headers=headers, timeout=timeout
+    def _call(self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]) -> M:
+        return self._client._parse(self._client.request(method, path, **options), model)
+
+    def _page(self, listing: Listing[M]) -> SyncPage[M]:
+        r = self._client.request(
+            "GET", listing.path, params=listing.params, timeout=listing.timeout
         )
-        return self._client._parse(response, model)
-
-    def _page(
-        self,
-        path: str,
-        model: type[M],
-        params: Mapping[str, Any],
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-    ) -> SyncPage[M]:
-        response = self._client.request("GET", path, params=params, timeout=timeout)
-        items, cursor = self._client._page_body(response, model)
-
-        def fetch(next_cursor: str) -> SyncPage[M]:
-            return self._page(path, model, {**params, "cursor": next_cursor}, timeout)
-
-        return SyncPage(items, cursor, fetch)
+        items, cursor = listing.read(self._client, r)
+        return SyncPage(items, cursor, lambda c: self._page(listing.next(c)))
 
 
 class AsyncResource:
@@ -57,41 +87,16 @@ class AsyncResource:
         self._client = client
 
     async def _call(
-        self,
-        method: str,
-        path: str,
-        model: type[M],
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]
     ) -> M:
-        response = await self._client.request(
-            method, path, params=params, json=json, headers=headers, timeout=timeout
+        return self._client._parse(await self._client.request(method, path, **options), model)
+
+    def _page(self, listing: Listing[M]) -> AsyncPaginator[M]:
+        return AsyncPaginator(lambda: self._fetch(listing))
+
+    async def _fetch(self, listing: Listing[M]) -> AsyncPage[M]:
+        r = await self._client.request(
+            "GET", listing.path, params=listing.params, timeout=listing.timeout
         )
-        return self._client._parse(response, model)
-
-    async def _fetch_page(
-        self,
-        path: str,
-        model: type[M],
-        params: Mapping[str, Any],
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-    ) -> AsyncPage[M]:
-        response = await self._client.request("GET", path, params=params, timeout=timeout)
-        items, cursor = self._client._page_body(response, model)
-
-        async def fetch(next_cursor: str) -> AsyncPage[M]:
-            return await self._fetch_page(path, model, {**params, "cursor": next_cursor}, timeout)
-
-        return AsyncPage(items, cursor, fetch)
-
-    def _page(
-        self,
-        path: str,
-        model: type[M],
-        params: Mapping[str, Any],
-        timeout: Timeout | NotGiven = NOT_GIVEN,
-    ) -> AsyncPaginator[M]:
-        return AsyncPaginator(lambda: self._fetch_page(path, model, params, timeout))
+        items, cursor = listing.read(self._client, r)
+        return AsyncPage(items, cursor, lambda c: self._fetch(listing.next(c)))

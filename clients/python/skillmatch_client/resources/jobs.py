@@ -5,7 +5,8 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping
-from typing import TYPE_CHECKING, Any, TextIO
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TextIO, TypedDict, Unpack
 
 import httpx
 
@@ -13,59 +14,132 @@ from skillmatch_client._base import (
     IDEMPOTENCY_HEADER,
     NOT_GIVEN,
     BaseClient,
-    NotGiven,
-    Timeout,
+    RequestOptions,
+    check_options,
     path,
 )
 from skillmatch_client._exceptions import WaitTimeoutError
-from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import AsyncResource, SyncResource
+from skillmatch_client._pagination import AsyncPaginator, SyncPage
+from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T, listing
 from skillmatch_client.types import Job, JobEvent
 
 if TYPE_CHECKING:
     from skillmatch_client._progress import JobProgressBar
 
-__all__ = ["Jobs", "AsyncJobs", "new_idempotency_key"]
+__all__ = [
+    "Jobs",
+    "AsyncJobs",
+    "new_idempotency_key",
+    "JobOptions",
+    "JobFilters",
+    "EventFilters",
+    "FollowOptions",
+    "WaitOptions",
+]
 
-T = Timeout | NotGiven
 #: ``progress=`` of :meth:`Jobs.wait`: a bar on stderr (True), none (False), or your callback.
 Progress = bool | Callable[[Job], Any]
+
+
+class JobOptions(TypedDict, total=False):
+    """The keyword options of ``jobs.create`` (each optional)."""
+
+    max_attempts: int | None
+    idempotency_key: str | None
+    extra_body: Mapping[str, Any] | None
+    timeout: T
+
+
+class JobFilters(TypedDict, total=False):
+    """The keyword options of ``jobs.list``: filters, and :class:`PageOptions`."""
+
+    status: str | None
+    kind: str | None
+    limit: int | None
+    timeout: T
+
+
+class EventFilters(TypedDict, total=False):
+    """The keyword options of ``jobs.events``: filters, and :class:`PageOptions`."""
+
+    after: int | None
+    limit: int | None
+    type: str | None
+    attempt: int | None
+    timeout: T
+
+
+class PollOptions(TypedDict, total=False):
+    """What ``jobs.follow`` and ``jobs.wait`` take: ``timeout``, seconds in all (None: no
+    limit), and ``poll_interval``, seconds (1.0)."""
+
+    timeout: float | None
+    poll_interval: float
+
+
+class FollowOptions(PollOptions, total=False):
+    after: int | None
+
+
+class WaitOptions(PollOptions, total=False):
+    progress: Progress
+    file: TextIO | None
 
 
 def new_idempotency_key() -> str:
     return f"skm-{uuid.uuid4().hex}"
 
 
-def _create_body(
-    kind: str,
-    params: Mapping[str, Any] | None,
-    max_attempts: int | None,
-    extra: Mapping[str, Any] | None,
-) -> dict[str, Any]:
+def _create(kind: str, params: Mapping[str, Any] | None, options: JobOptions) -> RequestOptions:
+    """``POST /jobs`` with an ``Idempotency-Key``: a fresh one unless the caller gave one."""
+    check_options("create", options, JobOptions)
     body: dict[str, Any] = {"kind": kind, "params": dict(params or {})}
-    if max_attempts is not None:
+    if (max_attempts := options.get("max_attempts")) is not None:
         body["max_attempts"] = max_attempts
-    if extra:
+    if extra := options.get("extra_body"):
         body.update(extra)
-    return body
+    headers = {IDEMPOTENCY_HEADER: options.get("idempotency_key") or new_idempotency_key()}
+    return {"json": body, "headers": headers, "timeout": options.get("timeout", NOT_GIVEN)}
 
 
 def _job_id(job: str | Job) -> str:
     return job.id if isinstance(job, Job) else str(job)
 
 
-class _Watcher:
-    """Feeds polled job states to the progress bar or the callback."""
+@dataclass(frozen=True)
+class _Events(Listing[JobEvent]):
+    """A job's events: pages ``{items, next_after, has_more}``, asked for with ``?after=``."""
 
-    def __init__(self, job_id: str, progress: Progress, file: TextIO | None) -> None:
+    cursor: str = "after"
+
+    def read(
+        self, client: BaseClient[Any], response: httpx.Response
+    ) -> tuple[list[JobEvent], str | None]:
+        """The cursor is ``next_after`` while ``has_more``."""
+        body, items = client._page_items(response, JobEvent, "an event page")
+        nxt = body.get("next_after")
+        more = bool(body.get("has_more")) and nxt is not None and bool(items)
+        return items, str(nxt) if more else None
+
+
+def _events(job: str | Job, filters: EventFilters) -> _Events:
+    first = listing(path("jobs", _job_id(job), "events"), JobEvent, filters, "events", EventFilters)
+    return _Events(first.path, JobEvent, first.params, first.timeout)
+
+
+class _Watcher:
+    """Feeds polled job states to the progress bar or the callback of ``wait``."""
+
+    def __init__(self, job_id: str, options: WaitOptions) -> None:
         self.bar: JobProgressBar | None = None
         self.callback: Callable[[Job], Any] | None = None
+        progress = options.get("progress", False)
         if callable(progress) and not isinstance(progress, bool):
             self.callback = progress
         elif progress:
             from skillmatch_client._progress import make_bar
 
-            self.bar = make_bar(f"job {job_id[:12]}", file)
+            self.bar = make_bar(f"job {job_id[:12]}", options.get("file"))
 
     def __call__(self, job: Job) -> None:
         if self.bar is not None:
@@ -79,259 +153,137 @@ class _Watcher:
 
 
 class _Deadline:
-    """The clock of a polling loop (``follow``, ``wait``): ``timeout`` seconds from now, or
-    none."""
+    """The clock of a polling loop (``follow``, ``wait``): polls every ``poll_interval``
+    seconds until ``timeout`` seconds from now, or without end."""
 
-    def __init__(self, job_id: str, timeout: float | None) -> None:
-        self.job_id = job_id
-        self.timeout = timeout
-        self.at = None if timeout is None else time.monotonic() + timeout
+    def __init__(self, fn: str, job: str | Job, options: PollOptions, spec: Any) -> None:
+        check_options(fn, options, spec)
+        self.job_id = _job_id(job)
+        self.timeout = options.get("timeout")
+        self.interval = options.get("poll_interval", 1.0)
+        self.at = None if self.timeout is None else time.monotonic() + self.timeout
 
-    def next_sleep(self, interval: float, job: Job | None = None) -> float:
+    def next_sleep(self, job: Job | None = None) -> float:
         """Seconds to sleep before the next poll; past the deadline, raise
         :class:`WaitTimeoutError` (with the last polled ``job``, when given)."""
         if self.at is None:
-            return interval
+            return self.interval
         if time.monotonic() >= self.at:
             if job is None:
                 raise WaitTimeoutError(f"job {self.job_id} is still running after {self.timeout} s")
             raise WaitTimeoutError(
                 f"job {job.id} is still {job.status} after {self.timeout} s", job=job
             )
-        return max(0.0, min(interval, self.at - time.monotonic()))
-
-
-def _event_page(
-    client: BaseClient[Any], response: httpx.Response
-) -> tuple[list[JobEvent], str | None]:
-    """``{items, next_after, has_more}``: the cursor is ``next_after`` while ``has_more``."""
-    body, items = client._page_items(response, JobEvent, "an event page")
-    nxt = body.get("next_after")
-    more = bool(body.get("has_more")) and nxt is not None and bool(items)
-    return items, str(nxt) if more else None
+        return max(0.0, min(self.interval, self.at - time.monotonic()))
 
 
 class Jobs(SyncResource):
     def create(
-        self,
-        kind: str,
-        params: Mapping[str, Any] | None = None,
-        *,
-        max_attempts: int | None = None,
-        idempotency_key: str | None = None,
-        extra_body: Mapping[str, Any] | None = None,
-        timeout: T = NOT_GIVEN,
+        self, kind: str, params: Mapping[str, Any] | None = None, **options: Unpack[JobOptions]
     ) -> Job:
         """Submit a job (``pretrain`` | ``finetune`` | ``evaluate``): 202 and the queued job.
+        Options: ``max_attempts``, ``idempotency_key``, ``extra_body`` (merged into the JSON
+        body), ``timeout``.
 
         Every submission carries an ``Idempotency-Key`` (a fresh one unless you pass yours),
         the same on every retry, so a retried submission never makes two jobs. Pass the same
         key again yourself to get the original job back.
         """
-        key = idempotency_key or new_idempotency_key()
-        return self._call(
-            "POST",
-            "/jobs",
-            Job,
-            json=_create_body(kind, params, max_attempts, extra_body),
-            headers={IDEMPOTENCY_HEADER: key},
-            timeout=timeout,
-        )
+        return self._call("POST", "/jobs", Job, **_create(kind, params, options))
 
     def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(
-        self,
-        *,
-        status: str | None = None,
-        kind: str | None = None,
-        limit: int | None = None,
-        timeout: T = NOT_GIVEN,
-    ) -> SyncPage[Job]:
-        """Jobs, newest first, optionally filtered; iterate the page for all of them."""
-        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit}, timeout)
+    def list(self, **filters: Unpack[JobFilters]) -> SyncPage[Job]:
+        """Jobs, newest first, optionally filtered (``status``, ``kind``); ``limit`` is the page
+        size; iterate the page for all of them."""
+        return self._page(listing("/jobs", Job, filters, "list", JobFilters))
 
     def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         """Ask for cancellation: a queued job is canceled at once, a running one at its next
         heartbeat (``wait()`` for the final state)."""
         return self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    def events(
-        self,
-        job: str | Job,
-        *,
-        after: int | None = None,
-        limit: int | None = None,
-        type: str | None = None,
-        attempt: int | None = None,
-        timeout: T = NOT_GIVEN,
-    ) -> SyncPage[JobEvent]:
+    def events(self, job: str | Job, **filters: Unpack[EventFilters]) -> SyncPage[JobEvent]:
         """The job's logs and metrics (``type="log"`` | ``"metric"`` for one kind; ``attempt``
-        for one attempt), oldest first, with ids above ``after``; iterating the page runs
-        over every event there is now (see :meth:`follow` to keep listening)."""
-        p = path("jobs", _job_id(job), "events")
-        response = self._client.request(
-            "GET",
-            p,
-            params={"after": after, "limit": limit, "type": type, "attempt": attempt},
-            timeout=timeout,
-        )
-        items, nxt = _event_page(self._client, response)
+        for one attempt), oldest first, with ids above ``after``, ``limit`` a page; iterating
+        the page runs over every event there is now (see :meth:`follow` to keep listening)."""
+        return self._page(_events(job, filters))
 
-        def fetch(cursor: str) -> SyncPage[JobEvent]:
-            return self.events(
-                job, after=int(cursor), limit=limit, type=type, attempt=attempt, timeout=timeout
-            )
-
-        return SyncPage(items, nxt, fetch)
-
-    def follow(
-        self,
-        job: str | Job,
-        *,
-        after: int | None = None,
-        poll_interval: float = 1.0,
-        timeout: float | None = None,
-    ) -> Iterator[JobEvent]:
-        """Yield the job's events as they come, until the job is done (then the last ones)."""
-        job_id = _job_id(job)
-        deadline = _Deadline(job_id, timeout)
+    def follow(self, job: str | Job, **options: Unpack[FollowOptions]) -> Iterator[JobEvent]:
+        """Yield the job's events (with ids above ``after``) as they come, until the job is
+        done (then the last ones); ``poll_interval`` and ``timeout`` as in :meth:`wait`."""
+        deadline = _Deadline("follow", job, options, FollowOptions)
+        after = options.get("after")
         while True:
-            done = self.get(job_id).done
-            for event in self.events(job_id, after=after):
+            done = self.get(deadline.job_id).done
+            for event in self.events(deadline.job_id, after=after):
                 after = event.id
                 yield event
             if done:
                 return
-            self._client._sleep(deadline.next_sleep(poll_interval))
+            self._client._sleep(deadline.next_sleep())
 
-    def wait(
-        self,
-        job: str | Job,
-        *,
-        timeout: float | None = None,
-        poll_interval: float = 1.0,
-        progress: Progress = False,
-        file: TextIO | None = None,
-    ) -> Job:
-        """Poll until the job is succeeded, failed or canceled, and return it (check
-        ``job.status``). ``timeout`` (seconds, None: no limit) raises
-        :class:`WaitTimeoutError`; the job goes on. ``progress=True`` draws a bar on stderr
-        (tqdm when installed); a callable gets every polled :class:`Job` instead."""
-        job_id = _job_id(job)
-        deadline = _Deadline(job_id, timeout)
-        watcher = _Watcher(job_id, progress, file)
+    def wait(self, job: str | Job, **options: Unpack[WaitOptions]) -> Job:
+        """Poll (every ``poll_interval`` seconds, 1.0) until the job is succeeded, failed or
+        canceled, and return it (check ``job.status``). ``timeout`` (seconds, None: no limit)
+        raises :class:`WaitTimeoutError`; the job goes on. ``progress=True`` draws a bar on
+        stderr, or ``file`` (tqdm when installed); a callable gets every polled :class:`Job`
+        instead."""
+        deadline = _Deadline("wait", job, options, WaitOptions)
+        watcher = _Watcher(deadline.job_id, options)
         try:
             while True:
-                current = self.get(job_id)
+                current = self.get(deadline.job_id)
                 watcher(current)
                 if current.done:
                     return current
-                self._client._sleep(deadline.next_sleep(poll_interval, current))
+                self._client._sleep(deadline.next_sleep(current))
         finally:
             watcher.close()
 
 
 class AsyncJobs(AsyncResource):
     async def create(
-        self,
-        kind: str,
-        params: Mapping[str, Any] | None = None,
-        *,
-        max_attempts: int | None = None,
-        idempotency_key: str | None = None,
-        extra_body: Mapping[str, Any] | None = None,
-        timeout: T = NOT_GIVEN,
+        self, kind: str, params: Mapping[str, Any] | None = None, **options: Unpack[JobOptions]
     ) -> Job:
-        key = idempotency_key or new_idempotency_key()
-        return await self._call(
-            "POST",
-            "/jobs",
-            Job,
-            json=_create_body(kind, params, max_attempts, extra_body),
-            headers={IDEMPOTENCY_HEADER: key},
-            timeout=timeout,
-        )
+        return await self._call("POST", "/jobs", Job, **_create(kind, params, options))
 
     async def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return await self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(
-        self,
-        *,
-        status: str | None = None,
-        kind: str | None = None,
-        limit: int | None = None,
-        timeout: T = NOT_GIVEN,
-    ) -> AsyncPaginator[Job]:
-        return self._page("/jobs", Job, {"status": status, "kind": kind, "limit": limit}, timeout)
+    def list(self, **filters: Unpack[JobFilters]) -> AsyncPaginator[Job]:
+        return self._page(listing("/jobs", Job, filters, "list", JobFilters))
 
     async def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return await self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    async def _events(
-        self, job: str | Job, params: dict[str, Any], timeout: T
-    ) -> AsyncPage[JobEvent]:
-        p = path("jobs", _job_id(job), "events")
-        response = await self._client.request("GET", p, params=params, timeout=timeout)
-        items, nxt = _event_page(self._client, response)
-
-        async def fetch(cursor: str) -> AsyncPage[JobEvent]:
-            return await self._events(job, {**params, "after": int(cursor)}, timeout)
-
-        return AsyncPage(items, nxt, fetch)
-
-    def events(
-        self,
-        job: str | Job,
-        *,
-        after: int | None = None,
-        limit: int | None = None,
-        type: str | None = None,
-        attempt: int | None = None,
-        timeout: T = NOT_GIVEN,
-    ) -> AsyncPaginator[JobEvent]:
-        params = {"after": after, "limit": limit, "type": type, "attempt": attempt}
-        return AsyncPaginator(lambda: self._events(job, params, timeout))
+    def events(self, job: str | Job, **filters: Unpack[EventFilters]) -> AsyncPaginator[JobEvent]:
+        return self._page(_events(job, filters))
 
     async def follow(
-        self,
-        job: str | Job,
-        *,
-        after: int | None = None,
-        poll_interval: float = 1.0,
-        timeout: float | None = None,
+        self, job: str | Job, **options: Unpack[FollowOptions]
     ) -> AsyncIterator[JobEvent]:
-        job_id = _job_id(job)
-        deadline = _Deadline(job_id, timeout)
+        deadline = _Deadline("follow", job, options, FollowOptions)
+        after = options.get("after")
         while True:
-            done = (await self.get(job_id)).done
-            async for event in self.events(job_id, after=after):
+            done = (await self.get(deadline.job_id)).done
+            async for event in self.events(deadline.job_id, after=after):
                 after = event.id
                 yield event
             if done:
                 return
-            await self._client._sleep(deadline.next_sleep(poll_interval))
+            await self._client._sleep(deadline.next_sleep())
 
-    async def wait(
-        self,
-        job: str | Job,
-        *,
-        timeout: float | None = None,
-        poll_interval: float = 1.0,
-        progress: Progress = False,
-        file: TextIO | None = None,
-    ) -> Job:
-        job_id = _job_id(job)
-        deadline = _Deadline(job_id, timeout)
-        watcher = _Watcher(job_id, progress, file)
+    async def wait(self, job: str | Job, **options: Unpack[WaitOptions]) -> Job:
+        deadline = _Deadline("wait", job, options, WaitOptions)
+        watcher = _Watcher(deadline.job_id, options)
         try:
             while True:
-                current = await self.get(job_id)
+                current = await self.get(deadline.job_id)
                 watcher(current)
                 if current.done:
                     return current
-                await self._client._sleep(deadline.next_sleep(poll_interval, current))
+                await self._client._sleep(deadline.next_sleep(current))
         finally:
             watcher.close()

@@ -4,275 +4,191 @@ from __future__ import annotations
 
 import builtins
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
-from skillmatch_client._base import NOT_GIVEN, NotGiven, Timeout, path
+from skillmatch_client._base import NOT_GIVEN, RequestOptions, check_options, path
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import AsyncResource, SyncResource
+from skillmatch_client.resources._resource import (
+    AsyncResource,
+    PageOptions,
+    SyncResource,
+    T,
+    listing,
+)
 from skillmatch_client.types import Alias, AliasEvent, Library, LibraryVersion, Verification
 
-__all__ = ["Libraries", "AsyncLibraries"]
-
-T = Timeout | NotGiven
+__all__ = ["Libraries", "AsyncLibraries", "VersionUpdate", "RegisterOptions"]
 
 
-def _version_update(
-    tags: Sequence[str] | None,
-    add_tags: Sequence[str] | None,
-    remove_tags: Sequence[str] | None,
-    description: str | None,
-) -> dict[str, Any]:
+class VersionUpdate(TypedDict, total=False):
+    """The keyword options of ``libraries.update_version`` (each optional)."""
+
+    tags: Sequence[str] | None
+    add_tags: Sequence[str] | None
+    remove_tags: Sequence[str] | None
+    description: str | None
+    timeout: T
+
+
+class RegisterOptions(TypedDict, total=False):
+    """The keyword options of ``libraries.register`` (each optional)."""
+
+    lineage: dict[str, Any] | None
+    tags: Sequence[str] | None
+    description: str | None
+    alias: str | None
+    timeout: T
+
+
+def _lib(name: str, *rest: str | int) -> str:
+    """``/libraries/{name}/...``."""
+    return path("libraries", name, *rest)
+
+
+def _version_update(update: VersionUpdate) -> RequestOptions:
+    check_options("update_version", update, VersionUpdate)
     body: dict[str, Any] = {}
-    if tags is not None:
+    if (tags := update.get("tags")) is not None:
         body["tags"] = builtins.list(tags)
-    if add_tags:
+    if add_tags := update.get("add_tags"):
         body["add_tags"] = builtins.list(add_tags)
-    if remove_tags:
+    if remove_tags := update.get("remove_tags"):
         body["remove_tags"] = builtins.list(remove_tags)
-    if description is not None:
+    if (description := update.get("description")) is not None:
         body["description"] = description
-    return body
+    return {"json": body, "timeout": update.get("timeout", NOT_GIVEN)}
 
 
-def _register_body(
-    artifact_path: str,
-    lineage: dict[str, Any] | None,
-    tags: Sequence[str] | None,
-    description: str | None,
-    alias: str | None,
-) -> dict[str, Any]:
+def _register(artifact_path: str, options: RegisterOptions) -> RequestOptions:
+    check_options("register", options, RegisterOptions)
     body: dict[str, Any] = {"artifact_path": str(artifact_path)}
-    if lineage is not None:
+    if (lineage := options.get("lineage")) is not None:
         body["lineage"] = lineage
-    if tags:
+    if tags := options.get("tags"):
         body["tags"] = builtins.list(tags)
-    if description is not None:
+    if (description := options.get("description")) is not None:
         body["description"] = description
-    if alias is not None:
+    if (alias := options.get("alias")) is not None:
         body["alias"] = alias
-    return body
+    return {"json": body, "timeout": options.get("timeout", NOT_GIVEN)}
 
 
 def _alias_history_path(name: str, alias: str | None) -> str:
-    if alias is None:
-        return path("libraries", name, "alias-history")
-    return path("libraries", name, "aliases", alias, "history")
+    return _lib(name, "alias-history") if alias is None else _lib(name, "aliases", alias, "history")
 
 
 class Libraries(SyncResource):
-    def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> SyncPage[Library]:
-        """Libraries by name; iterate the page for all of them."""
-        return self._page("/libraries", Library, {"limit": limit}, timeout)
+    def list(self, **page: Unpack[PageOptions]) -> SyncPage[Library]:
+        """Libraries by name (``limit``: the page size); iterate the page for all of them."""
+        return self._page(listing("/libraries", Library, page))
 
     def get(self, name: str, *, timeout: T = NOT_GIVEN) -> Library:
-        return self._call("GET", path("libraries", name), Library, timeout=timeout)
+        return self._call("GET", _lib(name), Library, timeout=timeout)
 
     def update(self, name: str, *, description: str, timeout: T = NOT_GIVEN) -> Library:
-        return self._call(
-            "PATCH",
-            path("libraries", name),
-            Library,
-            json={"description": description},
-            timeout=timeout,
-        )
+        body = {"description": description}
+        return self._call("PATCH", _lib(name), Library, json=body, timeout=timeout)
 
-    def versions(
-        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
-    ) -> SyncPage[LibraryVersion]:
+    def versions(self, name: str, **page: Unpack[PageOptions]) -> SyncPage[LibraryVersion]:
         """Versions of a library, newest first."""
-        return self._page(
-            path("libraries", name, "versions"), LibraryVersion, {"limit": limit}, timeout
-        )
+        return self._page(listing(_lib(name, "versions"), LibraryVersion, page, "versions"))
 
     def get_version(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> LibraryVersion:
-        return self._call(
-            "GET", path("libraries", name, "versions", version), LibraryVersion, timeout=timeout
-        )
+        return self._call("GET", _lib(name, "versions", version), LibraryVersion, timeout=timeout)
 
     def update_version(
-        self,
-        name: str,
-        version: int,
-        *,
-        tags: Sequence[str] | None = None,
-        add_tags: Sequence[str] | None = None,
-        remove_tags: Sequence[str] | None = None,
-        description: str | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, version: int, **update: Unpack[VersionUpdate]
     ) -> LibraryVersion:
-        """Replace (``tags``) or edit (``add_tags``/``remove_tags``) tags, or the description.
-        A version's bytes never change."""
-        return self._call(
-            "PATCH",
-            path("libraries", name, "versions", version),
-            LibraryVersion,
-            json=_version_update(tags, add_tags, remove_tags, description),
-            timeout=timeout,
-        )
+        """Replace (``tags``) or edit (``add_tags``/``remove_tags``) tags, or the
+        ``description``. A version's bytes never change."""
+        p = _lib(name, "versions", version)
+        return self._call("PATCH", p, LibraryVersion, **_version_update(update))
 
     def register(
-        self,
-        name: str,
-        artifact_path: str,
-        *,
-        lineage: dict[str, Any] | None = None,
-        tags: Sequence[str] | None = None,
-        description: str | None = None,
-        alias: str | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, artifact_path: str, **options: Unpack[RegisterOptions]
     ) -> LibraryVersion:
-        """Register a version from a library directory *on the server* (admin).
-        ``.created`` is False when identical content was already registered."""
-        return self._call(
-            "POST",
-            path("libraries", name, "versions"),
-            LibraryVersion,
-            json=_register_body(artifact_path, lineage, tags, description, alias),
-            timeout=timeout,
-        )
+        """Register a version from a library directory *on the server* (admin), with
+        ``lineage``, ``tags``, ``description``, ``alias``. ``.created`` is False when identical
+        content was already registered."""
+        p = _lib(name, "versions")
+        return self._call("POST", p, LibraryVersion, **_register(artifact_path, options))
 
     def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
         """Check every checksum of the stored artifact (409 ``artifact_corrupted`` if not)."""
-        return self._call(
-            "GET",
-            path("libraries", name, "versions", version, "verify"),
-            Verification,
-            timeout=timeout,
-        )
+        p = _lib(name, "versions", version, "verify")
+        return self._call("GET", p, Verification, timeout=timeout)
 
-    def aliases(
-        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
-    ) -> SyncPage[Alias]:
-        return self._page(path("libraries", name, "aliases"), Alias, {"limit": limit}, timeout)
+    def aliases(self, name: str, **page: Unpack[PageOptions]) -> SyncPage[Alias]:
+        return self._page(listing(_lib(name, "aliases"), Alias, page, "aliases"))
 
     def get_alias(self, name: str, alias: str, *, timeout: T = NOT_GIVEN) -> Alias:
-        return self._call("GET", path("libraries", name, "aliases", alias), Alias, timeout=timeout)
+        return self._call("GET", _lib(name, "aliases", alias), Alias, timeout=timeout)
 
     def set_alias(self, name: str, alias: str, version: int, *, timeout: T = NOT_GIVEN) -> Alias:
         """Point ``name:alias`` at ``version`` (created if new; the move is logged)."""
-        return self._call(
-            "PUT",
-            path("libraries", name, "aliases", alias),
-            Alias,
-            json={"version": int(version)},
-            timeout=timeout,
-        )
+        body = {"version": int(version)}
+        return self._call("PUT", _lib(name, "aliases", alias), Alias, json=body, timeout=timeout)
 
     def alias_history(
-        self,
-        name: str,
-        alias: str | None = None,
-        *,
-        limit: int | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, alias: str | None = None, **page: Unpack[PageOptions]
     ) -> SyncPage[AliasEvent]:
-        """Alias moves, newest first: of one alias, or of every alias of the library."""
-        return self._page(_alias_history_path(name, alias), AliasEvent, {"limit": limit}, timeout)
+        """Alias moves, newest first: of one alias, or of every alias of the library
+        (``limit``: the page size; ``timeout``)."""
+        p = _alias_history_path(name, alias)
+        return self._page(listing(p, AliasEvent, page, "alias_history"))
 
 
 class AsyncLibraries(AsyncResource):
-    def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> AsyncPaginator[Library]:
-        return self._page("/libraries", Library, {"limit": limit}, timeout)
+    def list(self, **page: Unpack[PageOptions]) -> AsyncPaginator[Library]:
+        return self._page(listing("/libraries", Library, page))
 
     async def get(self, name: str, *, timeout: T = NOT_GIVEN) -> Library:
-        return await self._call("GET", path("libraries", name), Library, timeout=timeout)
+        return await self._call("GET", _lib(name), Library, timeout=timeout)
 
     async def update(self, name: str, *, description: str, timeout: T = NOT_GIVEN) -> Library:
-        return await self._call(
-            "PATCH",
-            path("libraries", name),
-            Library,
-            json={"description": description},
-            timeout=timeout,
-        )
+        body = {"description": description}
+        return await self._call("PATCH", _lib(name), Library, json=body, timeout=timeout)
 
-    def versions(
-        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
-    ) -> AsyncPaginator[LibraryVersion]:
-        return self._page(
-            path("libraries", name, "versions"), LibraryVersion, {"limit": limit}, timeout
-        )
+    def versions(self, name: str, **page: Unpack[PageOptions]) -> AsyncPaginator[LibraryVersion]:
+        return self._page(listing(_lib(name, "versions"), LibraryVersion, page, "versions"))
 
     async def get_version(
         self, name: str, version: int, *, timeout: T = NOT_GIVEN
     ) -> LibraryVersion:
-        return await self._call(
-            "GET", path("libraries", name, "versions", version), LibraryVersion, timeout=timeout
-        )
+        p = _lib(name, "versions", version)
+        return await self._call("GET", p, LibraryVersion, timeout=timeout)
 
     async def update_version(
-        self,
-        name: str,
-        version: int,
-        *,
-        tags: Sequence[str] | None = None,
-        add_tags: Sequence[str] | None = None,
-        remove_tags: Sequence[str] | None = None,
-        description: str | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, version: int, **update: Unpack[VersionUpdate]
     ) -> LibraryVersion:
-        return await self._call(
-            "PATCH",
-            path("libraries", name, "versions", version),
-            LibraryVersion,
-            json=_version_update(tags, add_tags, remove_tags, description),
-            timeout=timeout,
-        )
+        p = _lib(name, "versions", version)
+        return await self._call("PATCH", p, LibraryVersion, **_version_update(update))
 
     async def register(
-        self,
-        name: str,
-        artifact_path: str,
-        *,
-        lineage: dict[str, Any] | None = None,
-        tags: Sequence[str] | None = None,
-        description: str | None = None,
-        alias: str | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, artifact_path: str, **options: Unpack[RegisterOptions]
     ) -> LibraryVersion:
-        return await self._call(
-            "POST",
-            path("libraries", name, "versions"),
-            LibraryVersion,
-            json=_register_body(artifact_path, lineage, tags, description, alias),
-            timeout=timeout,
-        )
+        p = _lib(name, "versions")
+        return await self._call("POST", p, LibraryVersion, **_register(artifact_path, options))
 
     async def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
-        return await self._call(
-            "GET",
-            path("libraries", name, "versions", version, "verify"),
-            Verification,
-            timeout=timeout,
-        )
+        p = _lib(name, "versions", version, "verify")
+        return await self._call("GET", p, Verification, timeout=timeout)
 
-    def aliases(
-        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
-    ) -> AsyncPaginator[Alias]:
-        return self._page(path("libraries", name, "aliases"), Alias, {"limit": limit}, timeout)
+    def aliases(self, name: str, **page: Unpack[PageOptions]) -> AsyncPaginator[Alias]:
+        return self._page(listing(_lib(name, "aliases"), Alias, page, "aliases"))
 
     async def get_alias(self, name: str, alias: str, *, timeout: T = NOT_GIVEN) -> Alias:
-        return await self._call(
-            "GET", path("libraries", name, "aliases", alias), Alias, timeout=timeout
-        )
+        return await self._call("GET", _lib(name, "aliases", alias), Alias, timeout=timeout)
 
     async def set_alias(
         self, name: str, alias: str, version: int, *, timeout: T = NOT_GIVEN
     ) -> Alias:
-        return await self._call(
-            "PUT",
-            path("libraries", name, "aliases", alias),
-            Alias,
-            json={"version": int(version)},
-            timeout=timeout,
-        )
+        body = {"version": int(version)}
+        p = _lib(name, "aliases", alias)
+        return await self._call("PUT", p, Alias, json=body, timeout=timeout)
 
     def alias_history(
-        self,
-        name: str,
-        alias: str | None = None,
-        *,
-        limit: int | None = None,
-        timeout: T = NOT_GIVEN,
+        self, name: str, alias: str | None = None, **page: Unpack[PageOptions]
     ) -> AsyncPaginator[AliasEvent]:
-        return self._page(_alias_history_path(name, alias), AliasEvent, {"limit": limit}, timeout)
+        p = _alias_history_path(name, alias)
+        return self._page(listing(p, AliasEvent, page, "alias_history"))

@@ -3,15 +3,34 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
-from skillmatch_client._base import NOT_GIVEN, NotGiven, Timeout, path
+from skillmatch_client._base import NOT_GIVEN, check_options, path
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import AsyncResource, SyncResource
+from skillmatch_client.resources._resource import (
+    AsyncResource,
+    PageOptions,
+    SyncResource,
+    T,
+    listing,
+)
 from skillmatch_client.tasks import TaskLike, task_to_dict
 from skillmatch_client.types import Selection
 
-__all__ = ["Selections", "AsyncSelections", "select_body"]
+__all__ = ["Selections", "AsyncSelections", "SelectOptions", "select_body"]
+
+PNG = {"Accept": "image/png"}
+
+
+class SelectOptions(TypedDict, total=False):
+    """The keyword options of ``client.select`` and ``selections.create`` (each optional)."""
+
+    metric: str | None
+    variant: str | None
+    seed: int | None
+    sampling: Mapping[str, Any] | None
+    budget: Mapping[str, Any] | None
+    timeout: T
 
 
 def select_body(
@@ -35,90 +54,65 @@ def select_body(
     return body
 
 
+def _select(
+    library: str, task: TaskLike, method: str, o: SelectOptions
+) -> tuple[dict[str, Any], T]:
+    """The body and the timeout of ``POST /select``."""
+    check_options("select", o, SelectOptions)
+    body = select_body(
+        library,
+        task,
+        method,
+        o.get("metric"),
+        o.get("variant"),
+        o.get("seed"),
+        o.get("sampling"),
+        o.get("budget"),
+    )
+    return body, o.get("timeout", NOT_GIVEN)
+
+
 class Selections(SyncResource):
     def create(
-        self,
-        *,
-        library: str,
-        task: TaskLike,
-        method: str = "cem",
-        metric: str | None = None,
-        variant: str | None = None,
-        seed: int | None = None,
-        sampling: Mapping[str, Any] | None = None,
-        budget: Mapping[str, Any] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, *, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
     ) -> Selection:
         """``POST /select`` (also ``client.select(...)``)."""
-        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
+        body, timeout = _select(library, task, method, options)
         return self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
-    def get(self, selection_id: str, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+    def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
         return self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(
-        self, *, limit: int | None = None, timeout: Timeout | NotGiven = NOT_GIVEN
-    ) -> SyncPage[Selection]:
-        """Stored selections, newest first (iterate for all of them)."""
-        return self._page("/selections", Selection, {"limit": limit}, timeout)
+    def list(self, **page: Unpack[PageOptions]) -> SyncPage[Selection]:
+        """Stored selections, newest first (``limit``: the page size; iterate for all)."""
+        return self._page(listing("/selections", Selection, page))
 
     def landscape(
-        self,
-        selection_id: str,
-        *,
-        segment: int = 0,
-        resolution: int = 41,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, selection_id: str, *, segment: int = 0, resolution: int = 41, timeout: T = NOT_GIVEN
     ) -> bytes:
         """PNG of the EPIC loss over a 2-D slice of skill space through z*."""
-        r = self._client.request(
-            "GET",
-            path("selections", selection_id, "landscape.png"),
-            params={"segment": segment, "resolution": resolution},
-            headers={"Accept": "image/png"},
-            timeout=timeout,
-        )
-        return r.content
+        p = path("selections", selection_id, "landscape.png")
+        q = {"segment": segment, "resolution": resolution}
+        return self._client.request("GET", p, params=q, headers=PNG, timeout=timeout).content
 
 
 class AsyncSelections(AsyncResource):
     async def create(
-        self,
-        *,
-        library: str,
-        task: TaskLike,
-        method: str = "cem",
-        metric: str | None = None,
-        variant: str | None = None,
-        seed: int | None = None,
-        sampling: Mapping[str, Any] | None = None,
-        budget: Mapping[str, Any] | None = None,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, *, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
     ) -> Selection:
-        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
+        body, timeout = _select(library, task, method, options)
         return await self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
-    async def get(self, selection_id: str, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> Selection:
+    async def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
         return await self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(
-        self, *, limit: int | None = None, timeout: Timeout | NotGiven = NOT_GIVEN
-    ) -> AsyncPaginator[Selection]:
-        return self._page("/selections", Selection, {"limit": limit}, timeout)
+    def list(self, **page: Unpack[PageOptions]) -> AsyncPaginator[Selection]:
+        return self._page(listing("/selections", Selection, page))
 
     async def landscape(
-        self,
-        selection_id: str,
-        *,
-        segment: int = 0,
-        resolution: int = 41,
-        timeout: Timeout | NotGiven = NOT_GIVEN,
+        self, selection_id: str, *, segment: int = 0, resolution: int = 41, timeout: T = NOT_GIVEN
     ) -> bytes:
-        r = await self._client.request(
-            "GET",
-            path("selections", selection_id, "landscape.png"),
-            params={"segment": segment, "resolution": resolution},
-            headers={"Accept": "image/png"},
-            timeout=timeout,
-        )
+        p = path("selections", selection_id, "landscape.png")
+        q = {"segment": segment, "resolution": resolution}
+        r = await self._client.request("GET", p, params=q, headers=PNG, timeout=timeout)
         return r.content

@@ -1,0 +1,340 @@
+"""The parameters of each kind of job (``params`` of a ``POST /jobs`` body), validated, with
+limits that keep one request from asking for unbounded work: pretraining at most
+``MAX_PRETRAIN_STEPS`` env steps, finetuning at most ``MAX_FINETUNE_STEPS``, evaluation at most
+``MAX_EVAL_SEEDS`` seeds with bounded baseline budgets, networks at most ``MAX_HIDDEN`` wide.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from service.schemas import MAX_INT, LibraryName, Method, SamplingOverrides
+from trainer.envs import ENV_SPECS
+from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
+from trainer.pretrain import PretrainConfig
+from trainer.pretrain_cic import CICConfig
+from trainer.train_library import make_config
+
+MAX_PRETRAIN_STEPS = 5_000_000
+MAX_FINETUNE_STEPS = 1_000_000
+MAX_HIDDEN = 1024
+MAX_SKILL_DIM = 64
+MAX_EVAL_SEEDS = 10
+
+if TYPE_CHECKING:
+    EvalMethod = str
+else:
+    EvalMethod = Literal[ALL_METHODS]
+Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
+LibraryRefStr = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=200,
+        description="'name' (latest), 'name@3' or 'name:alias'; "
+        "resolved to one version when submitted.",
+        examples=["planar-default:stable"],
+    ),
+]
+TaskBody = Annotated[
+    dict[str, Any],
+    Field(
+        description="A single-reward task in the spec language: {'reward': expr} | {'goal': {...}}.",
+        examples=[{"goal": {"feature": "pos", "target": [60, 60]}}],
+    ),
+]
+
+
+class RequestModel(BaseModel):
+    """A part of a request: unknown fields are refused."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- pretrain ------------------------------------------------------------------------------
+
+
+class PretrainHyperparameters(RequestModel):
+    """Overrides of the pretraining config, ``trainer.pretrain_cic.CICConfig`` or
+    ``trainer.pretrain_dads.DADSConfig`` (the CIC-only fields are refused for DADS). Defaults:
+    the env's and the config's, except ``log_every`` = 50 updates, so progress, metrics and
+    cancel are seen often."""
+
+    n_envs: int | None = Field(default=None, ge=1, le=1024)
+    batch_size: int | None = Field(default=None, ge=2, le=4096)
+    buffer_size: int | None = Field(default=None, ge=64, le=2_000_000)
+    learning_starts: int | None = Field(default=None, ge=1, le=2_000_000)
+    hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN)
+    disc_hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN)
+    embed: int | None = Field(default=None, ge=2, le=512)
+    temperature: float | None = Field(default=None, gt=0.0, le=100.0)
+    lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    disc_lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    gamma: float | None = Field(default=None, ge=0.0, le=1.0)
+    tau: float | None = Field(default=None, gt=0.0, le=1.0)
+    expl_std_start: float | None = Field(default=None, ge=0.0, le=10.0)
+    expl_std_end: float | None = Field(default=None, ge=0.0, le=10.0)
+    expl_decay_steps: int | None = Field(default=None, ge=1, le=MAX_INT)
+    target_noise: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise_clip: float | None = Field(default=None, ge=0.0, le=10.0)
+    knn_k: int | None = Field(default=None, ge=1, le=256)
+    apt_weight: float | None = Field(default=None, ge=0.0, le=1e3)
+    logit_weight: float | None = Field(default=None, ge=0.0, le=1e3)
+    pair_mode: Literal["step", "start"] | None = None
+    start_states: Literal["fixed", "uniform"] | None = Field(
+        default=None,
+        description="where pretraining episodes start: the env's reset, or "
+        "uniformly over the workspace (planar only)",
+    )
+    logit_reward: Literal["positive", "contrastive"] | None = None
+    disc_inputs: Literal["pair", "next"] | None = Field(
+        default=None, description="what the CIC discriminator sees: (s, s') or only s'"
+    )
+    updates_per_iter: float | None = Field(
+        default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs"
+    )
+    log_every: int | None = Field(
+        default=None,
+        ge=1,
+        le=200,
+        description="updates between progress points; also bounds how long a cancel takes",
+    )
+
+
+class PretrainParams(RequestModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "env": "planar",
+                    "skill_dim": 4,
+                    "steps": 200_000,
+                    "seed": 0,
+                    "library": "my-planar",
+                }
+            ]
+        },
+    )
+
+    env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
+    algo: Literal["cic", "dads"] = "cic"
+    skill_dim: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_SKILL_DIM,
+        description="Default: the env's (trainer.train_library).",
+    )
+    steps: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_PRETRAIN_STEPS,
+        description=f"Env steps (at most {MAX_PRETRAIN_STEPS:,}); default: the env's.",
+    )
+    seed: Seed = 0
+    hyperparameters: PretrainHyperparameters = Field(default_factory=PretrainHyperparameters)
+    library: LibraryName | None = Field(
+        default=None,
+        description="Register the result as a new version of this library "
+        "(default '<env>-<algo>').",
+    )
+    description: str = Field(default="", max_length=10_000)
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, v: str) -> str:
+        if v not in ENV_SPECS:
+            raise ValueError(f"unknown env {v!r}; known: {', '.join(sorted(ENV_SPECS))}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PretrainParams:
+        hp = self.hyperparameters
+        if self.algo != "cic":
+            cic_only = sorted(
+                k
+                for k in (
+                    "embed",
+                    "temperature",
+                    "knn_k",
+                    "apt_weight",
+                    "logit_weight",
+                    "logit_reward",
+                    "disc_inputs",
+                )
+                if getattr(hp, k) is not None
+            )
+            if cic_only:
+                raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
+        # Check the config the worker will build, env defaults included, not guessed defaults.
+        cfg = self.config()
+        if isinstance(cfg, CICConfig) and cfg.apt_weight > 0 and cfg.knn_k >= cfg.batch_size:
+            raise ValueError(
+                f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size ({cfg.batch_size})"
+            )
+        if cfg.learning_starts > cfg.buffer_size:
+            raise ValueError(
+                f"hyperparameters.learning_starts ({cfg.learning_starts}) must not "
+                f"exceed buffer_size ({cfg.buffer_size})"
+            )
+        if cfg.steps < cfg.n_envs:
+            raise ValueError("steps must be at least n_envs (one step of every env)")
+        return self
+
+    def config(self, threads: int = 1) -> PretrainConfig:
+        """The trainer config of this job: the env's defaults, then the job's overrides."""
+        return make_config(
+            self.algo,
+            self.env,
+            skill_dim=self.skill_dim,
+            steps=self.steps,
+            seed=self.seed,
+            threads=threads,
+            **self.hyperparameters.model_dump(exclude_none=True),
+        )
+
+    @property
+    def library_name(self) -> str:
+        return self.library or f"{self.env}-{self.algo}"
+
+
+# --- finetune ------------------------------------------------------------------------------
+
+
+class FinetuneHyperparameters(RequestModel):
+    """Overrides of ``trainer.finetune.FinetuneConfig``."""
+
+    n_envs: int | None = Field(default=None, ge=1, le=1024)
+    batch_size: int | None = Field(default=None, ge=2, le=4096)
+    lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    critic_lr: float | None = Field(default=None, gt=0.0, le=1.0)
+    gamma: float | None = Field(default=None, ge=0.0, le=1.0)
+    tau: float | None = Field(default=None, gt=0.0, le=1.0)
+    expl_std: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise: float | None = Field(default=None, ge=0.0, le=10.0)
+    target_noise_clip: float | None = Field(default=None, ge=0.0, le=10.0)
+    policy_delay: int | None = Field(default=None, ge=1, le=100)
+    critic_warmup: int | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_FINETUNE_STEPS,
+        description="critic-only updates before the actor moves",
+    )
+    eval_every: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_FINETUNE_STEPS,
+        description="env steps between learning-curve points",
+    )
+    hidden: int | None = Field(default=None, ge=4, le=MAX_HIDDEN, description="critic width")
+    learning_starts: int | None = Field(default=None, ge=1, le=MAX_FINETUNE_STEPS)
+    buffer_size: int | None = Field(default=None, ge=64, le=2_000_000)
+    reward_scale: float | None = Field(default=None, gt=0.0, le=1e9)
+    bc_weight: float | None = Field(
+        default=None, ge=0.0, le=100.0, description="pull toward the starting skill (TD3+BC)"
+    )
+
+
+class FinetuneParams(RequestModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "library": "planar-default:stable",
+                    "task": {"goal": {"feature": "pos", "target": [60, 60]}},
+                    "method": "cem",
+                    "steps": 20_000,
+                    "seed": 0,
+                }
+            ]
+        },
+    )
+
+    library: LibraryRefStr
+    task: TaskBody
+    method: Method | None = Field(
+        default=None, description="Selection method for z* (default 'cem' unless skill is given)."
+    )
+    skill: list[float] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_SKILL_DIM,
+        description="An explicit z instead of a selection.",
+    )
+    steps: int = Field(
+        default=50_000,
+        ge=1,
+        le=MAX_FINETUNE_STEPS,
+        description=f"Env steps (at most {MAX_FINETUNE_STEPS:,}).",
+    )
+    seed: Seed = 0
+    hyperparameters: FinetuneHyperparameters = Field(default_factory=FinetuneHyperparameters)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> FinetuneParams:
+        if self.skill is not None and self.method is not None:
+            raise ValueError("give either method (select z*) or skill (explicit z), not both")
+        return self
+
+    @field_validator("skill")
+    @classmethod
+    def _finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and any(x != x or x in (float("inf"), float("-inf")) for x in v):
+            raise ValueError("skill values must be finite")
+        return v
+
+
+# --- evaluate ------------------------------------------------------------------------------
+
+
+class EvalBudgetBody(RequestModel):
+    """Overrides of ``trainer.evaluate.EvalBudget`` (bounded)."""
+
+    oracle_skills: int | None = Field(default=None, ge=10, le=20_000)
+    spearman_skills: int | None = Field(default=None, ge=10, le=5_000)
+    env_rollout_skills: int | None = Field(default=None, ge=1, le=1_000)
+    env_cem_iterations: int | None = Field(default=None, ge=1, le=10)
+    env_cem_samples: int | None = Field(default=None, ge=2, le=1_000)
+    env_cem_elites: int | None = Field(default=None, ge=1, le=1_000)
+    gd_steps: int | None = Field(default=None, ge=1, le=5_000)
+
+    @model_validator(mode="after")
+    def _elites(self) -> EvalBudgetBody:
+        if (self.env_cem_elites or 10) > (self.env_cem_samples or 50):
+            raise ValueError("env_cem_elites must not exceed env_cem_samples")
+        return self
+
+
+class EvaluateParams(RequestModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "library": "planar-default",
+                    "task": {"reward": "-dist(pos, [50, -30])"},
+                    "methods": ["irm_cem", "irm_random", "grid", "random"],
+                    "seeds": 3,
+                }
+            ]
+        },
+    )
+
+    library: LibraryRefStr
+    task: TaskBody
+    methods: list[EvalMethod] = Field(
+        default_factory=lambda: cast(list[EvalMethod], list(DEFAULT_METHODS)),
+        min_length=1,
+        max_length=len(ALL_METHODS),
+    )
+    seeds: int = Field(default=3, ge=1, le=MAX_EVAL_SEEDS)
+    sampling: SamplingOverrides | None = None
+    budget: EvalBudgetBody = Field(default_factory=EvalBudgetBody)
+
+    @field_validator("methods")
+    @classmethod
+    def _unique(cls, v: list[str]) -> list[str]:
+        return list(dict.fromkeys(v))
