@@ -12,7 +12,7 @@ from service.errors import error_response
 from service.metrics import Metrics
 
 
-@dataclass
+@dataclass(eq=False)
 class _HTTPMiddleware:
     """Pure ASGI: ``handle`` sees the HTTP requests; other scopes (lifespan, websocket) go
     straight to the app."""
@@ -29,7 +29,7 @@ class _HTTPMiddleware:
         raise NotImplementedError
 
 
-@dataclass
+@dataclass(eq=False)
 class BodyLimitMiddleware(_HTTPMiddleware):
     """Reject bodies over ``max_bytes`` with 413: by Content-Length before reading, and by
     counting the bytes actually received (chunked or lying clients), before the app runs."""
@@ -86,7 +86,7 @@ class BodyLimitMiddleware(_HTTPMiddleware):
         await response(scope, receive, send)
 
 
-@dataclass
+@dataclass(eq=False)
 class MetricsMiddleware(_HTTPMiddleware):
     """Requests in flight, and per route and status: counts and latencies."""
 

@@ -30,7 +30,9 @@ VersionNumber = Annotated[int, Field(ge=1, le=MAX_INT)]
 Description = Annotated[str, Field(max_length=10_000)]
 
 
-class _In(BaseModel):
+class RequestModel(BaseModel):
+    """A request body or a part of one: unknown fields are refused."""
+
     model_config = ConfigDict(extra="forbid")
 
 
@@ -67,7 +69,7 @@ class LibraryRead(BaseModel):
     updated_at: dt.datetime
 
 
-class LibraryUpdate(_In):
+class LibraryUpdate(RequestModel):
     description: Description
 
 
@@ -88,7 +90,7 @@ class VersionRead(BaseModel):
     created_at: dt.datetime
 
 
-class VersionCreate(_In):
+class VersionCreate(RequestModel):
     artifact_path: str = Field(
         min_length=1, max_length=4096, description="A library directory readable by the server."
     )
@@ -102,7 +104,7 @@ class VersionCreated(VersionRead):
     created: bool = Field(description="False when identical content was already registered.")
 
 
-class VersionUpdate(_In):
+class VersionUpdate(RequestModel):
     tags: list[Tag] | None = Field(default=None, max_length=32, description="Replace all tags.")
     add_tags: list[Tag] = Field(default_factory=list, max_length=32)
     remove_tags: list[Tag] = Field(default_factory=list, max_length=32)
@@ -123,7 +125,7 @@ class AliasRead(BaseModel):
     updated_at: dt.datetime
 
 
-class AliasUpdate(_In):
+class AliasUpdate(RequestModel):
     version: VersionNumber
 
 
@@ -137,7 +139,7 @@ class AliasEventRead(BaseModel):
 # --- selection -----------------------------------------------------------------------------
 
 
-class SamplingOverrides(_In):
+class SamplingOverrides(RequestModel):
     """Overrides of the library's recommended EPIC sampling (trainer.epic.SamplingConfig)."""
 
     kind: Literal["workspace", "local", "gaussian"] | None = None
@@ -172,7 +174,7 @@ def _budget_model() -> type[BaseModel]:
         )
     model: type[BaseModel] = create_model(
         "Budget",
-        __base__=_In,
+        __base__=RequestModel,
         __doc__="Search budget; only the fields of the chosen method may be given.",
         __module__=__name__,
         **fields,
@@ -192,7 +194,7 @@ else:
     Variant = Literal[SEQUENCE_VARIANTS]
 
 
-class SelectRequest(_In):
+class SelectRequest(RequestModel):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={

@@ -14,6 +14,7 @@ from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
 from trainer.matching import Matching
+from trainer.methods import DEFAULT_METRIC
 
 TASK_CACHE_SIZE = 256
 LANDSCAPE_CACHE_SIZE = 64
@@ -41,7 +42,7 @@ class CachedMatching(Matching):
             m.library, m.sampling, m.context, m.build_ms, losses=LRUCache(TASK_CACHE_SIZE, **hooks)
         )
 
-    def loss_fn(self, reward: Any, metric: str = "epic") -> Any:
+    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> Any:
         key = getattr(reward, "spec_hash", None)
         if not isinstance(key, str):
             return Matching.loss_fn(self, reward, metric)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METHOD_NAMES, SEQUENCE_VARIANTS
+from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METHOD_NAMES, METHODS, SEQUENCE_VARIANTS
 
 log = logging.getLogger("skillmatch")
 
@@ -188,7 +188,12 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p = sub.add_parser("select", help="pick the skill whose intrinsic reward best matches a task")
     p.add_argument("--library", required=True, type=Path)
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
-    p.add_argument("--method", default=DEFAULT_METHOD, choices=METHOD_NAMES)
+    p.add_argument(
+        "--method",
+        default=DEFAULT_METHOD,
+        choices=METHOD_NAMES,
+        help="; ".join(m.describe() for m in METHODS.values()),
+    )
     p.add_argument(
         "--variant",
         default="offline",

@@ -27,7 +27,7 @@ import torch
 
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import METHODS, METRICS
+from trainer.methods import EPIC, METHODS, METRICS, get_method
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.select import select_cem
 
@@ -39,16 +39,19 @@ log = logging.getLogger(__name__)
 # IRM methods by their table names (irm_cem -> cem), from the registry of selection methods.
 IRM = {m.eval_name: m.name for m in METHODS.values()}
 # Matching-metric ablations, each searched with CEM.
-ABLATIONS = {m: m for m in METRICS if m != "epic"}
-# Baselines that pick a skill by rolling skills out (or, Relabel, from stored transitions).
-ENV_METHODS = ("grid", "env_rollout", "env_cem", "random")
-ALL_METHODS = (*IRM, *ENV_METHODS, *ABLATIONS, "relabel")
-DEFAULT_METHODS = (
-    *(m.eval_name for m in METHODS.values() if m.in_default_eval),
-    *ENV_METHODS,
-    "l1",
-    "l2",
+ABLATIONS = {m: m for m in METRICS if m != EPIC}
+# Baselines: the grid sweep, Env Rollout and Env CEM roll skills out; Random picks one blind.
+BASELINES = ("grid", "env_rollout", "env_cem", "random")
+_IRM_DEFAULT = tuple(m.eval_name for m in METHODS.values() if m.in_default_eval)
+# The order of the table (kept as it was before the registry: default IRM rows first).
+ALL_METHODS = (
+    *_IRM_DEFAULT,
+    *BASELINES,
+    *ABLATIONS,
+    *(name for name in IRM if name not in _IRM_DEFAULT),
+    "relabel",
 )
+DEFAULT_METHODS = (*_IRM_DEFAULT, *BASELINES, "l1", "l2")
 
 
 @dataclass(frozen=True)
@@ -199,8 +202,8 @@ def evaluate_task(
         for s, matching in enumerate(matchings):
             if m in IRM or m in ABLATIONS:
                 method = IRM.get(m, "cem")
-                metric = ABLATIONS.get(m, "epic")
-                extra: dict[str, Any] = {"steps": budget.gd_steps} if method == "gd" else {}
+                metric = ABLATIONS.get(m, EPIC)
+                extra = {k: getattr(budget, f) for k, f in get_method(method).eval_budget}
                 z = torch.tensor(
                     [
                         select_for_task(matching, task, method, seed=s, metric=metric, **extra)

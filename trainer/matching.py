@@ -27,7 +27,14 @@ from trainer.epic import (
     make_samples,
 )
 from trainer.library import SkillLibrary
-from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METRICS, SEQUENCE_VARIANTS, get_method
+from trainer.methods import (
+    DEFAULT_METHOD,
+    DEFAULT_METRIC,
+    EPIC,
+    METRICS,
+    SEQUENCE_VARIANTS,
+    get_method,
+)
 from trainer.rollout import rollout_sequence
 from trainer.select import (
     LossFn,
@@ -101,7 +108,8 @@ def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch
 
 @dataclass
 class Matching:
-    """A library with one sampling config and its precomputed CIC context."""
+    """A library with one sampling config and its precomputed matching context (CIC closed
+    form, vmf kernel or DADS)."""
 
     library: SkillLibrary
     sampling: SamplingConfig
@@ -142,7 +150,7 @@ class Matching:
         return cls(library, sampling, ctx, ms)
 
     def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> LossFn:
-        if metric == "epic":
+        if metric == EPIC:
             return self.context.task_for_reward(reward).loss
         if metric in METRICS:
             return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
@@ -236,7 +244,7 @@ def select_for_task(
     **budget: Any,
 ) -> TaskSelection:
     """Pick z* (or one z per waypoint segment) for a compiled task."""
-    get_method(method)  # ValueError names the valid ones
+    get_method(method).check_metric(metric)  # ValueError names the valid ones
     t0 = time.perf_counter()
     lib = matching.library
     low, high = lib.support

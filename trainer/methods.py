@@ -24,8 +24,9 @@ if TYPE_CHECKING:
 
 # What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
 # (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
-METRICS: tuple[str, ...] = ("epic", "l1", "l2", "l1_scale", "l2_scale")
-DEFAULT_METRIC = "epic"
+EPIC = "epic"
+METRICS: tuple[str, ...] = (EPIC, "l1", "l2", "l1_scale", "l2_scale")
+DEFAULT_METRIC = EPIC
 SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")
 
 
@@ -63,9 +64,10 @@ class BudgetParam:
             or (self.gt is not None and value <= self.gt)
             or value > self.le
         ):
-            low = f">= {self.ge}" if self.ge is not None else f"> {self.gt}"
+            low = f">= {self.ge} and " if self.ge is not None else ""
+            low += f"> {self.gt} and " if self.gt is not None else ""
             raise BudgetError(
-                f"budget.{self.name} must be {low} and <= {self.le}, got {value!r}", [self.name]
+                f"budget.{self.name} must be {low}<= {self.le}, got {value!r}", [self.name]
             )
 
 
@@ -83,6 +85,8 @@ class SelectionMethod:
     env_samples: bool = False  # every IRM method picks z with no environment samples
     in_default_eval: bool = True  # part of `skillmatch evaluate`'s default comparison
     cross_check: BudgetCheck | None = None
+    # Budget keywords the evaluation harness sets from its EvalBudget: (keyword, EvalBudget field).
+    eval_budget: tuple[tuple[str, str], ...] = ()
 
     @property
     def eval_name(self) -> str:
@@ -99,10 +103,27 @@ class SelectionMethod:
     def budget_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.budget)
 
+    def param(self, name: str) -> BudgetParam:
+        return next(p for p in self.budget if p.name == name)
+
     def defaults(self) -> dict[str, Any]:
         """The budget the search function uses when a request gives none."""
         params = inspect.signature(self.search).parameters
+        missing = [n for n in self.budget_names if params[n].default is inspect.Parameter.empty]
+        if missing:
+            raise TypeError(f"{self.search_path} has no default for budget {missing}")
         return {n: params[n].default for n in self.budget_names}
+
+    def check_metric(self, metric: str) -> None:
+        if metric not in self.metrics:
+            raise ValueError(
+                f"method {self.name!r} cannot score metric {metric!r}; it takes "
+                f"{', '.join(self.metrics)}"
+            )
+
+    def describe(self) -> str:
+        samples = "env samples" if self.env_samples else "no env samples"
+        return f"{self.name}: {self.summary} ({samples})"
 
     def check_budget(self, given: Mapping[str, Any]) -> dict[str, Any]:
         """The given budget, checked (BudgetError names the first problem)."""
@@ -167,6 +188,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
         ),
         "projected Adam on z through the differentiable loss",
         cross_check=_gd_evals,
+        eval_budget=(("steps", "gd_steps"),),
     ),
     SelectionMethod(
         "grid",
@@ -196,5 +218,8 @@ def budget_params() -> dict[str, tuple[BudgetParam, list[str]]]:
     out: dict[str, tuple[BudgetParam, list[str]]] = {}
     for m in _REGISTERED:
         for p in m.budget:
-            out.setdefault(p.name, (p, []))[1].append(m.name)
+            first, takers = out.setdefault(p.name, (p, []))
+            if first != p:  # one request field serves every method that names it
+                raise TypeError(f"methods {takers} and {m.name!r} disagree on budget {p.name!r}")
+            takers.append(m.name)
     return out

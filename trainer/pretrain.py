@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
-from trainer.envs import DEFAULT_ENV, EnvSpec, can_reset_to, get_env_spec, make_batched_env
+from trainer.envs import DEFAULT_ENV, EnvSpec, get_env_spec, make_batched_env
 from trainer.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,7 @@ class PretrainConfig:
     def __post_init__(self) -> None:
         if self.start_states not in ("fixed", "uniform"):
             raise ValueError(f"unknown start_states {self.start_states!r}; valid: fixed, uniform")
-        if self.start_states == "uniform" and not can_reset_to(get_env_spec(self.env)):
+        if self.start_states == "uniform" and not get_env_spec(self.env).can_reset_to:
             raise ValueError(
                 f"start_states 'uniform' needs an env that can be reset to a state; "
                 f"{self.env!r} cannot"

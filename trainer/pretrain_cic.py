@@ -26,7 +26,6 @@ from trainer.pretrain import (
     PretrainConfig,
     PretrainResult,
     ProgressFn,
-    ReplayBuffer,
     run_pretraining,
     skill_support,
 )
@@ -37,7 +36,6 @@ __all__ = [
     "PairMode",
     "PretrainResult",
     "ProgressFn",
-    "ReplayBuffer",
     "apt_reward",
     "pretrain_cic",
     "skill_support",

@@ -27,6 +27,7 @@ class ReplayBuffer:
 
     @property
     def fields(self) -> tuple[str, ...]:
+        """The field names, in the order ``sample`` returns them."""
         return tuple(self._data)
 
     def add(self, **values: torch.Tensor) -> None:

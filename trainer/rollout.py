@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from trainer.agents.actor_critic import SkillActor
-from trainer.envs import EnvSpec, TaskReward, batch_limit, make_batched_env
+from trainer.envs import EnvSpec, TaskReward, make_batched_env
 
 __all__ = [
     "TaskReward",
@@ -26,11 +26,11 @@ def rollout_sequence(
 
     ``skills`` is (K, S, d): segment k runs skill skills[:, k] for steps[k] steps.
     Returns the visited states (K, sum(steps) + 1, obs_dim), the start state first.
-    Envs without a torch twin are stepped in chunks of ``batch_limit(spec)``.
+    Envs without a torch twin are stepped in chunks of ``spec.batch_limit``.
     """
     if skills.dim() != 3 or skills.shape[1] != len(steps):
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
-    chunk = batch_limit(spec)
+    chunk = spec.batch_limit
     if skills.shape[0] > chunk:
         return torch.cat(
             [

@@ -244,7 +244,7 @@ def select_sequence(
 def latter_half(states: Tensor) -> Tensor:
     """The Pearson states a segment matches on: the latter half of the previous segment's."""
     if states.ndim != 2 or states.shape[0] == 0:
-        raise ValueError(f"rollout must return states (T, d), got {tuple(states.shape)}")
+        raise ValueError(f"need rollout states (T, d) with T > 0, got {tuple(states.shape)}")
     return states[states.shape[0] // 2 :]
 
 

@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session
 
 from service import registry
 from service.db.models import Library, LibraryVersion
-from service.jobs.params import EvaluateParams, FinetuneParams, PretrainParams
+from service.jobs.params import PIN, EvaluateParams, FinetuneParams, PretrainParams
 from service.jobs.runner import JobContext, JobFailed
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
@@ -45,7 +45,6 @@ log = logging.getLogger(__name__)
 
 JOB_LOG_EVERY = 50  # CIC updates between progress points (cancel and metrics granularity)
 CURVE_POINTS = 20  # default finetune eval points
-PIN = "library_version"  # the library version the submit step pinned (not a param)
 
 P = TypeVar("P", bound=BaseModel)
 
@@ -124,8 +123,9 @@ def _version_result(
 
 
 def run_pretrain(ctx: JobContext) -> dict[str, Any]:
-    params = parse_params(ctx, PretrainParams)
-    name = params.library_name
+    # The library name was resolved at submit time. The params are re-validated only where they
+    # are used, for training: a retry that registers or resumes must not fail on them.
+    name = ctx.params["library"]
     with ctx.state.sessions() as session:
         found = version_of_job(session, ctx.job_id)
         if found is not None:
@@ -140,6 +140,7 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             f"resuming from the trained library an earlier attempt left ({artifact.parent.name})"
         )
     else:
+        params = parse_params(ctx, PretrainParams)
         params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
         cfg = params.config(threads=ctx.state.settings.torch_threads)
 
@@ -173,7 +174,7 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
         "params": ctx.params,
         "training": manifest.get("training", {}),
     }
-    reg = register_fenced(ctx, name, artifact, lineage, params.description)
+    reg = register_fenced(ctx, name, artifact, lineage, ctx.params.get("description", ""))
     ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
     shutil.rmtree(ctx.workdir, ignore_errors=True)
     return _version_result(reg.library, reg.version, reg.digest, reg.created, manifest)

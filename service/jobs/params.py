@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from service.schemas import MAX_INT, LibraryName, Method, SamplingOverrides
-from trainer.envs import ENV_SPECS
+from service.schemas import MAX_INT, LibraryName, Method, RequestModel, SamplingOverrides
+from trainer.envs import DEFAULT_ENV, ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
+from trainer.methods import METHODS
 from trainer.pretrain import PretrainConfig
 from trainer.pretrain_cic import CICConfig
 from trainer.train_library import make_config
@@ -47,10 +48,7 @@ TaskBody = Annotated[
 ]
 
 
-class RequestModel(BaseModel):
-    """A part of a request: unknown fields are refused."""
-
-    model_config = ConfigDict(extra="forbid")
+PIN = "library_version"  # the library version the submit step pinned (stored, not a param)
 
 
 # --- pretrain ------------------------------------------------------------------------------
@@ -119,7 +117,7 @@ class PretrainParams(RequestModel):
         },
     )
 
-    env: str = Field(default="planar", max_length=64, description="An env id (trainer.envs).")
+    env: str = Field(default=DEFAULT_ENV, max_length=64, description="An env id (trainer.envs).")
     algo: Literal["cic", "dads"] = "cic"
     skill_dim: int | None = Field(
         default=None,
@@ -299,7 +297,7 @@ class EvalBudgetBody(RequestModel):
     env_cem_iterations: int | None = Field(default=None, ge=1, le=10)
     env_cem_samples: int | None = Field(default=None, ge=2, le=1_000)
     env_cem_elites: int | None = Field(default=None, ge=1, le=1_000)
-    gd_steps: int | None = Field(default=None, ge=1, le=5_000)
+    gd_steps: int | None = Field(default=None, ge=1, le=int(METHODS["gd"].param("steps").le))
 
     @model_validator(mode="after")
     def _elites(self) -> EvalBudgetBody:

@@ -106,14 +106,10 @@ def _job_create(spec: JobKindSpec) -> type[RequestModel]:
 JOB_CREATE: dict[str, type[RequestModel]] = {name: _job_create(k) for name, k in JOB_KINDS.items()}
 
 if TYPE_CHECKING:
+    # Both are built from JOB_KINDS at run time; to a type checker a kind is a string and a
+    # body one of the generated ``<Kind>JobCreate`` models.
     JobKind = str
-
-    class JobCreate(RequestModel):
-        """What every ``<Kind>JobCreate`` model has."""
-
-        kind: str
-        params: RequestModel
-        max_attempts: int
+    JobCreate = Any
 else:
     JobKind = Literal[tuple(JOB_KINDS)]
     JobCreate = Annotated[Union[tuple(JOB_CREATE.values())], Field(discriminator="kind")]  # noqa: UP007

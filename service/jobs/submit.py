@@ -12,7 +12,7 @@ from service import registry
 from service.db.models import LibraryVersion
 from service.errors import Invalid
 from service.jobs import queue
-from service.jobs.params import EvaluateParams, FinetuneParams, PretrainParams
+from service.jobs.params import PIN, EvaluateParams, FinetuneParams, PretrainParams
 from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import checked_sampling, compile_checked
@@ -93,7 +93,7 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         return params  # a kind without submit-time checks
     row = registry.resolve(session, p.library)
     _compile(p.task, _env(row.env), body.kind)
-    params["library_version"] = _pin(row)
+    params[PIN] = _pin(row)
     if isinstance(p, FinetuneParams):
         if p.skill is not None:
             _check_skill(p.skill, row)

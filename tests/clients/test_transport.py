@@ -544,3 +544,67 @@ def test_async_wait() -> None:
             return await c.jobs.wait("job-1", poll_interval=0.01)
 
     assert asyncio.run(main()).status == "canceled"
+
+
+# --- the public surface --------------------------------------------------------------------
+
+
+def _public_methods() -> list[tuple[str, Callable[..., Any]]]:
+    from skillmatch_client import resources
+
+    classes = [sm.Client, sm.AsyncClient] + [getattr(resources, n) for n in resources.__all__]
+    return [
+        (f"{cls.__name__}.{name}", fn)
+        for cls in classes
+        for name, fn in vars(cls).items()
+        if callable(fn) and not name.startswith("_")
+    ]
+
+
+def test_public_methods_spell_out_their_parameters() -> None:
+    import inspect
+
+    for name, fn in _public_methods():
+        kinds = {p.kind for p in inspect.signature(fn).parameters.values()}
+        assert inspect.Parameter.VAR_KEYWORD not in kinds, name  # help() names every option
+    from skillmatch_client.resources import Jobs
+
+    params = inspect.signature(Jobs.wait).parameters
+    assert params["poll_interval"].default == 1.0 and params["progress"].default is False
+    assert inspect.signature(Jobs.list).parameters["limit"].default is None
+
+
+def test_a_wrong_keyword_fails_at_the_call_even_for_generators() -> None:
+    c, _ = make(Recorder(_job("running", 0)))
+    with pytest.raises(TypeError, match="pollinterval"):
+        c.jobs.follow("job-1", pollinterval=0.1)  # type: ignore[call-arg]
+    a, _ = amake(Recorder(_job("running", 0)))
+    with pytest.raises(TypeError, match="pollinterval"):
+        a.jobs.follow("job-1", pollinterval=0.1)  # type: ignore[call-arg]
+    with pytest.raises(TypeError):
+        c.libraries.list(page_size=3)  # type: ignore[call-arg]
+
+
+def test_sleep_is_per_client() -> None:
+    c, sleeps = make(Recorder(err(503, "x"), httpx.Response(200, json={"status": "ok"})))
+    assert sm.Client("http://sm.test")._sleep is time.sleep  # the copy above is patched only
+    assert c.with_options(timeout=1.0)._sleep == sleeps.append  # a copy keeps the patch
+    c.health()
+    assert len(sleeps) == 1
+
+
+def test_package_names_resolve_from_an_explicit_map() -> None:
+    import skillmatch_client._exceptions as exceptions
+
+    eager = [name for name in sm.__all__ if name not in sm._LAZY]
+    assert all(name in vars(sm) for name in eager)  # imported with the package, not lazily
+    errors = {
+        n
+        for n, v in vars(exceptions).items()
+        if isinstance(v, type) and issubclass(v, exceptions.SkillmatchError)
+    }
+    assert errors <= set(eager)  # every exception class is exported
+    for name in sm.__all__:
+        assert getattr(sm, name) is not None
+    with pytest.raises(AttributeError):
+        sm.Selections  # noqa: B018 - not a top-level name, though it lives in a submodule

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from trainer.epic.cic import _param_dtype
+from trainer.epic.cic import param_dtype
 from trainer.epic.distance import (
     DEFAULT_MAX_PAIRS,
     RewardFn,
@@ -123,8 +123,8 @@ def epic_distance_reference(r_a: RewardFn, r_b: RewardFn, samples: EpicSamples) 
 
 def cic_loss_reference(disc: Any, z: Tensor, r_ext: RewardFn, samples: EpicSamples) -> float:
     """EPIC loss of one skill z (skill_dim,) with the full critic disc.reward on every pair."""
-    z = torch.as_tensor(z).to(_param_dtype(disc)).flatten()
-    samples = samples.to(_param_dtype(disc))
+    z = torch.as_tensor(z).to(param_dtype(disc)).flatten()
+    samples = samples.to(param_dtype(disc))
 
     def r_int(s: Tensor, s_next: Tensor) -> Tensor:
         return cast(Tensor, disc.reward(s, s_next, z))

@@ -10,16 +10,7 @@ import pytest
 import torch
 
 from trainer.assets import default_library_path, shipped_libraries
-from trainer.envs import (
-    DEFAULT_ENV,
-    ENV_SPECS,
-    FETCH_PUSH,
-    FETCH_REACH,
-    PLANAR,
-    batch_limit,
-    can_reset_to,
-    feature_table,
-)
+from trainer.envs import DEFAULT_ENV, ENV_SPECS, FETCH_PUSH, FETCH_REACH, PLANAR, feature_table
 from trainer.evaluate import EvalBudget
 from trainer.replay import ReplayBuffer
 from trainer.train_library import make_config, recommended_matching
@@ -56,8 +47,8 @@ def test_specs_are_frozen_and_hashable() -> None:
 def test_env_facts_are_the_ones_measured() -> None:
     # The numbers the envs were measured with (docs/decisions.md, docs/benchmarks.md).
     assert DEFAULT_ENV == "planar"
-    assert [can_reset_to(s) for s in (PLANAR, FETCH_REACH, FETCH_PUSH)] == [True, False, False]
-    assert [batch_limit(s) for s in (PLANAR, FETCH_REACH, FETCH_PUSH)] == [1 << 20, 64, 64]
+    assert [s.can_reset_to for s in (PLANAR, FETCH_REACH, FETCH_PUSH)] == [True, False, False]
+    assert [s.batch_limit for s in (PLANAR, FETCH_REACH, FETCH_PUSH)] == [1 << 20, 64, 64]
     assert make_config("cic", "planar").start_states == "uniform"
     reach = make_config("cic", "fetch_reach")
     assert (reach.skill_dim, reach.steps, reach.n_envs, reach.apt_weight) == (8, 160_000, 16, 0.0)

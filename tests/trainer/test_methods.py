@@ -78,3 +78,27 @@ def test_everything_else_derives_from_the_registry() -> None:
 def test_the_registry_imports_no_torch() -> None:
     code = "import sys, trainer.methods; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_metrics_and_eval_budget_come_from_the_entry() -> None:
+    from trainer.evaluate import EvalBudget
+
+    with pytest.raises(ValueError, match="cannot score metric 'imagined'"):
+        METHODS["cem"].check_metric("imagined")
+    gd = METHODS["gd"]
+    assert {k: getattr(EvalBudget(gd_steps=7), f) for k, f in gd.eval_budget} == {"steps": 7}
+    assert all(not m.eval_budget for m in METHODS.values() if m.name != "gd")
+    assert "no env samples" in METHODS["random"].describe()
+
+
+def test_methods_sharing_a_budget_keyword_must_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    import trainer.methods as tm
+
+    clash = dataclasses.replace(
+        METHODS["grid"], name="grid2", budget=(tm.BudgetParam("n_points", int, ge=1, le=3),)
+    )
+    monkeypatch.setattr(tm, "_REGISTERED", (*tm._REGISTERED, clash))
+    with pytest.raises(TypeError, match="disagree on budget 'n_points'"):
+        tm.budget_params()

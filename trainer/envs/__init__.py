@@ -29,16 +29,6 @@ def get_env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown env {name!r}; known: {', '.join(sorted(ENV_SPECS))}") from None
 
 
-def can_reset_to(spec: EnvSpec) -> bool:
-    """Whether the env's batched form can start episodes at given states (``reset_to``)."""
-    return spec.can_reset_to
-
-
-def batch_limit(spec: EnvSpec) -> int:
-    """Most envs one batched env should hold: torch batches are free, MuJoCo copies are not."""
-    return spec.batch_limit
-
-
 def make_batched_env(spec: EnvSpec, n: int) -> BatchedEnv:
     """The env's fastest batched implementation (its spec's ``make_batched``)."""
     if spec.make_batched is None:
@@ -82,8 +72,6 @@ __all__ = [
     "PlanarEnv",
     "ShippedLibrary",
     "TaskReward",
-    "batch_limit",
-    "can_reset_to",
     "feature_table",
     "get_env_spec",
     "make_batched_env",

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, Protocol
 
 import torch
@@ -70,7 +71,7 @@ class EnvSpec:
     # and of DADS's modelled deltas.
     step_scale: float = 1.0
     notes: str = ""
-    extra: dict[str, float] = field(default_factory=dict, hash=False)
+    extra: Mapping[str, float] = field(default_factory=dict, hash=False)
     # The fastest batched form of the env: n -> BatchedEnv (None: the env has none).
     make_batched: Callable[[int], BatchedEnv] | None = None
     # Whether the batched form can start episodes at given states (``reset_to``).
@@ -87,6 +88,11 @@ class EnvSpec:
     eval_budget: Mapping[str, int] = field(default_factory=dict, hash=False)
     # The default library shipped for this env, if any.
     shipped_library: ShippedLibrary | None = None
+
+    def __post_init__(self) -> None:
+        # Module-level singletons: their tables are read-only views, not shared mutable dicts.
+        for name in ("extra", "pretrain_defaults", "local_matching", "eval_budget"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
     def feature(self, name: str) -> Feature:
         for f in self.features:

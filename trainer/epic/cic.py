@@ -24,16 +24,17 @@ from trainer.epic.distance import (
     _EPS64,
     DEFAULT_MAX_PAIRS,
     RewardFn,
-    _constant_tol,
-    _pairs_reward,
+    constant_tol,
+    pairs_reward,
     rho_to_distance,
 )
 from trainer.epic.sampling import EpicSamples
+from trainer.methods import EPIC, METRICS
 
 logger = logging.getLogger(__name__)
 
 AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
-ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
+ABLATION_METRICS: tuple[str, ...] = tuple(m for m in METRICS if m != EPIC)
 
 
 class CICLike(Protocol):
@@ -53,17 +54,17 @@ class _Parametrised(Protocol):
     def parameters(self) -> Any: ...
 
 
-def _param_dtype(net: _Parametrised) -> torch.dtype:
+def param_dtype(net: _Parametrised) -> torch.dtype:
     """dtype of a network's parameters (a CICLike discriminator or a SkillDynamics)."""
     return cast(Tensor, next(iter(net.parameters()))).dtype
 
 
-def _embed(disc: CICLike, z: Tensor) -> Tensor:
+def embed(disc: CICLike, z: Tensor) -> Tensor:
     """h(z) for candidates (K, skill_dim) (or one (skill_dim,)), as float64 (K, e)."""
     z = torch.atleast_2d(torch.as_tensor(z))
     if z.shape[-1] != disc.skill_dim:
         raise ValueError(f"candidates must be (K, {disc.skill_dim}), got {tuple(z.shape)}")
-    return disc.embed_skills(z.to(_param_dtype(disc))).to(torch.float64)
+    return disc.embed_skills(z.to(param_dtype(disc))).to(torch.float64)
 
 
 class TaskMatcher:
@@ -81,7 +82,7 @@ class TaskMatcher:
 
     def rho(self, z: Tensor) -> Tensor:
         """Clipped Pearson correlation per candidate, (K,) float64."""
-        h = _embed(self.disc, z)
+        h = embed(self.disc, z)
         if self.c_norm == 0.0:  # constant external reward: rho = 0 by definition
             return (h * 0.0).sum(dim=-1)  # zeros that keep the graph, so GD sees a zero gradient
         q = ((h @ self.sigma) * h).sum(dim=-1)  # |centred C(r_int)|^2 * T^2
@@ -123,7 +124,7 @@ class AblationMatcher:
 
     def intrinsic(self, z: Tensor) -> Tensor:
         """r_int on the Pearson pairs for every candidate, (K, N) float64."""
-        return _embed(self.disc, z) @ self.g_pairs.T / self.disc.temperature
+        return embed(self.disc, z) @ self.g_pairs.T / self.disc.temperature
 
     def scale(self, r_int: Tensor) -> Tensor:
         """Best a >= 0 per row of r_int (K, N) for the metric (ones for unscaled metrics)."""
@@ -186,7 +187,7 @@ class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
         cls, disc: CICLike, samples: EpicSamples, max_pairs: int = DEFAULT_MAX_PAIRS
     ) -> CICMatchingContext:
         t0 = time.perf_counter()
-        samples = samples.to(_param_dtype(disc))
+        samples = samples.to(param_dtype(disc))
         gamma, rows = samples.gamma, max(1, max_pairs // samples.m)
         with torch.no_grad():
             enc_s = disc.encode_state(samples.s)
@@ -229,7 +230,7 @@ class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
         c = c_ext.detach().to(torch.float64)
         cc = c - c.mean()
         c_norm = float(cc.norm())
-        if c_norm <= float(_constant_tol(c)):
+        if c_norm <= float(constant_tol(c)):
             c_norm = 0.0
         # Same "numerically constant" rule as batched_pearson_rho, in terms of sqrt(q) = |centred Phi h|.
         # phi_scale bounds max_i |Phi_i h|, as |h| = 1.
@@ -238,7 +239,7 @@ class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> AblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""
-        r_ext = _pairs_reward(reward_fn, self.samples)
+        r_ext = pairs_reward(reward_fn, self.samples)
         return AblationMatcher(self.disc, self.g_pairs, r_ext, metric)
 
     def to_tensors(self) -> dict[str, Tensor]:

@@ -37,9 +37,9 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
-from trainer.epic.cic import AblationMatcher, AblationMetric, _param_dtype
+from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
 from trainer.epic.context import CanonicalisingContext
-from trainer.epic.distance import RewardFn, _pairs_reward, batched_pearson_rho, rho_to_distance
+from trainer.epic.distance import RewardFn, batched_pearson_rho, pairs_reward, rho_to_distance
 from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
@@ -187,7 +187,7 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
         t0 = time.perf_counter()
         if samples.dim != dynamics.state_dim:
             raise ValueError(f"samples have dim {samples.dim}, dynamics {dynamics.state_dim}")
-        samples = samples.to(_param_dtype(dynamics))
+        samples = samples.to(param_dtype(dynamics))
         with torch.no_grad():
             enc_s = dynamics.encode_state(samples.s)
             enc_sn = dynamics.encode_state(samples.s_next)
@@ -202,7 +202,7 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
 
     # -------------------------------------------------------------------------------- scoring
 
-    def _embed(self, z: Tensor) -> Tensor:
+    def embed(self, z: Tensor) -> Tensor:
         """Skill part of the first layer for candidates (K, skill_dim) or (skill_dim,)."""
         z = torch.atleast_2d(torch.as_tensor(z))
         if z.ndim != 2 or z.shape[-1] != self.disc.skill_dim:
@@ -256,7 +256,7 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
         return mixture_log_prob(self._u_pairs[a:b], *self._params(self._enc_s[a:b], enc_z))
 
     def _run(self, z: Tensor, canonical: bool) -> Tensor:
-        enc_z = self._embed(z)
+        enc_z = self.embed(z)
         k, n = enc_z.shape[0], self.samples.n
         rows, kc = self._block_shape(k, self.samples.m if canonical else 0)
         # Checkpoint only when a gradient is wanted: then memory stays at one block too.
@@ -298,7 +298,7 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> DADSAblationMatcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs."""
-        return DADSAblationMatcher(self, _pairs_reward(reward_fn, self.samples), metric)
+        return DADSAblationMatcher(self, pairs_reward(reward_fn, self.samples), metric)
 
     # ----------------------------------------------------------------------------- storage
 

@@ -73,7 +73,7 @@ def canonicalize(
     return torch.cat(out)
 
 
-def _constant_tol(x: Tensor) -> Tensor:
+def constant_tol(x: Tensor) -> Tensor:
     """Centred norm at or below which a row counts as numerically constant (float64 rounding)."""
     return 16.0 * _EPS64 * math.sqrt(x.shape[-1]) * x.abs().amax(dim=-1)
 
@@ -100,7 +100,7 @@ def batched_pearson_rho(a: Tensor, b: Tensor) -> Tensor:
     ac = a - a.mean(dim=-1, keepdim=True)
     bc = b - b.mean(dim=-1, keepdim=True)
     na, nb = ac.norm(dim=-1), bc.norm(dim=-1)
-    ok = (na > _constant_tol(a)) & (nb > _constant_tol(b))
+    ok = (na > constant_tol(a)) & (nb > constant_tol(b))
     denom = torch.where(ok, na * nb, torch.ones_like(na))
     rho = torch.where(ok, (ac * bc).sum(dim=-1) / denom, torch.zeros_like(na))
     return rho.clamp(-1.0, 1.0)
@@ -122,7 +122,7 @@ def epic_distance(r_a: RewardFn, r_b: RewardFn, samples: EpicSamples) -> float:
         return pearson_distance(canonicalize(r_a, samples), canonicalize(r_b, samples))
 
 
-def _pairs_reward(reward_fn: RewardFn, samples: EpicSamples) -> Tensor:
+def pairs_reward(reward_fn: RewardFn, samples: EpicSamples) -> Tensor:
     """r(s_i, s'_i) on the Pearson pairs, (N,), without gradients (what the ablations compare)."""
     with torch.no_grad():
         return _eval_reward(reward_fn, samples.s, samples.s_next)

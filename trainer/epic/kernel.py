@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, _embed, _param_dtype
+from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, embed, param_dtype
 from trainer.epic.context import CanonicalisingContext
-from trainer.epic.distance import RewardFn, _pairs_reward, pearson_distance_batched
+from trainer.epic.distance import RewardFn, pairs_reward, pearson_distance_batched
 from trainer.epic.sampling import EpicSamples
 
 logger = logging.getLogger(__name__)
@@ -55,7 +55,7 @@ class KernelTaskMatcher:
         """C(r_vmf(., ., z_k)) on the Pearson pairs for every candidate, (K, N) float64."""
         ctx, s = self.ctx, self.ctx.samples
         n, m = s.n, s.m
-        h_all = _embed(ctx.disc, z).to(ctx.g_direct.dtype)
+        h_all = embed(ctx.disc, z).to(ctx.g_direct.dtype)
         rows = []
         for a in range(0, h_all.shape[0], CANDIDATE_CHUNK):
             h = h_all[a : a + CANDIDATE_CHUNK].T  # (e, k)
@@ -80,7 +80,7 @@ class KernelAblationMatcher(AblationMatcher):
         self.tau = ctx.tau
 
     def intrinsic(self, z: Tensor) -> Tensor:
-        return vmf(_embed(self.disc, z) @ self.g_pairs.T, self.tau)
+        return vmf(embed(self.disc, z) @ self.g_pairs.T, self.tau)
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -104,7 +104,7 @@ class CICKernelContext(CanonicalisingContext[KernelTaskMatcher]):
         """Caches 2 N M + N pair embeddings; callers keep N M within MAX_KERNEL_PAIRS and tau in
         the range SamplingConfig allows (trainer.matching.check_skill_reward)."""
         t0 = time.perf_counter()
-        samples = samples.to(_param_dtype(disc))
+        samples = samples.to(param_dtype(disc))
         with torch.no_grad():
             enc_s = disc.encode_state(samples.s)
             g_direct = disc.combine(enc_s, disc.encode_next(samples.s_next))
@@ -132,4 +132,4 @@ class CICKernelContext(CanonicalisingContext[KernelTaskMatcher]):
         return KernelTaskMatcher(self, c_ext)
 
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> KernelAblationMatcher:
-        return KernelAblationMatcher(self, _pairs_reward(reward_fn, self.samples), metric)
+        return KernelAblationMatcher(self, pairs_reward(reward_fn, self.samples), metric)

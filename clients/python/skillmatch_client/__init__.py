@@ -56,8 +56,8 @@ if TYPE_CHECKING:
         Verification,
     )
 
-#: The submodule of each lazily loaded name; the rest of ``__all__`` (not imported above) are
-#: the response models of ``types``.
+#: The submodule of each lazily loaded name (``__version__`` and the exceptions, which import
+#: nothing, are imported above).
 _LAZY: dict[str, str] = {
     "Client": "_client",
     "AsyncClient": "_client",
@@ -70,25 +70,69 @@ _LAZY: dict[str, str] = {
     "Reward": "tasks",
     "Segment": "tasks",
     "Waypoints": "tasks",
+    "Library": "types",
+    "LibraryVersion": "types",
+    "Alias": "types",
+    "AliasEvent": "types",
+    "Verification": "types",
+    "LibraryRef": "types",
+    "SegmentSkill": "types",
+    "Selection": "types",
+    "Job": "types",
+    "JobError": "types",
+    "JobEvent": "types",
+    "JobProgress": "types",
 }
 
-# One group a line (what a type checker reads as ``__all__`` too): the clients and pages, the
-# task builders, the exceptions, the response models.
-__all__ = ["__version__", "Client", "AsyncClient", "NOT_GIVEN", "NotGiven"]
-__all__ += ["SyncPage", "AsyncPage", "AsyncPaginator", "Goal", "Reward", "Segment", "Waypoints"]
-__all__ += ["SkillmatchError", "APIError", "APIConnectionError", "APITimeoutError"]
-__all__ += ["APIResponseValidationError", "APIStatusError", "BadRequestError"]
-__all__ += ["AuthenticationError", "PermissionDeniedError", "NotFoundError", "ConflictError"]
-__all__ += ["PayloadTooLargeError", "UnprocessableEntityError", "SpecError", "RateLimitError"]
-__all__ += ["InternalServerError", "WaitTimeoutError"]
-__all__ += ["Library", "LibraryVersion", "Alias", "AliasEvent", "Verification", "LibraryRef"]
-__all__ += ["SegmentSkill", "Selection", "Job", "JobError", "JobEvent", "JobProgress"]
+__all__ = [
+    "__version__",
+    "Client",
+    "AsyncClient",
+    "NOT_GIVEN",
+    "NotGiven",
+    "SyncPage",
+    "AsyncPage",
+    "AsyncPaginator",
+    "Goal",
+    "Reward",
+    "Segment",
+    "Waypoints",
+    "SkillmatchError",
+    "APIError",
+    "APIConnectionError",
+    "APITimeoutError",
+    "APIResponseValidationError",
+    "APIStatusError",
+    "BadRequestError",
+    "AuthenticationError",
+    "PermissionDeniedError",
+    "NotFoundError",
+    "ConflictError",
+    "PayloadTooLargeError",
+    "UnprocessableEntityError",
+    "SpecError",
+    "RateLimitError",
+    "InternalServerError",
+    "WaitTimeoutError",
+    "Library",
+    "LibraryVersion",
+    "Alias",
+    "AliasEvent",
+    "Verification",
+    "LibraryRef",
+    "SegmentSkill",
+    "Selection",
+    "Job",
+    "JobError",
+    "JobEvent",
+    "JobProgress",
+]
 
 
 def __getattr__(name: str) -> Any:
-    if name not in __all__:
+    module = _LAZY.get(name)
+    if module is None:
         raise AttributeError(f"module 'skillmatch_client' has no attribute {name!r}")
-    module = _LAZY.get(name, "types")
     value = getattr(importlib.import_module(f"skillmatch_client.{module}"), name)
     globals()[name] = value
     return value

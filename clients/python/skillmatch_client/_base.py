@@ -7,7 +7,7 @@ import logging
 import os
 import random
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Generic, Self, TypedDict, TypeVar
 from urllib.parse import quote
 
@@ -63,18 +63,6 @@ NOT_GIVEN = NotGiven()
 Timeout = float | httpx.Timeout | None
 
 
-class RequestOptions(TypedDict, total=False):
-    """The keyword options of :meth:`Client.request` (each optional): query ``params`` (None
-    values dropped), a ``json`` body, extra ``headers``, ``timeout`` and ``max_retries`` of this
-    call instead of the client's."""
-
-    params: Mapping[str, Any] | None
-    json: Any
-    headers: Mapping[str, str] | None
-    timeout: Timeout | NotGiven
-    max_retries: int | None
-
-
 class SendArgs(TypedDict):
     """What every attempt of one request sends (keywords of ``httpx.Client.build_request``)."""
 
@@ -82,13 +70,6 @@ class SendArgs(TypedDict):
     json: Any
     headers: dict[str, str]
     timeout: httpx.Timeout
-
-
-def check_options(fn: str, options: Mapping[str, object], spec: Any) -> None:
-    """Raise Python's ``TypeError`` for a keyword that is no key of ``spec``, the ``TypedDict``
-    of a method's ``**options`` (which only a type checker enforces)."""
-    for key in options.keys() - spec.__required_keys__ - spec.__optional_keys__:
-        raise TypeError(f"{fn}() got an unexpected keyword argument {key!r}")
 
 
 def path(*segments: str | int) -> str:
@@ -149,6 +130,7 @@ class BaseClient(Generic[HttpT]):
     initial_retry_delay: float = INITIAL_RETRY_DELAY
     max_retry_delay: float = MAX_RETRY_DELAY
     _http_class: type[HttpT]  # made when no http_client is passed
+    _default_sleep: Callable[[float], Any]  # time.sleep, or anyio.sleep for the async client
     _http: HttpT
     _owns_http: bool  # whether close() closes the httpx client
 
@@ -179,6 +161,9 @@ class BaseClient(Generic[HttpT]):
         self._default_headers = dict(default_headers or {})
         self._owns_http = http_client is None
         self._http = http_client if http_client is not None else self._http_class()
+        #: How the client waits between retries and polls; an instance attribute, so a test
+        #: (or a caller) can replace it on one client (``client._sleep = fake``).
+        self._sleep = self._default_sleep
         self._attach_resources()
 
     # --- requests --------------------------------------------------------------------------
@@ -269,17 +254,25 @@ class BaseClient(Generic[HttpT]):
             max_retries,
         )
 
-    def _attempts(self, method: str, p: str, options: RequestOptions) -> Attempts:
-        """The attempts of one :meth:`request` (its options, resolved)."""
-        check_options("request", options, RequestOptions)
+    def _attempts(
+        self,
+        method: str,
+        p: str,
+        *,
+        params: Mapping[str, Any] | None,
+        json: Any,
+        headers: Mapping[str, str] | None,
+        timeout: Timeout | NotGiven,
+        max_retries: int | None,
+    ) -> Attempts:
+        """The attempts of one :meth:`request` (its arguments, resolved)."""
         args: SendArgs = {
-            "params": self._clean_params(options.get("params")),
-            "json": options.get("json"),
-            "headers": self._headers(options.get("headers")),
-            "timeout": self._timeout(options.get("timeout", NOT_GIVEN)),
+            "params": self._clean_params(params),
+            "json": json,
+            "headers": self._headers(headers),
+            "timeout": self._timeout(timeout),
         }
-        retries = options.get("max_retries")
-        return Attempts(self, method, self._url(p), args, retries)
+        return Attempts(self, method, self._url(p), args, max_retries)
 
     # --- responses -------------------------------------------------------------------------
 

@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Awaitable, Callable
-from typing import Any, TypeVar, Unpack
+from collections.abc import Awaitable, Callable, Mapping
+from types import TracebackType
+from typing import Any, TypeVar
 
 import anyio
 import httpx
 
-from skillmatch_client._base import (
-    NOT_GIVEN,
-    Attempts,
-    BaseClient,
-    NotGiven,
-    RequestOptions,
-    Timeout,
-)
+from skillmatch_client._base import NOT_GIVEN, Attempts, BaseClient, NotGiven, Timeout
 from skillmatch_client.resources.jobs import AsyncJobs, Jobs
 from skillmatch_client.resources.libraries import AsyncLibraries, Libraries
-from skillmatch_client.resources.selections import AsyncSelections, Selections, SelectOptions
+from skillmatch_client.resources.selections import AsyncSelections, Selections
 from skillmatch_client.tasks import TaskLike
 from skillmatch_client.types import Selection
 
@@ -44,15 +38,35 @@ class Client(BaseClient[httpx.Client]):
     selections: Selections
 
     _http_class = httpx.Client
-    _sleep: Callable[[float], None] = staticmethod(time.sleep)
+    _default_sleep = staticmethod(time.sleep)
+    _sleep: Callable[[float], None]
 
     # --- the one request loop --------------------------------------------------------------
 
-    def request(self, method: str, path: str, **options: Unpack[RequestOptions]) -> httpx.Response:
-        """Send one API request (with retries); the response of a 2xx/3xx, else raise. The
-        options (:class:`RequestOptions`): ``params``, ``json``, ``headers``, ``timeout``,
-        ``max_retries``."""
-        return self._send(self._attempts(method, path, options))
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int | None = None,
+    ) -> httpx.Response:
+        """Send one API request (with retries); the response of a 2xx/3xx, else raise.
+        ``params`` is the query (None values dropped); ``timeout`` and ``max_retries`` are
+        this call's instead of the client's."""
+        attempts = self._attempts(
+            method,
+            path,
+            params=params,
+            json=json,
+            headers=headers,
+            timeout=timeout,
+            max_retries=max_retries,
+        )
+        return self._send(attempts)
 
     def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
@@ -71,13 +85,31 @@ class Client(BaseClient[httpx.Client]):
     # --- top-level operations --------------------------------------------------------------
 
     def select(
-        self, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
+        self,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        *,
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
     ) -> Selection:
         """Select the skill (or one skill per waypoint) whose intrinsic reward best matches
-        ``task``. ``library`` is ``name`` (latest), ``name@3`` or ``name:alias``; the options
-        (:class:`SelectOptions`): ``metric``, ``variant``, ``seed``, ``sampling``, ``budget``,
-        ``timeout``."""
-        return self.selections.create(library=library, task=task, method=method, **options)
+        ``task``. ``library`` is ``name`` (latest), ``name@3`` or ``name:alias``."""
+        return self.selections.create(
+            library=library,
+            task=task,
+            method=method,
+            metric=metric,
+            variant=variant,
+            seed=seed,
+            sampling=sampling,
+            budget=budget,
+            timeout=timeout,
+        )
 
     def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         """``GET /healthz`` (``{"status": "ok", "version": ...}``)."""
@@ -96,7 +128,12 @@ class Client(BaseClient[httpx.Client]):
     def __enter__(self: C) -> C:
         return self
 
-    def __exit__(self, *exc_info: object) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
 
@@ -110,12 +147,30 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     selections: AsyncSelections
 
     _http_class = httpx.AsyncClient
-    _sleep: Callable[[float], Awaitable[None]] = staticmethod(anyio.sleep)
+    _default_sleep = staticmethod(anyio.sleep)
+    _sleep: Callable[[float], Awaitable[None]]
 
     async def request(
-        self, method: str, path: str, **options: Unpack[RequestOptions]
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
+        max_retries: int | None = None,
     ) -> httpx.Response:
-        return await self._send(self._attempts(method, path, options))
+        attempts = self._attempts(
+            method,
+            path,
+            params=params,
+            json=json,
+            headers=headers,
+            timeout=timeout,
+            max_retries=max_retries,
+        )
+        return await self._send(attempts)
 
     async def _send(self, attempts: Attempts) -> httpx.Response:
         while True:
@@ -132,9 +187,29 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
             await self._sleep(delay)
 
     async def select(
-        self, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
+        self,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        *,
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: Timeout | NotGiven = NOT_GIVEN,
     ) -> Selection:
-        return await self.selections.create(library=library, task=task, method=method, **options)
+        return await self.selections.create(
+            library=library,
+            task=task,
+            method=method,
+            metric=metric,
+            variant=variant,
+            seed=seed,
+            sampling=sampling,
+            budget=budget,
+            timeout=timeout,
+        )
 
     async def health(self, *, timeout: Timeout | NotGiven = NOT_GIVEN) -> dict[str, Any]:
         body = self._json(await self.request("GET", "/healthz", timeout=timeout))
@@ -152,5 +227,10 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
     async def __aenter__(self: AC) -> AC:
         return self
 
-    async def __aexit__(self, *exc_info: object) -> None:
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         await self.close()

@@ -201,11 +201,3 @@ def status_error(response: httpx.Response) -> APIStatusError:
     else:
         cls = _BY_STATUS.get(response.status_code, APIStatusError)
     return cls(message, response=response, body=body)
-
-
-#: Every exception class above, in the order defined, and :func:`status_error`.
-__all__ = [
-    name
-    for name, obj in list(globals().items())
-    if isinstance(obj, type) and issubclass(obj, SkillmatchError)
-] + ["status_error"]

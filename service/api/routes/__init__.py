@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import Response
-
 from service.api.deps import WriteAuth
 from service.schemas import ErrorResponse
 
@@ -26,16 +24,19 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {c: {**_E, "description": descriptions.get(c, "Error")} for c in codes}
 
 
-def writes(*codes: int, more: dict[int | str, dict[str, Any]] | None = None) -> dict[str, Any]:
-    """The options of a write operation: the bearer-token check, with its 401 (then the
-    errors ``codes`` and the responses ``more``) among the documented responses."""
-    return {"dependencies": [WriteAuth], "responses": {**errors(401, *codes), **(more or {})}}
+# The bearer-token check of every write operation (documented by ``writes``).
+WRITE = [WriteAuth]
 
 
-def non_json(
-    response_class: type[Response], media_type: str, description: str, *codes: int
-) -> dict[str, Any]:
-    """The options of an operation whose answer is not JSON: its response class, and its 200
-    (then the errors ``codes``) among the documented responses."""
-    ok = {"content": {media_type: {}}, "description": description}
-    return {"response_class": response_class, "responses": {200: ok, **errors(*codes)}}
+def writes(
+    *codes: int, more: dict[int | str, dict[str, Any]] | None = None
+) -> dict[int | str, Any]:
+    """The documented responses of a write operation (``dependencies=WRITE``): its 401, then
+    the errors ``codes`` and the responses ``more``."""
+    return {**errors(401, *codes), **(more or {})}
+
+
+def non_json(media_type: str, description: str, *codes: int) -> dict[int | str, Any]:
+    """The documented responses of an operation whose answer is not JSON: its 200 in
+    ``media_type``, then the errors ``codes``."""
+    return {200: {"content": {media_type: {}}, "description": description}, **errors(*codes)}

@@ -44,7 +44,10 @@ def readyz(state: StateDep) -> Response:
 
 
 @router.get(
-    "/metrics", summary="Prometheus metrics", **non_json(Response, "text/plain", "Prometheus text")
+    "/metrics",
+    summary="Prometheus metrics",
+    response_class=Response,
+    responses=non_json("text/plain", "Prometheus text"),
 )
 def metrics(state: StateDep) -> Response:
     return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

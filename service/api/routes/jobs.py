@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Header, Path, Query, Response
 
 from service.api.deps import SessionDep
-from service.api.routes import errors, writes
+from service.api.routes import WRITE, errors, writes
 from service.jobs import events, queue, reads
 from service.jobs.schemas import (
     JOB_KINDS,
@@ -33,14 +33,15 @@ _EXAMPLES = {
     for k in JOB_KINDS.values()
 }
 _KINDS = [*JOB_KINDS]
-# The two POSTs that change a job: writes that answer 202 with the job (409: it cannot change).
-_CHANGES_A_JOB = {"response_model": JobRead, "status_code": 202, **writes(409)}
 
 
 @router.post(
     "",
     summary=f"Submit a {', '.join(_KINDS[:-1])} or {_KINDS[-1]} job (queued; 202)",
-    **_CHANGES_A_JOB,
+    response_model=JobRead,
+    status_code=202,
+    dependencies=WRITE,
+    responses=writes(409),
 )
 def submit(
     session: SessionDep,
@@ -100,7 +101,10 @@ def job_events(
 @router.post(
     "/{job_id}/cancel",
     summary="Cancel a job (queued: now; running: at the worker's next heartbeat)",
-    **_CHANGES_A_JOB,
+    response_model=JobRead,
+    status_code=202,
+    dependencies=WRITE,
+    responses=writes(409),
 )
 def cancel(session: SessionDep, job_id: JobId) -> JobRead:
     return reads.job_read(queue.request_cancel(session, job_id))

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Path, Query, Response, status
 
 from service import registry
 from service.api.deps import SessionDep, StateDep
-from service.api.routes import errors, writes
+from service.api.routes import WRITE, errors, writes
 from service.pagination import DEFAULT_LIMIT, MAX_LIMIT
 from service.schemas import (
     MAX_INT,
@@ -47,7 +47,11 @@ def get_library(session: SessionDep, name: Name) -> LibraryRead:
 
 
 @router.patch(
-    "/{name}", response_model=LibraryRead, summary="Update a library's description", **writes()
+    "/{name}",
+    response_model=LibraryRead,
+    summary="Update a library's description",
+    dependencies=WRITE,
+    responses=writes(),
 )
 def update_library(session: SessionDep, name: Name, body: LibraryUpdate) -> LibraryRead:
     return registry.update_library(session, name, body.description)
@@ -69,7 +73,8 @@ def list_versions(
     response_model=VersionCreated,
     status_code=201,
     summary="Register a version from a library directory on the server (admin)",
-    **writes(
+    dependencies=WRITE,
+    responses=writes(
         more={
             200: {
                 "model": VersionCreated,
@@ -106,7 +111,8 @@ def get_version(session: SessionDep, name: Name, version: VersionNo) -> VersionR
     "/{name}/versions/{version}",
     response_model=VersionRead,
     summary="Update a version's tags or description (its bytes never change)",
-    **writes(),
+    dependencies=WRITE,
+    responses=writes(),
 )
 def update_version(
     session: SessionDep, name: Name, version: VersionNo, body: VersionUpdate
@@ -164,7 +170,8 @@ def get_alias(session: SessionDep, name: Name, alias: AliasPath) -> AliasRead:
     "/{name}/aliases/{alias}",
     response_model=AliasRead,
     summary="Point an alias at a version (created if new; the move is logged)",
-    **writes(),
+    dependencies=WRITE,
+    responses=writes(),
 )
 def set_alias(session: SessionDep, name: Name, alias: AliasPath, body: AliasUpdate) -> AliasRead:
     return registry.set_alias(session, name, alias, body.version)

@@ -63,7 +63,8 @@ def get_selection(session: SessionDep, selection_id: SelectionId) -> SelectionRe
 @router.get(
     "/selections/{selection_id}/landscape.png",
     summary="EPIC loss over a 2-D slice of skill space through z*",
-    **non_json(Response, "image/png", "PNG: loss over skill dims 0 and 1 through z*", 409),
+    response_class=Response,
+    responses=non_json("image/png", "PNG: loss over skill dims 0 and 1 through z*", 409),
 )
 async def landscape(
     state: StateDep,

@@ -23,7 +23,8 @@ text-align:left;font-size:.9em}code{font-size:.85em}h2{margin-top:1.5em}"""
 @router.get(
     "/",
     summary="Browse libraries and selections",
-    **non_json(HTMLResponse, "text/html", "HTML page"),
+    response_class=HTMLResponse,
+    responses=non_json("text/html", "HTML page"),
 )
 def index(session: SessionDep) -> HTMLResponse:
     parts = [

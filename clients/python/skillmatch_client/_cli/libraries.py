@@ -11,8 +11,16 @@ if TYPE_CHECKING:
     from skillmatch_client._cli.common import Subparsers
 
 LIBRARY_COLUMNS = ("name", "latest_version", "version_count", "aliases", "description")
-VERSION_COLUMNS = tuple(
-    ["version", "ref", "env", "algo", "skill_dim", "aliases", "tags", "digest", "created_at"]
+VERSION_COLUMNS = (
+    "version",
+    "ref",
+    "env",
+    "algo",
+    "skill_dim",
+    "aliases",
+    "tags",
+    "digest",
+    "created_at",
 )
 
 

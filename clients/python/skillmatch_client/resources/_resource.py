@@ -1,26 +1,19 @@
 """Base classes of the resources: typed GET/POST/... helpers over the client's request loop.
 
-A sync resource and its async twin describe their requests alike (module-level builders, a
-:class:`Listing` for a paged GET); only sending them differs.
+A sync resource and its async twin describe their requests alike (module-level body builders,
+a :class:`Listing` for a paged GET); only sending them differs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Generic, TypedDict, TypeVar, Unpack
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import httpx
 from pydantic import BaseModel
 
-from skillmatch_client._base import (
-    NOT_GIVEN,
-    BaseClient,
-    NotGiven,
-    RequestOptions,
-    Timeout,
-    check_options,
-)
+from skillmatch_client._base import NOT_GIVEN, BaseClient, NotGiven, Timeout
 from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
 
 if TYPE_CHECKING:
@@ -31,16 +24,10 @@ M = TypeVar("M", bound=BaseModel)
 T = Timeout | NotGiven
 
 
-class PageOptions(TypedDict, total=False):
-    """The keyword options of a list method: ``limit`` (the page size), ``timeout``."""
-
-    limit: int | None
-    timeout: T
-
-
 @dataclass(frozen=True)
 class Listing(Generic[M]):
-    """One GET of a paged collection; :meth:`next` is the GET of the page after."""
+    """One GET of a paged collection (``params`` is its query, in order; None values are
+    dropped); :meth:`next` is the GET of the page after."""
 
     path: str
     model: type[M]
@@ -56,23 +43,22 @@ class Listing(Generic[M]):
         return client._page_body(response, self.model)
 
 
-def listing(
-    path: str, model: type[M], page: PageOptions, fn: str = "list", spec: Any = PageOptions
-) -> Listing[M]:
-    """The first page of the list method ``fn``: its options but ``timeout`` are the query, in
-    the order of ``spec``, the ``TypedDict`` of those options (:class:`PageOptions`, or one with
-    filters besides)."""
-    check_options(fn, page, spec)
-    params = {key: page.get(key) for key in spec.__annotations__ if key != "timeout"}
-    return Listing(path, model, params, page.get("timeout", NOT_GIVEN))
-
-
 class SyncResource:
     def __init__(self, client: Client) -> None:
         self._client = client
 
-    def _call(self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]) -> M:
-        return self._client._parse(self._client.request(method, path, **options), model)
+    def _call(
+        self,
+        method: str,
+        path: str,
+        model: type[M],
+        *,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> M:
+        response = self._client.request(method, path, json=json, headers=headers, timeout=timeout)
+        return self._client._parse(response, model)
 
     def _page(self, listing: Listing[M]) -> SyncPage[M]:
         r = self._client.request(
@@ -87,9 +73,19 @@ class AsyncResource:
         self._client = client
 
     async def _call(
-        self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]
+        self,
+        method: str,
+        path: str,
+        model: type[M],
+        *,
+        json: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> M:
-        return self._client._parse(await self._client.request(method, path, **options), model)
+        response = await self._client.request(
+            method, path, json=json, headers=headers, timeout=timeout
+        )
+        return self._client._parse(response, model)
 
     def _page(self, listing: Listing[M]) -> AsyncPaginator[M]:
         return AsyncPaginator(lambda: self._fetch(listing))

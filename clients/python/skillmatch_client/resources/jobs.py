@@ -6,100 +6,44 @@ import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TextIO, TypedDict, Unpack
+from typing import TYPE_CHECKING, Any, TextIO
 
 import httpx
 
-from skillmatch_client._base import (
-    IDEMPOTENCY_HEADER,
-    NOT_GIVEN,
-    BaseClient,
-    RequestOptions,
-    check_options,
-    path,
-)
+from skillmatch_client._base import IDEMPOTENCY_HEADER, NOT_GIVEN, BaseClient, path
 from skillmatch_client._exceptions import WaitTimeoutError
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T, listing
+from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T
 from skillmatch_client.types import Job, JobEvent
 
 if TYPE_CHECKING:
     from skillmatch_client._progress import JobProgressBar
 
-__all__ = [
-    "Jobs",
-    "AsyncJobs",
-    "new_idempotency_key",
-    "JobOptions",
-    "JobFilters",
-    "EventFilters",
-    "FollowOptions",
-    "WaitOptions",
-]
+__all__ = ["Jobs", "AsyncJobs", "new_idempotency_key"]
 
 #: ``progress=`` of :meth:`Jobs.wait`: a bar on stderr (True), none (False), or your callback.
 Progress = bool | Callable[[Job], Any]
-
-
-class JobOptions(TypedDict, total=False):
-    """The keyword options of ``jobs.create`` (each optional)."""
-
-    max_attempts: int | None
-    idempotency_key: str | None
-    extra_body: Mapping[str, Any] | None
-    timeout: T
-
-
-class JobFilters(TypedDict, total=False):
-    """The keyword options of ``jobs.list``: filters, and :class:`PageOptions`."""
-
-    status: str | None
-    kind: str | None
-    limit: int | None
-    timeout: T
-
-
-class EventFilters(TypedDict, total=False):
-    """The keyword options of ``jobs.events``: filters, and :class:`PageOptions`."""
-
-    after: int | None
-    limit: int | None
-    type: str | None
-    attempt: int | None
-    timeout: T
-
-
-class PollOptions(TypedDict, total=False):
-    """What ``jobs.follow`` and ``jobs.wait`` take: ``timeout``, seconds in all (None: no
-    limit), and ``poll_interval``, seconds (1.0)."""
-
-    timeout: float | None
-    poll_interval: float
-
-
-class FollowOptions(PollOptions, total=False):
-    after: int | None
-
-
-class WaitOptions(PollOptions, total=False):
-    progress: Progress
-    file: TextIO | None
 
 
 def new_idempotency_key() -> str:
     return f"skm-{uuid.uuid4().hex}"
 
 
-def _create(kind: str, params: Mapping[str, Any] | None, options: JobOptions) -> RequestOptions:
-    """``POST /jobs`` with an ``Idempotency-Key``: a fresh one unless the caller gave one."""
-    check_options("create", options, JobOptions)
+def _create(
+    kind: str,
+    params: Mapping[str, Any] | None,
+    max_attempts: int | None,
+    idempotency_key: str | None,
+    extra_body: Mapping[str, Any] | None,
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """The body and headers of ``POST /jobs``: an ``Idempotency-Key``, a fresh one unless the
+    caller gave one."""
     body: dict[str, Any] = {"kind": kind, "params": dict(params or {})}
-    if (max_attempts := options.get("max_attempts")) is not None:
+    if max_attempts is not None:
         body["max_attempts"] = max_attempts
-    if extra := options.get("extra_body"):
-        body.update(extra)
-    headers = {IDEMPOTENCY_HEADER: options.get("idempotency_key") or new_idempotency_key()}
-    return {"json": body, "headers": headers, "timeout": options.get("timeout", NOT_GIVEN)}
+    if extra_body:
+        body.update(extra_body)
+    return body, {IDEMPOTENCY_HEADER: idempotency_key or new_idempotency_key()}
 
 
 def _job_id(job: str | Job) -> str:
@@ -122,24 +66,30 @@ class _Events(Listing[JobEvent]):
         return items, str(nxt) if more else None
 
 
-def _events(job: str | Job, filters: EventFilters) -> _Events:
-    first = listing(path("jobs", _job_id(job), "events"), JobEvent, filters, "events", EventFilters)
-    return _Events(first.path, JobEvent, first.params, first.timeout)
+def _events(
+    job: str | Job,
+    after: int | None,
+    limit: int | None,
+    type: str | None,
+    attempt: int | None,
+    timeout: T,
+) -> _Events:
+    q = {"after": after, "limit": limit, "type": type, "attempt": attempt}
+    return _Events(path("jobs", _job_id(job), "events"), JobEvent, q, timeout)
 
 
 class _Watcher:
     """Feeds polled job states to the progress bar or the callback of ``wait``."""
 
-    def __init__(self, job_id: str, options: WaitOptions) -> None:
+    def __init__(self, job_id: str, progress: Progress, file: TextIO | None) -> None:
         self.bar: JobProgressBar | None = None
         self.callback: Callable[[Job], Any] | None = None
-        progress = options.get("progress", False)
         if callable(progress) and not isinstance(progress, bool):
             self.callback = progress
         elif progress:
             from skillmatch_client._progress import make_bar
 
-            self.bar = make_bar(f"job {job_id[:12]}", options.get("file"))
+            self.bar = make_bar(f"job {job_id[:12]}", file)
 
     def __call__(self, job: Job) -> None:
         if self.bar is not None:
@@ -156,11 +106,10 @@ class _Deadline:
     """The clock of a polling loop (``follow``, ``wait``): polls every ``poll_interval``
     seconds until ``timeout`` seconds from now, or without end."""
 
-    def __init__(self, fn: str, job: str | Job, options: PollOptions, spec: Any) -> None:
-        check_options(fn, options, spec)
+    def __init__(self, job: str | Job, timeout: float | None, poll_interval: float) -> None:
         self.job_id = _job_id(job)
-        self.timeout = options.get("timeout")
-        self.interval = options.get("poll_interval", 1.0)
+        self.timeout = timeout
+        self.interval = poll_interval
         self.at = None if self.timeout is None else time.monotonic() + self.timeout
 
     def next_sleep(self, job: Job | None = None) -> float:
@@ -179,42 +128,72 @@ class _Deadline:
 
 class Jobs(SyncResource):
     def create(
-        self, kind: str, params: Mapping[str, Any] | None = None, **options: Unpack[JobOptions]
+        self,
+        kind: str,
+        params: Mapping[str, Any] | None = None,
+        *,
+        max_attempts: int | None = None,
+        idempotency_key: str | None = None,
+        extra_body: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> Job:
         """Submit a job (``pretrain`` | ``finetune`` | ``evaluate``): 202 and the queued job.
-        Options: ``max_attempts``, ``idempotency_key``, ``extra_body`` (merged into the JSON
-        body), ``timeout``.
+        ``extra_body`` is merged into the JSON body.
 
         Every submission carries an ``Idempotency-Key`` (a fresh one unless you pass yours),
         the same on every retry, so a retried submission never makes two jobs. Pass the same
         key again yourself to get the original job back.
         """
-        return self._call("POST", "/jobs", Job, **_create(kind, params, options))
+        body, headers = _create(kind, params, max_attempts, idempotency_key, extra_body)
+        return self._call("POST", "/jobs", Job, json=body, headers=headers, timeout=timeout)
 
     def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(self, **filters: Unpack[JobFilters]) -> SyncPage[Job]:
-        """Jobs, newest first, optionally filtered (``status``, ``kind``); ``limit`` is the page
-        size; iterate the page for all of them."""
-        return self._page(listing("/jobs", Job, filters, "list", JobFilters))
+    def list(
+        self,
+        *,
+        status: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> SyncPage[Job]:
+        """Jobs, newest first, optionally filtered; ``limit`` is the page size; iterate the
+        page for all of them."""
+        q = {"status": status, "kind": kind, "limit": limit}
+        return self._page(Listing("/jobs", Job, q, timeout))
 
     def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         """Ask for cancellation: a queued job is canceled at once, a running one at its next
         heartbeat (``wait()`` for the final state)."""
         return self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    def events(self, job: str | Job, **filters: Unpack[EventFilters]) -> SyncPage[JobEvent]:
+    def events(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        limit: int | None = None,
+        type: str | None = None,
+        attempt: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> SyncPage[JobEvent]:
         """The job's logs and metrics (``type="log"`` | ``"metric"`` for one kind; ``attempt``
-        for one attempt), oldest first, with ids above ``after``, ``limit`` a page; iterating
-        the page runs over every event there is now (see :meth:`follow` to keep listening)."""
-        return self._page(_events(job, filters))
+        for one attempt), oldest first, with ids above ``after``; iterating the page runs
+        over every event there is now (see :meth:`follow` to keep listening)."""
+        return self._page(_events(job, after, limit, type, attempt, timeout))
 
-    def follow(self, job: str | Job, **options: Unpack[FollowOptions]) -> Iterator[JobEvent]:
-        """Yield the job's events (with ids above ``after``) as they come, until the job is
-        done (then the last ones); ``poll_interval`` and ``timeout`` as in :meth:`wait`."""
-        deadline = _Deadline("follow", job, options, FollowOptions)
-        after = options.get("after")
+    def follow(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        poll_interval: float = 1.0,
+        timeout: float | None = None,
+    ) -> Iterator[JobEvent]:
+        """Yield the job's events as they come, until the job is done (then the last ones);
+        ``poll_interval`` and ``timeout`` as in :meth:`wait`."""
+        deadline = _Deadline(job, timeout, poll_interval)
         while True:
             done = self.get(deadline.job_id).done
             for event in self.events(deadline.job_id, after=after):
@@ -224,14 +203,22 @@ class Jobs(SyncResource):
                 return
             self._client._sleep(deadline.next_sleep())
 
-    def wait(self, job: str | Job, **options: Unpack[WaitOptions]) -> Job:
-        """Poll (every ``poll_interval`` seconds, 1.0) until the job is succeeded, failed or
+    def wait(
+        self,
+        job: str | Job,
+        *,
+        timeout: float | None = None,
+        poll_interval: float = 1.0,
+        progress: Progress = False,
+        file: TextIO | None = None,
+    ) -> Job:
+        """Poll (every ``poll_interval`` seconds) until the job is succeeded, failed or
         canceled, and return it (check ``job.status``). ``timeout`` (seconds, None: no limit)
         raises :class:`WaitTimeoutError`; the job goes on. ``progress=True`` draws a bar on
         stderr, or ``file`` (tqdm when installed); a callable gets every polled :class:`Job`
         instead."""
-        deadline = _Deadline("wait", job, options, WaitOptions)
-        watcher = _Watcher(deadline.job_id, options)
+        deadline = _Deadline(job, timeout, poll_interval)
+        watcher = _Watcher(deadline.job_id, progress, file)
         try:
             while True:
                 current = self.get(deadline.job_id)
@@ -245,27 +232,56 @@ class Jobs(SyncResource):
 
 class AsyncJobs(AsyncResource):
     async def create(
-        self, kind: str, params: Mapping[str, Any] | None = None, **options: Unpack[JobOptions]
+        self,
+        kind: str,
+        params: Mapping[str, Any] | None = None,
+        *,
+        max_attempts: int | None = None,
+        idempotency_key: str | None = None,
+        extra_body: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> Job:
-        return await self._call("POST", "/jobs", Job, **_create(kind, params, options))
+        body, headers = _create(kind, params, max_attempts, idempotency_key, extra_body)
+        return await self._call("POST", "/jobs", Job, json=body, headers=headers, timeout=timeout)
 
     async def get(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return await self._call("GET", path("jobs", _job_id(job)), Job, timeout=timeout)
 
-    def list(self, **filters: Unpack[JobFilters]) -> AsyncPaginator[Job]:
-        return self._page(listing("/jobs", Job, filters, "list", JobFilters))
+    def list(
+        self,
+        *,
+        status: str | None = None,
+        kind: str | None = None,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> AsyncPaginator[Job]:
+        q = {"status": status, "kind": kind, "limit": limit}
+        return self._page(Listing("/jobs", Job, q, timeout))
 
     async def cancel(self, job: str | Job, *, timeout: T = NOT_GIVEN) -> Job:
         return await self._call("POST", path("jobs", _job_id(job), "cancel"), Job, timeout=timeout)
 
-    def events(self, job: str | Job, **filters: Unpack[EventFilters]) -> AsyncPaginator[JobEvent]:
-        return self._page(_events(job, filters))
+    def events(
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        limit: int | None = None,
+        type: str | None = None,
+        attempt: int | None = None,
+        timeout: T = NOT_GIVEN,
+    ) -> AsyncPaginator[JobEvent]:
+        return self._page(_events(job, after, limit, type, attempt, timeout))
 
     async def follow(
-        self, job: str | Job, **options: Unpack[FollowOptions]
+        self,
+        job: str | Job,
+        *,
+        after: int | None = None,
+        poll_interval: float = 1.0,
+        timeout: float | None = None,
     ) -> AsyncIterator[JobEvent]:
-        deadline = _Deadline("follow", job, options, FollowOptions)
-        after = options.get("after")
+        deadline = _Deadline(job, timeout, poll_interval)
         while True:
             done = (await self.get(deadline.job_id)).done
             async for event in self.events(deadline.job_id, after=after):
@@ -275,9 +291,17 @@ class AsyncJobs(AsyncResource):
                 return
             await self._client._sleep(deadline.next_sleep())
 
-    async def wait(self, job: str | Job, **options: Unpack[WaitOptions]) -> Job:
-        deadline = _Deadline("wait", job, options, WaitOptions)
-        watcher = _Watcher(deadline.job_id, options)
+    async def wait(
+        self,
+        job: str | Job,
+        *,
+        timeout: float | None = None,
+        poll_interval: float = 1.0,
+        progress: Progress = False,
+        file: TextIO | None = None,
+    ) -> Job:
+        deadline = _Deadline(job, timeout, poll_interval)
+        watcher = _Watcher(deadline.job_id, progress, file)
         try:
             while True:
                 current = await self.get(deadline.job_id)

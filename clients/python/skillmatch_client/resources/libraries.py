@@ -4,40 +4,14 @@ from __future__ import annotations
 
 import builtins
 from collections.abc import Sequence
-from typing import Any, TypedDict, Unpack
+from typing import Any
 
-from skillmatch_client._base import NOT_GIVEN, RequestOptions, check_options, path
+from skillmatch_client._base import NOT_GIVEN, path
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import (
-    AsyncResource,
-    PageOptions,
-    SyncResource,
-    T,
-    listing,
-)
+from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T
 from skillmatch_client.types import Alias, AliasEvent, Library, LibraryVersion, Verification
 
-__all__ = ["Libraries", "AsyncLibraries", "VersionUpdate", "RegisterOptions"]
-
-
-class VersionUpdate(TypedDict, total=False):
-    """The keyword options of ``libraries.update_version`` (each optional)."""
-
-    tags: Sequence[str] | None
-    add_tags: Sequence[str] | None
-    remove_tags: Sequence[str] | None
-    description: str | None
-    timeout: T
-
-
-class RegisterOptions(TypedDict, total=False):
-    """The keyword options of ``libraries.register`` (each optional)."""
-
-    lineage: dict[str, Any] | None
-    tags: Sequence[str] | None
-    description: str | None
-    alias: str | None
-    timeout: T
+__all__ = ["Libraries", "AsyncLibraries"]
 
 
 def _lib(name: str, *rest: str | int) -> str:
@@ -45,32 +19,43 @@ def _lib(name: str, *rest: str | int) -> str:
     return path("libraries", name, *rest)
 
 
-def _version_update(update: VersionUpdate) -> RequestOptions:
-    check_options("update_version", update, VersionUpdate)
+def _version_update(
+    tags: Sequence[str] | None,
+    add_tags: Sequence[str] | None,
+    remove_tags: Sequence[str] | None,
+    description: str | None,
+) -> dict[str, Any]:
+    """The body of ``PATCH .../versions/{version}``."""
     body: dict[str, Any] = {}
-    if (tags := update.get("tags")) is not None:
+    if tags is not None:
         body["tags"] = builtins.list(tags)
-    if add_tags := update.get("add_tags"):
+    if add_tags:
         body["add_tags"] = builtins.list(add_tags)
-    if remove_tags := update.get("remove_tags"):
+    if remove_tags:
         body["remove_tags"] = builtins.list(remove_tags)
-    if (description := update.get("description")) is not None:
+    if description is not None:
         body["description"] = description
-    return {"json": body, "timeout": update.get("timeout", NOT_GIVEN)}
+    return body
 
 
-def _register(artifact_path: str, options: RegisterOptions) -> RequestOptions:
-    check_options("register", options, RegisterOptions)
+def _register_body(
+    artifact_path: str,
+    lineage: dict[str, Any] | None,
+    tags: Sequence[str] | None,
+    description: str | None,
+    alias: str | None,
+) -> dict[str, Any]:
+    """The body of ``POST .../versions``."""
     body: dict[str, Any] = {"artifact_path": str(artifact_path)}
-    if (lineage := options.get("lineage")) is not None:
+    if lineage is not None:
         body["lineage"] = lineage
-    if tags := options.get("tags"):
+    if tags:
         body["tags"] = builtins.list(tags)
-    if (description := options.get("description")) is not None:
+    if description is not None:
         body["description"] = description
-    if (alias := options.get("alias")) is not None:
+    if alias is not None:
         body["alias"] = alias
-    return {"json": body, "timeout": options.get("timeout", NOT_GIVEN)}
+    return body
 
 
 def _alias_history_path(name: str, alias: str | None) -> str:
@@ -78,9 +63,9 @@ def _alias_history_path(name: str, alias: str | None) -> str:
 
 
 class Libraries(SyncResource):
-    def list(self, **page: Unpack[PageOptions]) -> SyncPage[Library]:
+    def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> SyncPage[Library]:
         """Libraries by name (``limit``: the page size); iterate the page for all of them."""
-        return self._page(listing("/libraries", Library, page))
+        return self._page(Listing("/libraries", Library, {"limit": limit}, timeout))
 
     def get(self, name: str, *, timeout: T = NOT_GIVEN) -> Library:
         return self._call("GET", _lib(name), Library, timeout=timeout)
@@ -89,37 +74,59 @@ class Libraries(SyncResource):
         body = {"description": description}
         return self._call("PATCH", _lib(name), Library, json=body, timeout=timeout)
 
-    def versions(self, name: str, **page: Unpack[PageOptions]) -> SyncPage[LibraryVersion]:
+    def versions(
+        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
+    ) -> SyncPage[LibraryVersion]:
         """Versions of a library, newest first."""
-        return self._page(listing(_lib(name, "versions"), LibraryVersion, page, "versions"))
+        p = _lib(name, "versions")
+        return self._page(Listing(p, LibraryVersion, {"limit": limit}, timeout))
 
     def get_version(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> LibraryVersion:
         return self._call("GET", _lib(name, "versions", version), LibraryVersion, timeout=timeout)
 
     def update_version(
-        self, name: str, version: int, **update: Unpack[VersionUpdate]
+        self,
+        name: str,
+        version: int,
+        *,
+        tags: Sequence[str] | None = None,
+        add_tags: Sequence[str] | None = None,
+        remove_tags: Sequence[str] | None = None,
+        description: str | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> LibraryVersion:
         """Replace (``tags``) or edit (``add_tags``/``remove_tags``) tags, or the
         ``description``. A version's bytes never change."""
+        body = _version_update(tags, add_tags, remove_tags, description)
         p = _lib(name, "versions", version)
-        return self._call("PATCH", p, LibraryVersion, **_version_update(update))
+        return self._call("PATCH", p, LibraryVersion, json=body, timeout=timeout)
 
     def register(
-        self, name: str, artifact_path: str, **options: Unpack[RegisterOptions]
+        self,
+        name: str,
+        artifact_path: str,
+        *,
+        lineage: dict[str, Any] | None = None,
+        tags: Sequence[str] | None = None,
+        description: str | None = None,
+        alias: str | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> LibraryVersion:
-        """Register a version from a library directory *on the server* (admin), with
-        ``lineage``, ``tags``, ``description``, ``alias``. ``.created`` is False when identical
-        content was already registered."""
+        """Register a version from a library directory *on the server* (admin).
+        ``.created`` is False when identical content was already registered."""
+        body = _register_body(artifact_path, lineage, tags, description, alias)
         p = _lib(name, "versions")
-        return self._call("POST", p, LibraryVersion, **_register(artifact_path, options))
+        return self._call("POST", p, LibraryVersion, json=body, timeout=timeout)
 
     def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
         """Check every checksum of the stored artifact (409 ``artifact_corrupted`` if not)."""
         p = _lib(name, "versions", version, "verify")
         return self._call("GET", p, Verification, timeout=timeout)
 
-    def aliases(self, name: str, **page: Unpack[PageOptions]) -> SyncPage[Alias]:
-        return self._page(listing(_lib(name, "aliases"), Alias, page, "aliases"))
+    def aliases(
+        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
+    ) -> SyncPage[Alias]:
+        return self._page(Listing(_lib(name, "aliases"), Alias, {"limit": limit}, timeout))
 
     def get_alias(self, name: str, alias: str, *, timeout: T = NOT_GIVEN) -> Alias:
         return self._call("GET", _lib(name, "aliases", alias), Alias, timeout=timeout)
@@ -130,17 +137,21 @@ class Libraries(SyncResource):
         return self._call("PUT", _lib(name, "aliases", alias), Alias, json=body, timeout=timeout)
 
     def alias_history(
-        self, name: str, alias: str | None = None, **page: Unpack[PageOptions]
+        self,
+        name: str,
+        alias: str | None = None,
+        *,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> SyncPage[AliasEvent]:
-        """Alias moves, newest first: of one alias, or of every alias of the library
-        (``limit``: the page size; ``timeout``)."""
+        """Alias moves, newest first: of one alias, or of every alias of the library."""
         p = _alias_history_path(name, alias)
-        return self._page(listing(p, AliasEvent, page, "alias_history"))
+        return self._page(Listing(p, AliasEvent, {"limit": limit}, timeout))
 
 
 class AsyncLibraries(AsyncResource):
-    def list(self, **page: Unpack[PageOptions]) -> AsyncPaginator[Library]:
-        return self._page(listing("/libraries", Library, page))
+    def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> AsyncPaginator[Library]:
+        return self._page(Listing("/libraries", Library, {"limit": limit}, timeout))
 
     async def get(self, name: str, *, timeout: T = NOT_GIVEN) -> Library:
         return await self._call("GET", _lib(name), Library, timeout=timeout)
@@ -149,8 +160,11 @@ class AsyncLibraries(AsyncResource):
         body = {"description": description}
         return await self._call("PATCH", _lib(name), Library, json=body, timeout=timeout)
 
-    def versions(self, name: str, **page: Unpack[PageOptions]) -> AsyncPaginator[LibraryVersion]:
-        return self._page(listing(_lib(name, "versions"), LibraryVersion, page, "versions"))
+    def versions(
+        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
+    ) -> AsyncPaginator[LibraryVersion]:
+        p = _lib(name, "versions")
+        return self._page(Listing(p, LibraryVersion, {"limit": limit}, timeout))
 
     async def get_version(
         self, name: str, version: int, *, timeout: T = NOT_GIVEN
@@ -159,23 +173,43 @@ class AsyncLibraries(AsyncResource):
         return await self._call("GET", p, LibraryVersion, timeout=timeout)
 
     async def update_version(
-        self, name: str, version: int, **update: Unpack[VersionUpdate]
+        self,
+        name: str,
+        version: int,
+        *,
+        tags: Sequence[str] | None = None,
+        add_tags: Sequence[str] | None = None,
+        remove_tags: Sequence[str] | None = None,
+        description: str | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> LibraryVersion:
+        body = _version_update(tags, add_tags, remove_tags, description)
         p = _lib(name, "versions", version)
-        return await self._call("PATCH", p, LibraryVersion, **_version_update(update))
+        return await self._call("PATCH", p, LibraryVersion, json=body, timeout=timeout)
 
     async def register(
-        self, name: str, artifact_path: str, **options: Unpack[RegisterOptions]
+        self,
+        name: str,
+        artifact_path: str,
+        *,
+        lineage: dict[str, Any] | None = None,
+        tags: Sequence[str] | None = None,
+        description: str | None = None,
+        alias: str | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> LibraryVersion:
+        body = _register_body(artifact_path, lineage, tags, description, alias)
         p = _lib(name, "versions")
-        return await self._call("POST", p, LibraryVersion, **_register(artifact_path, options))
+        return await self._call("POST", p, LibraryVersion, json=body, timeout=timeout)
 
     async def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
         p = _lib(name, "versions", version, "verify")
         return await self._call("GET", p, Verification, timeout=timeout)
 
-    def aliases(self, name: str, **page: Unpack[PageOptions]) -> AsyncPaginator[Alias]:
-        return self._page(listing(_lib(name, "aliases"), Alias, page, "aliases"))
+    def aliases(
+        self, name: str, *, limit: int | None = None, timeout: T = NOT_GIVEN
+    ) -> AsyncPaginator[Alias]:
+        return self._page(Listing(_lib(name, "aliases"), Alias, {"limit": limit}, timeout))
 
     async def get_alias(self, name: str, alias: str, *, timeout: T = NOT_GIVEN) -> Alias:
         return await self._call("GET", _lib(name, "aliases", alias), Alias, timeout=timeout)
@@ -188,7 +222,12 @@ class AsyncLibraries(AsyncResource):
         return await self._call("PUT", p, Alias, json=body, timeout=timeout)
 
     def alias_history(
-        self, name: str, alias: str | None = None, **page: Unpack[PageOptions]
+        self,
+        name: str,
+        alias: str | None = None,
+        *,
+        limit: int | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> AsyncPaginator[AliasEvent]:
         p = _alias_history_path(name, alias)
-        return self._page(listing(p, AliasEvent, page, "alias_history"))
+        return self._page(Listing(p, AliasEvent, {"limit": limit}, timeout))

@@ -3,34 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, TypedDict, Unpack
+from typing import Any
 
-from skillmatch_client._base import NOT_GIVEN, check_options, path
+from skillmatch_client._base import NOT_GIVEN, path
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import (
-    AsyncResource,
-    PageOptions,
-    SyncResource,
-    T,
-    listing,
-)
+from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T
 from skillmatch_client.tasks import TaskLike, task_to_dict
 from skillmatch_client.types import Selection
 
-__all__ = ["Selections", "AsyncSelections", "SelectOptions", "select_body"]
+__all__ = ["Selections", "AsyncSelections", "select_body"]
 
 PNG = {"Accept": "image/png"}
-
-
-class SelectOptions(TypedDict, total=False):
-    """The keyword options of ``client.select`` and ``selections.create`` (each optional)."""
-
-    metric: str | None
-    variant: str | None
-    seed: int | None
-    sampling: Mapping[str, Any] | None
-    budget: Mapping[str, Any] | None
-    timeout: T
 
 
 def select_body(
@@ -54,38 +37,30 @@ def select_body(
     return body
 
 
-def _select(
-    library: str, task: TaskLike, method: str, o: SelectOptions
-) -> tuple[dict[str, Any], T]:
-    """The body and the timeout of ``POST /select``."""
-    check_options("select", o, SelectOptions)
-    body = select_body(
-        library,
-        task,
-        method,
-        o.get("metric"),
-        o.get("variant"),
-        o.get("seed"),
-        o.get("sampling"),
-        o.get("budget"),
-    )
-    return body, o.get("timeout", NOT_GIVEN)
-
-
 class Selections(SyncResource):
     def create(
-        self, *, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
+        self,
+        *,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> Selection:
         """``POST /select`` (also ``client.select(...)``)."""
-        body, timeout = _select(library, task, method, options)
+        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
         return self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
     def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
         return self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(self, **page: Unpack[PageOptions]) -> SyncPage[Selection]:
+    def list(self, *, limit: int | None = None, timeout: T = NOT_GIVEN) -> SyncPage[Selection]:
         """Stored selections, newest first (``limit``: the page size; iterate for all)."""
-        return self._page(listing("/selections", Selection, page))
+        return self._page(Listing("/selections", Selection, {"limit": limit}, timeout))
 
     def landscape(
         self, selection_id: str, *, segment: int = 0, resolution: int = 41, timeout: T = NOT_GIVEN
@@ -98,16 +73,28 @@ class Selections(SyncResource):
 
 class AsyncSelections(AsyncResource):
     async def create(
-        self, *, library: str, task: TaskLike, method: str = "cem", **options: Unpack[SelectOptions]
+        self,
+        *,
+        library: str,
+        task: TaskLike,
+        method: str = "cem",
+        metric: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        sampling: Mapping[str, Any] | None = None,
+        budget: Mapping[str, Any] | None = None,
+        timeout: T = NOT_GIVEN,
     ) -> Selection:
-        body, timeout = _select(library, task, method, options)
+        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
         return await self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
     async def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
         return await self._call("GET", path("selections", selection_id), Selection, timeout=timeout)
 
-    def list(self, **page: Unpack[PageOptions]) -> AsyncPaginator[Selection]:
-        return self._page(listing("/selections", Selection, page))
+    def list(
+        self, *, limit: int | None = None, timeout: T = NOT_GIVEN
+    ) -> AsyncPaginator[Selection]:
+        return self._page(Listing("/selections", Selection, {"limit": limit}, timeout))
 
     async def landscape(
         self, selection_id: str, *, segment: int = 0, resolution: int = 41, timeout: T = NOT_GIVEN
