@@ -1,0 +1,216 @@
+"""A learned dynamics model: an ensemble of small MLPs predicting Δobs from (obs, action).
+
+Fitted on a library's stored pretraining transitions, it lets a selection roll a skill's policy
+out with no environment samples (``trainer.imagine``). Members differ by their initialisation and
+by the order they see the data; their disagreement is the model's uncertainty. Inputs are
+normalised by the env's observation box, targets by the per-dimension spread of Δobs, so one
+learning rate serves envs whose units differ by orders of magnitude (planar: tens; Fetch: cm).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import torch
+from torch import nn
+
+from trainer.agents.nets import BoxNormalizer, mlp
+
+log = logging.getLogger(__name__)
+
+
+class Dynamics(Protocol):
+    """What rolling out inside a model needs (``DynamicsEnsemble`` satisfies it)."""
+
+    @property
+    def members(self) -> int: ...
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """next obs (E, B, o) from obs (E, B, o) and action (E, B, a)."""
+        ...
+
+
+@dataclass(frozen=True)
+class DynamicsShape:
+    obs_dim: int
+    action_dim: int
+    hidden: int = 128
+    members: int = 5
+
+    @classmethod
+    def from_dict(cls, entry: Mapping[str, Any]) -> DynamicsShape:
+        return cls(entry["obs_dim"], entry["action_dim"], entry["hidden"], entry["members"])
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """How the ensemble is fitted (seeded by ``seed``)."""
+
+    hidden: int = 128
+    members: int = 5
+    steps: int = 3000  # gradient steps per member
+    batch_size: int = 256
+    lr: float = 1e-3
+    holdout: float = 0.1  # fraction of transitions kept out to measure the error
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.members < 1 or self.hidden < 1 or self.steps < 0 or self.batch_size < 1:
+            raise ValueError("need members, hidden, batch_size >= 1 and steps >= 0")
+        if not 0.0 < self.holdout < 1.0:
+            raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
+
+
+class DynamicsEnsemble(nn.Module):
+    """``members`` MLPs; ``forward(obs (E, B, o), action (E, B, a)) -> next obs (E, B, o)``:
+    member e steps its own batch, so each member can follow its own imagined trajectory."""
+
+    delta_scale: torch.Tensor
+
+    def __init__(
+        self, shape: DynamicsShape, low: torch.Tensor, high: torch.Tensor, delta_scale: torch.Tensor
+    ) -> None:
+        super().__init__()
+        self.shape = shape
+        self.normalize_obs = BoxNormalizer(low, high)
+        self.register_buffer("delta_scale", delta_scale.clone().float())
+        sizes = [shape.obs_dim + shape.action_dim, shape.hidden, shape.hidden, shape.obs_dim]
+        self.nets = nn.ModuleList(mlp(sizes) for _ in range(shape.members))
+
+    @property
+    def members(self) -> int:
+        return self.shape.members
+
+    def normalized_delta(
+        self, member: int, obs: torch.Tensor, action: torch.Tensor
+    ) -> torch.Tensor:
+        net = self.nets[member]
+        out: torch.Tensor = net(torch.cat([self.normalize_obs(obs), action], dim=-1))
+        return out
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        if obs.shape[0] != self.members or action.shape[0] != self.members:
+            raise ValueError(f"need one batch per member ({self.members}), got {obs.shape[0]}")
+        deltas = [self.normalized_delta(e, obs[e], action[e]) for e in range(self.members)]
+        return obs + torch.stack(deltas) * self.delta_scale
+
+    def to_tensors(self) -> dict[str, torch.Tensor]:
+        """The weights, safetensors-ready (no shared storage)."""
+        return {k: v.detach().contiguous().clone() for k, v in self.state_dict().items()}
+
+    @classmethod
+    def from_tensors(
+        cls, shape: DynamicsShape, tensors: Mapping[str, torch.Tensor]
+    ) -> DynamicsEnsemble:
+        model = cls(
+            shape,
+            tensors["normalize_obs.low"],
+            tensors["normalize_obs.high"],
+            tensors["delta_scale"],
+        )
+        model.load_state_dict(dict(tensors))
+        return model.eval()
+
+
+@dataclass
+class FitReport:
+    """Held-out errors of a fitted ensemble, in the units of the observation."""
+
+    one_step_rmse: float  # of the ensemble mean's next observation
+    r2: float  # of Δobs, pooled over dimensions (1 = perfect, 0 = predicting the mean Δ)
+    member_rmse: list[float]
+    n_train: int
+    n_holdout: int
+    wall_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def fit_dynamics(
+    obs: torch.Tensor,
+    action: torch.Tensor,
+    next_obs: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    cfg: DynamicsConfig | None = None,
+) -> tuple[DynamicsEnsemble, FitReport]:
+    """Fit the ensemble on transitions (N, o), (N, a), (N, o); report held-out errors."""
+    cfg = cfg or DynamicsConfig()
+    t0 = time.perf_counter()
+    obs, action, next_obs = obs.float(), action.float(), next_obs.float()
+    n = obs.shape[0]
+    if action.shape[0] != n or next_obs.shape != obs.shape:
+        raise ValueError("obs, action and next_obs must have one row per transition")
+    n_hold = max(1, int(round(cfg.holdout * n)))
+    if n - n_hold < 2:
+        raise ValueError(f"need at least {n_hold + 2} transitions, got {n}")
+    gen = torch.Generator().manual_seed(cfg.seed)
+    perm = torch.randperm(n, generator=gen)
+    hold, train = perm[:n_hold], perm[n_hold:]
+    delta = next_obs - obs
+    scale = delta[train].std(dim=0, unbiased=False).clamp_min(1e-6)
+    shape = DynamicsShape(obs.shape[1], action.shape[1], cfg.hidden, cfg.members)
+    torch.manual_seed(cfg.seed)  # the members' initialisation
+    model = DynamicsEnsemble(shape, low, high, scale)
+    target = delta / scale
+    for e in range(cfg.members):
+        params = list(model.nets[e].parameters())
+        opt = torch.optim.Adam(params, lr=cfg.lr)
+        for _ in range(cfg.steps):
+            idx = train[torch.randint(len(train), (cfg.batch_size,), generator=gen)]
+            pred = model.normalized_delta(e, obs[idx], action[idx])
+            loss = ((pred - target[idx]) ** 2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    model.eval()
+    report = _held_out(model, obs[hold], action[hold], next_obs[hold], len(train))
+    report.wall_s = round(time.perf_counter() - t0, 2)
+    log.info(
+        "dynamics: %d members, held-out one-step RMSE %.4g, R2 %.3f (%d transitions, %.1f s)",
+        cfg.members,
+        report.one_step_rmse,
+        report.r2,
+        n,
+        report.wall_s,
+    )
+    return model, report
+
+
+@torch.no_grad()
+def _held_out(
+    model: DynamicsEnsemble,
+    obs: torch.Tensor,
+    action: torch.Tensor,
+    next_obs: torch.Tensor,
+    n_train: int,
+) -> FitReport:
+    e = model.members
+    pred = model(obs.expand(e, -1, -1), action.expand(e, -1, -1))  # (E, N, o)
+    mean = pred.mean(dim=0)
+    rmse = float(((mean - next_obs) ** 2).sum(dim=-1).mean().sqrt())
+    delta = next_obs - obs
+    sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
+    sse = float(((mean - next_obs) ** 2).sum())
+    r2 = 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else -math.inf)
+    members = [float(((p - next_obs) ** 2).sum(dim=-1).mean().sqrt()) for p in pred]
+    return FitReport(rmse, r2, members, n_train, obs.shape[0], 0.0)
+
+
+@torch.no_grad()
+def multi_step_rmse(model: Dynamics, obs_seq: torch.Tensor, action_seq: torch.Tensor) -> float:
+    """Open-loop error after T steps: roll the ensemble mean along recorded actions.
+
+    ``obs_seq`` (N, T + 1, o) and ``action_seq`` (N, T, a) are recorded trajectories; the model
+    starts at obs_seq[:, 0] and its T-th prediction is compared with obs_seq[:, T].
+    """
+    e, x = model.members, obs_seq[:, 0]
+    for t in range(action_seq.shape[1]):
+        x = model(x.expand(e, -1, -1), action_seq[:, t].expand(e, -1, -1)).mean(dim=0)
+    return float(((x - obs_seq[:, -1]) ** 2).sum(dim=-1).mean().sqrt())

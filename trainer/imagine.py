@@ -1,0 +1,85 @@
+"""Imagined returns: a skill's policy rolled out inside a dynamics model, scored by the task.
+
+For K candidate skills, every member of the model follows its own trajectory from each start
+state: the policy acts on the member's imagined state, the member predicts the next one. The
+task reward (a compiled spec, evaluated on the env's discriminator features) is summed along the
+trajectory with discount γ and averaged over start states. The mean over members is the imagined
+return; their spread (standard deviation) is its uncertainty. No environment sample is drawn.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from trainer.agents.actor_critic import SkillActor
+from trainer.dynamics import Dynamics
+from trainer.envs import EnvSpec, TaskReward
+
+
+@dataclass
+class ImaginedReturns:
+    mean: torch.Tensor  # (K,)
+    std: torch.Tensor  # (K,) spread over the members
+    per_member: torch.Tensor  # (E, K)
+
+
+@torch.no_grad()
+def imagine_states(
+    model: Dynamics,
+    actor: SkillActor,
+    start_obs: torch.Tensor,
+    skills: torch.Tensor,
+    steps: Sequence[int],
+) -> torch.Tensor:
+    """Imagined states (E, K, S, sum(steps) + 1, o) of K skill sequences from S start states.
+
+    ``skills`` is (K, n_segments, d): segment k runs skills[:, k] for steps[k] steps, as in
+    ``trainer.rollout.rollout_sequence``; segment k starts where segment k - 1 ended.
+    """
+    if skills.dim() != 3 or skills.shape[1] != len(steps):
+        raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
+    e, k, s = model.members, skills.shape[0], start_obs.shape[0]
+    x = start_obs.float()[None, None].expand(e, k, s, -1).reshape(e, k * s, -1)
+    states = [x]
+    for seg, n in enumerate(steps):
+        z = skills[:, seg].repeat_interleave(s, dim=0).expand(e, -1, -1)
+        for _ in range(n):
+            x = model(x, actor(x, z))
+            states.append(x)
+    return torch.stack(states, dim=2).reshape(e, k, s, len(states), -1)
+
+
+@torch.no_grad()
+def imagined_returns(
+    model: Dynamics,
+    actor: SkillActor,
+    spec: EnvSpec,
+    start_obs: torch.Tensor,
+    skills: torch.Tensor,
+    segments: Sequence[tuple[TaskReward, int]],
+    gamma: float = 1.0,
+) -> ImaginedReturns:
+    """Discounted task return of each skill (sequence) inside the model; see the module doc.
+
+    ``skills`` is (K, d) for one segment or (K, n_segments, d); ``segments`` holds each
+    segment's (reward, steps). Rewards see the env's discriminator features of (s, s').
+    """
+    if skills.dim() == 2:
+        skills = skills[:, None]
+    steps = [n for _, n in segments]
+    states = spec.disc_state(imagine_states(model, actor, start_obs, skills, steps))
+    e, k, s, t1, d = states.shape
+    total = torch.zeros(e, k, s, dtype=torch.float64)
+    t = 0
+    for reward, n in segments:
+        a, b = states[:, :, :, t : t + n], states[:, :, :, t + 1 : t + n + 1]
+        r = reward(a.reshape(-1, d), b.reshape(-1, d)).double().reshape(e, k, s, n)
+        total += (r * gamma ** torch.arange(t, t + n, dtype=torch.float64)).sum(dim=-1)
+        t += n
+    per_member = total.mean(dim=-1)
+    return ImaginedReturns(
+        per_member.mean(dim=0), per_member.std(dim=0, unbiased=False), per_member
+    )
