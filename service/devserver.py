@@ -32,6 +32,7 @@ TINY_PRETRAIN_HP = {
     "buffer_size": 20000,
     "hidden": 64,
     "log_every": 20,
+    "dynamics_steps": 50,
 }
 
 

@@ -36,14 +36,14 @@ class Dynamics(Protocol):
 
 
 @dataclass(frozen=True)
-class DynamicsShape:
+class EnsembleShape:
     obs_dim: int
     action_dim: int
     hidden: int = 128
     members: int = 5
 
     @classmethod
-    def from_dict(cls, entry: Mapping[str, Any]) -> DynamicsShape:
+    def from_dict(cls, entry: Mapping[str, Any]) -> EnsembleShape:
         return cls(entry["obs_dim"], entry["action_dim"], entry["hidden"], entry["members"])
 
 
@@ -73,7 +73,7 @@ class DynamicsEnsemble(nn.Module):
     delta_scale: torch.Tensor
 
     def __init__(
-        self, shape: DynamicsShape, low: torch.Tensor, high: torch.Tensor, delta_scale: torch.Tensor
+        self, shape: EnsembleShape, low: torch.Tensor, high: torch.Tensor, delta_scale: torch.Tensor
     ) -> None:
         super().__init__()
         self.shape = shape
@@ -105,7 +105,7 @@ class DynamicsEnsemble(nn.Module):
 
     @classmethod
     def from_tensors(
-        cls, shape: DynamicsShape, tensors: Mapping[str, torch.Tensor]
+        cls, shape: EnsembleShape, tensors: Mapping[str, torch.Tensor]
     ) -> DynamicsEnsemble:
         model = cls(
             shape,
@@ -155,7 +155,7 @@ def fit_dynamics(
     hold, train = perm[:n_hold], perm[n_hold:]
     delta = next_obs - obs
     scale = delta[train].std(dim=0, unbiased=False).clamp_min(1e-6)
-    shape = DynamicsShape(obs.shape[1], action.shape[1], cfg.hidden, cfg.members)
+    shape = EnsembleShape(obs.shape[1], action.shape[1], cfg.hidden, cfg.members)
     torch.manual_seed(cfg.seed)  # the members' initialisation
     model = DynamicsEnsemble(shape, low, high, scale)
     target = delta / scale

@@ -24,13 +24,20 @@ from safetensors.torch import load_file, save_file
 from trainer.agents.actor_critic import PolicyShape, SkillActor
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
+from trainer.dynamics import DynamicsEnsemble, EnsembleShape
 from trainer.envs import EnvSpec, get_env_spec
 
-FORMAT_VERSION = 1
+# 2: optional transitions.safetensors (model data) and dynamics.safetensors (a fitted model).
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
 MANIFEST = "manifest.json"
 POLICY = "policy.safetensors"
 DISCRIMINATOR = "discriminator.safetensors"
 REPLAY = "replay.safetensors"  # optional: a sample of pretraining transitions (Relabel baseline)
+# Optional: a uniform sample of the run's full transitions (obs, action, next_obs, skill, first)
+# plus reset observations, and the dynamics ensemble fitted on them (trainer.dynamics).
+TRANSITIONS = "transitions.safetensors"
+DYNAMICS = "dynamics.safetensors"
 
 # The discriminator of each algorithm: its class and the dataclass of its manifest shape.
 Discriminator = CICDiscriminator | SkillDynamics
@@ -80,6 +87,8 @@ class SkillLibrary:
     env: EnvSpec
     digest: str  # sha256 of manifest.json
     replay: dict[str, torch.Tensor] = field(default_factory=dict)
+    transitions: dict[str, torch.Tensor] = field(default_factory=dict)
+    dynamics: DynamicsEnsemble | None = None
 
     @property
     def algo(self) -> str:
@@ -150,8 +159,13 @@ def write_library(
     training: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
     replay: dict[str, torch.Tensor] | None = None,
+    transitions: dict[str, torch.Tensor] | None = None,
+    dynamics: tuple[DynamicsEnsemble, dict[str, Any]] | None = None,
 ) -> Path:
-    """Write a library version to ``out_dir`` atomically; versions are immutable."""
+    """Write a library version to ``out_dir`` atomically; versions are immutable.
+
+    ``dynamics`` is a fitted model with its manifest entry (its fit config and held-out errors).
+    """
     if algo not in ALGOS or not isinstance(discriminator, ALGOS[algo][0]):
         raise LibraryError(f"algo {algo!r} does not match a {type(discriminator).__name__}")
     low, high = torch.zeros(discriminator.skill_dim), torch.ones(discriminator.skill_dim)
@@ -175,6 +189,13 @@ def write_library(
     tensors = {POLICY: actor.state_dict(), DISCRIMINATOR: discriminator.state_dict()}
     if replay:
         tensors[REPLAY] = replay
+    if transitions:
+        tensors[TRANSITIONS] = transitions
+    if dynamics is not None:
+        model, entry = dynamics
+        tensors[DYNAMICS] = model.to_tensors()
+        manifest["networks"]["dynamics"] = asdict(model.shape)
+        manifest["dynamics"] = entry
     return write_artifact(out_dir, tensors, manifest)
 
 
@@ -188,7 +209,7 @@ def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
         manifest = json.loads(raw)
     except json.JSONDecodeError as e:
         raise LibraryError(f"{p}: manifest is not valid JSON ({e})") from None
-    if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
+    if not isinstance(manifest, dict) or manifest.get("format_version") not in READABLE_FORMATS:
         raise LibraryError(
             f"{p}: unsupported manifest format {manifest.get('format_version')!r}"
             if isinstance(manifest, dict)
@@ -234,11 +255,20 @@ def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
         disc = disc_cls(shape_cls(**manifest["networks"]["discriminator"]), *env.disc_bounds())
         disc.load_state_dict(load_file(str(Path(path) / DISCRIMINATOR)))
-        replay = load_file(str(Path(path) / REPLAY)) if REPLAY in manifest["files"] else {}
+        files = manifest["files"]
+        replay = load_file(str(Path(path) / REPLAY)) if REPLAY in files else {}
+        transitions = load_file(str(Path(path) / TRANSITIONS)) if TRANSITIONS in files else {}
+        dynamics = None
+        if DYNAMICS in files:
+            shape = EnsembleShape.from_dict(manifest["networks"]["dynamics"])
+            dynamics = DynamicsEnsemble.from_tensors(shape, load_file(str(Path(path) / DYNAMICS)))
+            dynamics.requires_grad_(False)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise LibraryError(f"{path}: cannot build the networks from the manifest ({e})") from None
     actor.eval()
     disc.eval()
     for m in (actor, disc):
         m.requires_grad_(False)
-    return SkillLibrary(Path(path), manifest, actor, disc, env, digest, replay)
+    return SkillLibrary(
+        Path(path), manifest, actor, disc, env, digest, replay, transitions, dynamics
+    )

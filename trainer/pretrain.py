@@ -27,7 +27,7 @@ from torch import nn
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
 from trainer.envs import DEFAULT_ENV, EnvSpec, get_env_spec, make_batched_env
-from trainer.replay import ReplayBuffer
+from trainer.replay import ReplayBuffer, Reservoir
 
 log = logging.getLogger(__name__)
 
@@ -69,10 +69,17 @@ class PretrainConfig:
     updates_per_iter: float = 1.0
     threads: int = 1
     log_every: int = 500  # updates
+    # Transitions kept for a dynamics model: a uniform sample of the whole run (full observation,
+    # action, next observation, skill, episode-start flag), and gradient steps per member of the
+    # model fitted on them at the end (0: no model).
+    model_transitions: int = 16_384
+    dynamics_steps: int = 2_000
 
     algo = "base"
 
     def __post_init__(self) -> None:
+        if self.model_transitions < 0 or self.dynamics_steps < 0:
+            raise ValueError("model_transitions and dynamics_steps must be >= 0")
         if self.start_states not in ("fixed", "uniform"):
             raise ValueError(f"unknown start_states {self.start_states!r}; valid: fixed, uniform")
         if self.start_states == "uniform" and not get_env_spec(self.env).can_reset_to:
@@ -116,6 +123,8 @@ class PretrainResult:
     completed: bool = True
     # A sample of the last pretraining transitions in discriminator space (for "Relabel").
     replay: dict[str, torch.Tensor] = field(default_factory=dict)
+    # A uniform sample of the whole run's full transitions, and observations of the env's reset.
+    transitions: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
 def skill_support(skill_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -154,6 +163,12 @@ def run_pretraining(
         {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim, "skill": d, "start": obs_dim},
     )
 
+    kept = Reservoir(
+        max(1, cfg.model_transitions),
+        {"obs": obs_dim, "action": act_dim, "next_obs": obs_dim, "skill": d, "first": ()},
+        seed=cfg.seed + 1,
+    )
+
     def critic_obs(obs: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, start], dim=-1) if cfg.pair_mode == "start" else obs
 
@@ -189,6 +204,9 @@ def run_pretraining(
                     action = (actor(obs, z) + noise).clamp(-1, 1)
             next_obs = env.step(action)
             buffer.add(obs=obs, action=action, next_obs=next_obs, skill=z, start=start)
+            if cfg.model_transitions:
+                first = torch.full((cfg.n_envs,), float(t == 0))
+                kept.add(obs=obs, action=action, next_obs=next_obs, skill=z, first=first)
             obs, t = next_obs, t + 1
             if t == spec.horizon:
                 obs, t = reset(), 0
@@ -264,4 +282,16 @@ def run_pretraining(
         "s_next": disc_in(buffer["next_obs"][idx]),
         "z": buffer["skill"][idx],
     }
+    result.transitions = kept.contents() if cfg.model_transitions > 0 else {}
+    if result.transitions:
+        result.transitions["reset_obs"] = reset_observations(spec)
     return result
+
+
+def reset_observations(spec: EnvSpec, n: int = 16) -> torch.Tensor:
+    """Where the env's own reset puts n episodes: the start states of a selection's rollouts."""
+    env = make_batched_env(spec, n)
+    try:
+        return env.reset().clone()
+    finally:
+        env.close()

@@ -60,3 +60,40 @@ class ReplayBuffer:
     def __getitem__(self, name: str) -> torch.Tensor:
         """A field's whole storage, ``capacity`` rows (index it with ``latest``)."""
         return self._data[name]
+
+
+class Reservoir:
+    """A uniform sample of ``capacity`` transitions from a whole stream (Vitter's algorithm R).
+
+    Unlike the ring, which keeps the newest transitions, every transition of the run is kept
+    with the same probability, so a library's stored sample covers early exploration and late
+    skills alike. Draws come from the reservoir's own generator: keeping a sample never changes
+    the random stream of the training it watches.
+    """
+
+    def __init__(
+        self, capacity: int, fields: Mapping[str, int | tuple[int, ...]], seed: int
+    ) -> None:
+        self._ring = ReplayBuffer(capacity, fields)
+        self._gen = torch.Generator().manual_seed(seed)
+        self.seen = 0
+
+    def add(self, **values: torch.Tensor) -> None:
+        n = next(iter(values.values())).shape[0]
+        cap = self._ring.capacity
+        fill = max(0, min(n, cap - self._ring.size))
+        if fill:
+            self._ring.add(**{k: v[:fill] for k, v in values.items()})
+        if fill < n:
+            # Transition number seen + i replaces a uniform slot with probability cap / (seen+i+1).
+            i = torch.arange(fill, n)
+            j = torch.rand(len(i), generator=self._gen, dtype=torch.float64) * (self.seen + i + 1)
+            for row, slot in zip(i.tolist(), j.long().tolist(), strict=True):
+                if slot < cap:  # in stream order, so a later transition wins a shared slot
+                    for name in self._ring.fields:
+                        self._ring[name][slot] = values[name][row]
+        self.seen += n
+
+    def contents(self) -> dict[str, torch.Tensor]:
+        """The sample held, one (size, ...) tensor per field (copies)."""
+        return {name: self._ring.held(name).clone() for name in self._ring.fields}

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from trainer.envs import get_env_spec
+import torch
+
+from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, fit_dynamics
+from trainer.envs import EnvSpec, get_env_spec
 from trainer.library import write_library
 from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn
 from trainer.pretrain_cic import CICConfig, pretrain_cic
@@ -94,9 +98,10 @@ def train_library(
     if not result.completed:
         raise InterruptedError("pretraining was stopped before it finished")
     last = result.metrics[-1] if result.metrics else {}
+    spec = get_env_spec(cfg.env)
     path = write_library(
         out,
-        env=get_env_spec(cfg.env),
+        env=spec,
         actor=result.actor,
         discriminator=result.discriminator,
         algo=cfg.algo,
@@ -112,5 +117,21 @@ def train_library(
         },
         extra=extra,
         replay=result.replay,
+        transitions=result.transitions,
+        dynamics=fit_library_dynamics(cfg, spec, result.transitions),
     )
     return path, result
+
+
+def fit_library_dynamics(
+    cfg: PretrainConfig, spec: EnvSpec, transitions: dict[str, torch.Tensor]
+) -> tuple[DynamicsEnsemble, dict[str, Any]] | None:
+    """The dynamics ensemble of a CIC library, fitted on its kept transitions (DADS libraries
+    have their own skill dynamics), with the manifest entry that records the fit."""
+    if cfg.algo == "dads" or not cfg.dynamics_steps or not transitions:
+        return None
+    fit_cfg = DynamicsConfig(steps=cfg.dynamics_steps, seed=cfg.seed)
+    low, high = spec.obs_bounds()
+    t = transitions
+    model, report = fit_dynamics(t["obs"], t["action"], t["next_obs"], low, high, fit_cfg)
+    return model, {"config": asdict(fit_cfg), "held_out": report.to_dict()}

@@ -99,6 +99,19 @@ class PretrainHyperparameters(RequestModel):
         le=200,
         description="updates between progress points; also bounds how long a cancel takes",
     )
+    model_transitions: int | None = Field(
+        default=None,
+        ge=0,
+        le=262_144,
+        description="transitions kept for a dynamics model (a uniform sample of the run)",
+    )
+    dynamics_steps: int | None = Field(
+        default=None,
+        ge=0,
+        le=50_000,
+        description="gradient steps per member of the dynamics ensemble fitted at the end "
+        "(CIC; 0: none)",
+    )
 
 
 class PretrainParams(RequestModel):

@@ -19,6 +19,7 @@ TINY_PRETRAIN = {
     "steps": 2048,
     "hyperparameters": {
         "learning_starts": 256,
+        "dynamics_steps": 20,
         "batch_size": 64,
         "hidden": 32,
         "disc_hidden": 16,

@@ -20,6 +20,7 @@ TINY = dict(
     buffer_size=20_000,
     hidden=64,
     log_every=50,
+    dynamics_steps=100,
 )
 
 

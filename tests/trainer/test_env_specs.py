@@ -127,3 +127,19 @@ def test_replay_buffer_is_a_ring_of_named_fields() -> None:
     assert torch.equal(obs, buf["obs"][idx]) and torch.equal(reward, buf["reward"][idx])
     with pytest.raises(ValueError, match="takes the fields obs, reward"):
         buf.add(obs=torch.zeros(1, 2))
+
+
+def test_the_reservoir_keeps_a_uniform_sample_of_the_whole_stream() -> None:
+    from trainer.replay import Reservoir
+
+    res = Reservoir(1000, {"t": ()}, seed=0)
+    for start in range(0, 20_000, 32):
+        res.add(t=torch.arange(start, start + 32, dtype=torch.float32))
+    kept = res.contents()["t"]
+    assert res.seen == 20_000 and kept.shape == (1000,) and len(set(kept.tolist())) == 1000
+    # Uniform over the stream: each fifth of it holds about a fifth of the sample.
+    counts = torch.histc(kept, bins=5, min=0, max=20_000)
+    assert bool((counts > 150).all() and (counts < 250).all()), counts
+    small = Reservoir(10, {"t": ()}, seed=0)
+    small.add(t=torch.arange(4.0))
+    assert small.contents()["t"].tolist() == [0.0, 1.0, 2.0, 3.0]

@@ -39,7 +39,9 @@ def fresh_return(lib: Any, task: Any, z: torch.Tensor) -> float:
     )
 
 
-TINY_FETCH = dict(n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10)
+TINY_FETCH = dict(
+    n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10, dynamics_steps=20
+)
 TINY_EVAL = EvalBudget(
     oracle_skills=12,
     spearman_skills=8,

@@ -9,9 +9,11 @@ import torch
 
 from trainer.library import (
     DISCRIMINATOR,
+    DYNAMICS,
     MANIFEST,
     POLICY,
     REPLAY,
+    TRANSITIONS,
     LibraryError,
     LibraryIntegrityError,
     load_library,
@@ -24,7 +26,7 @@ def test_roundtrip_preserves_networks_and_manifest(tiny_library_path: Path) -> N
     lib = load_library(tiny_library_path)
     m = lib.manifest
     assert m["env"] == "planar" and m["algo"] == "cic" and m["skill_dim"] == lib.skill_dim
-    assert set(m["files"]) == {POLICY, DISCRIMINATOR, REPLAY}
+    assert set(m["files"]) == {POLICY, DISCRIMINATOR, REPLAY, TRANSITIONS, DYNAMICS}
     # the pretraining sample for Relabel: (z, s, s') rows in discriminator space
     n = lib.replay["z"].shape[0]
     assert n > 0 and lib.replay["s"].shape == lib.replay["s_next"].shape == (n, 2)
@@ -121,3 +123,32 @@ def test_weights_are_safetensors_not_pickle(tiny_library_path: Path) -> None:
     for name in (POLICY, DISCRIMINATOR):
         head = (tiny_library_path / name).read_bytes()[:2]
         assert head != b"\x80\x04" and head[:1] != b"P"  # neither a pickle nor a zip (torch.save)
+
+
+def test_pretraining_keeps_model_data_and_fits_a_dynamics_model(tiny_library) -> None:  # noqa: ANN001
+    from trainer.dynamics import DynamicsEnsemble
+    from trainer.library import FORMAT_VERSION
+    from trainer.pretrain import PretrainConfig
+
+    lib, m = tiny_library, tiny_library.manifest
+    assert m["format_version"] == FORMAT_VERSION == 2 and {TRANSITIONS, DYNAMICS} <= set(m["files"])
+    t = lib.transitions
+    n = min(PretrainConfig().model_transitions, m["training"]["env_steps"])
+    assert t["obs"].shape == (n, lib.env.obs_dim) and t["action"].shape == (n, lib.env.action_dim)
+    assert t["skill"].shape == (n, lib.skill_dim) and set(t["first"].unique().tolist()) <= {
+        0.0,
+        1.0,
+    }
+    assert torch.equal(t["reset_obs"], torch.zeros_like(t["reset_obs"]))  # planar resets at 0
+    assert isinstance(lib.dynamics, DynamicsEnsemble)
+    held = m["dynamics"]["held_out"]
+    assert held["n_train"] + held["n_holdout"] == n and 0.0 < held["one_step_rmse"] < 20.0
+    assert m["dynamics"]["config"]["steps"] == m["hyperparameters"]["dynamics_steps"]
+
+
+def test_format_1_libraries_still_load_without_model_data() -> None:
+    from trainer.assets import default_library_path
+    from trainer.library import load_library
+
+    lib = load_library(default_library_path("planar"))
+    assert lib.manifest["format_version"] == 1 and lib.transitions == {} and lib.dynamics is None

@@ -148,6 +148,8 @@ def _pretrain_cli(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[st
         "hidden=16",
         "--set",
         "log_every=5",
+        "--set",
+        "dynamics_steps=20",
     ]
     out = str(tmp_path / "lib")
     return run_cli(
