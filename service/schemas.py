@@ -251,6 +251,10 @@ class LibraryRef(BaseModel):
 class SegmentSkill(BaseModel):
     skill: list[float]
     epic_loss: float | None
+    imagined_return: float | None = Field(
+        default=None, description="Its return inside the library's model (null: no model)."
+    )
+    loss: float | None = Field(default=None, description="The loss the chosen metric gave it.")
     steps: int | None
 
 
@@ -269,6 +273,14 @@ class SelectionRead(BaseModel):
     skill: list[float] | None = Field(description="z* of a single task (null for waypoints).")
     skills: list[SegmentSkill] | None = Field(description="One skill per waypoint segment.")
     epic_loss: float | None = Field(description="EPIC loss of z* (mean over segments).")
+    imagined_return: float | None = Field(
+        default=None,
+        description="Return of z* (summed over segments) rolled out in the library's dynamics "
+        "model, with no env samples; null when the library has none.",
+    )
+    loss: float | None = Field(
+        default=None, description="The chosen metric's loss of z* (mean over segments)."
+    )
     candidates_scored: int
     env_samples: int
     elapsed_ms: float = Field(description="Server-side time of the matching (selection) itself.")

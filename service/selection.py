@@ -17,12 +17,13 @@ from sqlalchemy.orm import Session
 from service import plots, registry
 from service.db.base import to_read
 from service.db.models import LibraryVersion, Selection
-from service.errors import Invalid, NotFound
+from service.errors import Conflict, Invalid, NotFound
 from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
+from trainer.imagined_metric import MissingModelData
 from trainer.library import REPLAY, SkillLibrary
 from trainer.matching import (
     Matching,
@@ -114,12 +115,16 @@ def run_selection(
     budget = check_budget(req.method, req.budget)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()
-    task_keys = [(req.metric, seg.reward.spec_hash) for seg in compiled.segments]
+    task_keys = [
+        matching.loss_key(req.metric, seg.reward.spec_hash, seg.steps) for seg in compiled.segments
+    ]
     cache["task"] = all(matching.losses.get(k) is not None for k in task_keys)
     try:
         result = select_for_task(
             matching, compiled, req.method, req.seed, req.metric, req.variant, **budget
         )
+    except MissingModelData as e:
+        raise Conflict(str(e), code="model_missing") from None
     except ValueError as e:
         raise Invalid(f"selection failed: {e}", code="selection_failed") from None
     t_select = time.perf_counter()
@@ -197,7 +202,13 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
     skills = None
     if "skills" in res:
         skills = [
-            SegmentSkill(skill=s["skill"], epic_loss=s.get("epic_loss"), steps=s.get("steps"))
+            SegmentSkill(
+                skill=s["skill"],
+                epic_loss=s.get("epic_loss"),
+                imagined_return=s.get("imagined_return"),
+                loss=s.get("loss"),
+                steps=s.get("steps"),
+            )
             for s in res["skills"]
         ]
     ref = f"{library_name}@{version.version}"
@@ -209,6 +220,8 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
         ),
         skill=res.get("skill"),
         skills=skills,
+        imagined_return=res.get("imagined_return"),
+        loss=res.get("loss"),
         candidates_scored=int(res.get("candidates_scored", 0)),
         env_samples=int(res.get("env_samples", 0)),
         timings_ms=res.get("timings_ms", {}),

@@ -14,7 +14,7 @@ from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
 from trainer.matching import Matching
-from trainer.methods import DEFAULT_METRIC
+from trainer.methods import DEFAULT_METRIC, IMAGINED
 
 TASK_CACHE_SIZE = 256
 LANDSCAPE_CACHE_SIZE = 64
@@ -25,11 +25,11 @@ class CachedMatching(Matching):
     """A matching context that also memoises per-reward loss functions.
 
     Canonicalising a task reward costs N(2M+1) reward evaluations (tens of ms); the loss it
-    yields depends only on (context, reward, metric), so repeated tasks reuse it. Keyed by the
-    compiled reward's spec hash.
+    yields depends only on (context, reward, metric, steps), so repeated tasks reuse it. Keyed
+    by the compiled reward's spec hash (steps matter to the imagined metric only).
     """
 
-    losses: LRUCache[tuple[str, str], Any] = field(
+    losses: LRUCache[tuple[str, str, int | None], Any] = field(
         default_factory=lambda: LRUCache(TASK_CACHE_SIZE)
     )
 
@@ -42,14 +42,18 @@ class CachedMatching(Matching):
             m.library, m.sampling, m.context, m.build_ms, losses=LRUCache(TASK_CACHE_SIZE, **hooks)
         )
 
-    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> Any:
+    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC, steps: int | None = None) -> Any:
         key = getattr(reward, "spec_hash", None)
         if not isinstance(key, str):
-            return Matching.loss_fn(self, reward, metric)
+            return Matching.loss_fn(self, reward, metric, steps)
         fn, _ = self.losses.get_or_create(
-            (metric, key), lambda: Matching.loss_fn(self, reward, metric)
+            self.loss_key(metric, key, steps), lambda: Matching.loss_fn(self, reward, metric, steps)
         )
         return fn
+
+    @staticmethod
+    def loss_key(metric: str, spec_hash: str, steps: int | None) -> tuple[str, str, int | None]:
+        return (metric, spec_hash, steps if metric == IMAGINED else None)
 
 
 @dataclass

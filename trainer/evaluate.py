@@ -27,7 +27,7 @@ import torch
 
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import EPIC, METHODS, METRICS, get_method
+from trainer.methods import EPIC, IMAGINED, METHODS, METRICS, get_method
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.select import select_cem
 
@@ -38,8 +38,9 @@ log = logging.getLogger(__name__)
 
 # IRM methods by their table names (irm_cem -> cem), from the registry of selection methods.
 IRM = {m.eval_name: m.name for m in METHODS.values()}
-# Matching-metric ablations, each searched with CEM.
-ABLATIONS = {m: m for m in METRICS if m != EPIC}
+# The other matching metrics (the paper's L1/L2 ablations, the imagined return), each searched
+# with CEM; the table names them by the metric.
+OTHER_METRICS = {m: m for m in METRICS if m != EPIC}
 # Baselines: the grid sweep, Env Rollout and Env CEM roll skills out; Random picks one blind.
 BASELINES = ("grid", "env_rollout", "env_cem", "random")
 _IRM_DEFAULT = tuple(m.eval_name for m in METHODS.values() if m.in_default_eval)
@@ -47,7 +48,7 @@ _IRM_DEFAULT = tuple(m.eval_name for m in METHODS.values() if m.in_default_eval)
 ALL_METHODS = (
     *_IRM_DEFAULT,
     *BASELINES,
-    *ABLATIONS,
+    *OTHER_METRICS,
     *(name for name in IRM if name not in _IRM_DEFAULT),
     "relabel",
 )
@@ -200,9 +201,9 @@ def evaluate_task(
         skills: list[list[float]] = []
         env_steps = 0
         for s, matching in enumerate(matchings):
-            if m in IRM or m in ABLATIONS:
+            if m in IRM or m in OTHER_METRICS:
                 method = IRM.get(m, "cem")
-                metric = ABLATIONS.get(m, EPIC)
+                metric = OTHER_METRICS.get(m, EPIC)
                 extra = {k: getattr(budget, f) for k, f in get_method(method).eval_budget}
                 z = torch.tensor(
                     [
@@ -267,12 +268,18 @@ def evaluate_task(
     with torch.no_grad():
         losses = matchings[0].loss_fn(task.segments[0].reward)(probe)
     rho_s = spearman(losses, returns_of(probe))
+    # The same for the imagined return, where the library has a model (higher = better).
+    rho_imagined: float | None = None
+    if library.dynamics is not None and library.algo != "dads":
+        imagined = -matchings[0].loss_fn(task.segments[0].reward, IMAGINED, horizon)(probe)
+        rho_imagined = spearman(imagined, returns_of(probe))
     return {
         "methods": per_method,
         "oracle": {"return": r_oracle, "skills_swept": budget.oracle_skills},
         "random_return": r_random,
         "gap": gap,
         "spearman": rho_s,
+        "spearman_imagined": rho_imagined,
         "spearman_skills": len(probe),
         "seeds": seeds,
         "sampling": matchings[0].sampling.to_dict(),

@@ -26,11 +26,14 @@ from trainer.epic import (
     SamplingConfig,
     make_samples,
 )
+from trainer.imagined_metric import imagined_end_states, imagined_loss
 from trainer.library import SkillLibrary
 from trainer.methods import (
+    ABLATION_METRICS,
     DEFAULT_METHOD,
     DEFAULT_METRIC,
     EPIC,
+    IMAGINED,
     METRICS,
     SEQUENCE_VARIANTS,
     get_method,
@@ -149,11 +152,17 @@ class Matching:
         )
         return cls(library, sampling, ctx, ms)
 
-    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC) -> LossFn:
+    def loss_fn(
+        self, reward: Any, metric: str = DEFAULT_METRIC, steps: int | None = None
+    ) -> LossFn:
+        """The loss of candidate skills for ``reward``; ``steps`` (default: the env's horizon)
+        is the rollout length of the imagined metric, which the others ignore."""
         if metric == EPIC:
             return self.context.task_for_reward(reward).loss
-        if metric in METRICS:
+        if metric in ABLATION_METRICS:
             return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
+        if metric == IMAGINED:
+            return imagined_loss(self.library, reward, steps or self.library.env.horizon)
         raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
 
 
@@ -167,6 +176,9 @@ class TaskSelection:
     elapsed_ms: float
     variant: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    # Both views of each segment's pick, whatever the metric: its EPIC loss and its imagined
+    # return (None where the library has no model).
+    views: list[dict[str, float | None]] = field(default_factory=list)
 
     @property
     def env_samples(self) -> int:
@@ -184,16 +196,22 @@ class TaskSelection:
             "env_samples": self.env_samples,
             "elapsed_ms": round(self.elapsed_ms, 3),
         }
+        views = self.views or [{"epic_loss": r.loss} for r in self.segments]
         if self.is_sequence:
             out["skills"] = [
-                {"skill": r.skill, "epic_loss": r.loss, "steps": n}
-                for r, n in zip(self.segments, self.steps, strict=True)
+                {"skill": r.skill, "loss": r.loss, "steps": n, **v}
+                for r, n, v in zip(self.segments, self.steps, views, strict=True)
             ]
-            out["epic_loss"] = sum(r.loss for r in self.segments) / len(self.segments)
+            out["loss"] = sum(r.loss for r in self.segments) / len(self.segments)
+            epic = [x for v in views if (x := v.get("epic_loss")) is not None]
+            out["epic_loss"] = sum(epic) / len(epic) if len(epic) == len(views) else None
+            imagined = [x for v in views if (x := v.get("imagined_return")) is not None]
+            out["imagined_return"] = sum(imagined) if len(imagined) == len(views) else None
             out["variant"] = self.variant
         else:
             out["skill"] = self.segments[0].skill
-            out["epic_loss"] = self.segments[0].loss
+            out["loss"] = self.segments[0].loss
+            out.update(views[0])
         out.update(self.extra)
         return out
 
@@ -227,11 +245,31 @@ def segment_loss_fn(
     skills it picked (``skills[:segment]`` are used): for rollout sequencing, segment k >= 1
     matches on the latter half of segment k - 1's states."""
     reward = task.segments[segment].reward
+    if metric == IMAGINED:
+        start = _imagined_start(matching.library, task, skills[:segment])
+        return imagined_loss(matching.library, reward, _steps(task, segment, matching), start)
     if variant != "rollout" or segment == 0:
         return matching.loss_fn(reward, metric)
     steps = [int(s.steps or 0) for s in task.segments[:segment]]
     states = _last_segment_states(matching.library, skills[:segment], steps)
     return _loss_on(matching, reward, metric, latter_half(states))
+
+
+def _steps(task: CompiledTask, k: int, matching: Matching) -> int:
+    return int(task.segments[k].steps or matching.library.env.horizon)
+
+
+def _imagined_start(
+    lib: SkillLibrary, task: CompiledTask, skills: list[list[float]]
+) -> torch.Tensor | None:
+    """Where the imagined rollout of the skills chosen for the first segments ends (None: the
+    env's reset states, for segment 0)."""
+    start = None
+    for k, skill in enumerate(skills):
+        start = imagined_end_states(
+            lib, skill, int(task.segments[k].steps or lib.env.horizon), start
+        )
+    return start
 
 
 def select_for_task(
@@ -252,9 +290,15 @@ def select_for_task(
     rewards = [seg.reward for seg in task.segments]
     steps = [seg.steps for seg in task.segments]
     if not task.is_sequence:
-        results = [
-            select(method, matching.loss_fn(rewards[0], metric), d, low, high, seed, **budget)
-        ]
+        loss = matching.loss_fn(rewards[0], metric, steps[0])
+        results = [select(method, loss, d, low, high, seed, **budget)]
+    elif metric == IMAGINED:
+        # Either variant chains the segments through the model: segment k starts where the
+        # imagined rollout of the skills picked for 0..k-1 ends. No env samples.
+        results = []
+        for k in range(len(rewards)):
+            loss = segment_loss_fn(matching, task, k, [r.skill for r in results], metric)
+            results.append(select(method, loss, d, low, high, seed + k, **budget))
     elif variant == "offline":
         fns = [matching.loss_fn(r, metric) for r in rewards]
         results = select_sequence(fns, method, d, low, high, seed, **budget)
@@ -279,6 +323,7 @@ def select_for_task(
         raise ValueError(
             f"unknown sequencing variant {variant!r}; valid: {', '.join(SEQUENCE_VARIANTS)}"
         )
+    views = [_views(matching, task, k, results, metric, variant) for k in range(len(results))]
     return TaskSelection(
         method,
         metric,
@@ -287,4 +332,31 @@ def select_for_task(
         task.is_sequence,
         1e3 * (time.perf_counter() - t0),
         variant if task.is_sequence else None,
+        views=views,
     )
+
+
+def has_model(library: SkillLibrary) -> bool:
+    return library.algo != "dads" and library.dynamics is not None
+
+
+def _views(
+    matching: Matching,
+    task: CompiledTask,
+    k: int,
+    results: list[SelectionResult],
+    metric: str,
+    variant: str,
+) -> dict[str, float | None]:
+    """Segment k's pick seen by EPIC and by the model, reusing the search's own loss."""
+    skills = [r.skill for r in results]
+    z = torch.tensor([skills[k]], dtype=torch.float32)
+
+    def value(m: str) -> float:
+        if m == metric:
+            return results[k].loss
+        with torch.no_grad():
+            return float(segment_loss_fn(matching, task, k, skills, m, variant)(z)[0])
+
+    imagined = -value(IMAGINED) if has_model(matching.library) else None
+    return {"epic_loss": value(EPIC), "imagined_return": imagined}

@@ -25,7 +25,10 @@ if TYPE_CHECKING:
 # What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
 # (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
 EPIC = "epic"
-METRICS: tuple[str, ...] = (EPIC, "l1", "l2", "l1_scale", "l2_scale")
+ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
+# The return the skill earns inside the library's learned dynamics model (trainer.imagine).
+IMAGINED = "imagined"
+METRICS: tuple[str, ...] = (EPIC, *ABLATION_METRICS, IMAGINED)
 DEFAULT_METRIC = EPIC
 SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")
 
@@ -187,6 +190,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
             BudgetParam("restarts", int, ge=1, le=64),
         ),
         "projected Adam on z through the differentiable loss",
+        metrics=(EPIC, *ABLATION_METRICS),  # imagined returns are not differentiated
         cross_check=_gd_evals,
         eval_budget=(("steps", "gd_steps"),),
     ),

@@ -431,3 +431,53 @@ def test_dads_and_fetch_libraries_select_through_the_same_api(
         assert len(body["skill"]) == lib["skill_dim"]
     bad = select(client, name)  # pos is not a Fetch feature
     assert bad.status_code == 422 and "grip" in bad.text
+
+
+# --- the imagined metric ---------------------------------------------------------------------
+
+
+def test_imagined_metric_needs_a_model_and_chains_waypoints(
+    client: httpx.Client, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    from trainer.train_library import make_config, train_library
+
+    old = select(client, metric="imagined")  # the shipped library is of format 1: no model
+    assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
+    assert "pretrain it again" in old.json()["error"]["message"]
+    cfg = make_config(
+        "cic",
+        "planar",
+        steps=2048,
+        learning_starts=512,
+        n_envs=16,
+        batch_size=64,
+        hidden=32,
+        dynamics_steps=50,
+    )
+    path, _ = train_library(cfg, tmp_path_factory.mktemp("imagined") / "lib")
+    name = unique("imagined")
+    assert register(client, name, path).status_code == 201
+    r = select(client, name, metric="imagined", method="random", budget={"n_candidates": 64})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["metric"] == "imagined" and body["env_samples"] == 0
+    # Both views of the pick, whatever the metric.
+    assert 0.0 <= body["epic_loss"] <= 1.0 and body["imagined_return"] == -body["loss"]
+    epic = select(client, name, method="random", budget={"n_candidates": 64}).json()
+    assert epic["loss"] == epic["epic_loss"] and epic["imagined_return"] is not None
+    assert select(client).json()["imagined_return"] is None  # format 1: no model
+    waypoints = {
+        "waypoints": [
+            {"goal": {"feature": "pos", "target": [40, 0]}, "steps": 20},
+            {"goal": {"feature": "pos", "target": [40, 40]}, "steps": 20},
+        ]
+    }
+    seq = select(
+        client, name, waypoints, metric="imagined", method="random", budget={"n_candidates": 32}
+    )
+    assert seq.status_code == 200, seq.text
+    assert len(seq.json()["skills"]) == 2 and seq.json()["env_samples"] == 0
+    png = client.get(f"/selections/{seq.json()['id']}/landscape.png", params={"segment": 1})
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    gd = select(client, name, metric="imagined", method="gd")
+    assert gd.status_code == 422 and "cannot score metric" in gd.text

@@ -62,7 +62,7 @@ def test_everything_else_derives_from_the_registry() -> None:
     from service.jobs.schemas import EvaluateParams, FinetuneParams
     from service.schemas import Budget, SelectRequest
 
-    assert METRICS[1:] == ABLATION_METRICS
+    assert METRICS[1:5] == ABLATION_METRICS
     assert set(IRM) == {m.eval_name for m in METHODS.values()} <= set(ALL_METHODS)
     assert {m.eval_name for m in METHODS.values() if m.in_default_eval} <= set(DEFAULT_METHODS)
     req = SelectRequest.model_json_schema()["properties"]
@@ -84,7 +84,8 @@ def test_metrics_and_eval_budget_come_from_the_entry() -> None:
     from trainer.evaluate import EvalBudget
 
     with pytest.raises(ValueError, match="cannot score metric 'imagined'"):
-        METHODS["cem"].check_metric("imagined")
+        METHODS["gd"].check_metric("imagined")  # not differentiated through the model
+    METHODS["cem"].check_metric("imagined")
     gd = METHODS["gd"]
     assert {k: getattr(EvalBudget(gd_steps=7), f) for k, f in gd.eval_budget} == {"steps": 7}
     assert all(not m.eval_budget for m in METHODS.values() if m.name != "gd")

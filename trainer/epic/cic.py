@@ -29,12 +29,11 @@ from trainer.epic.distance import (
     rho_to_distance,
 )
 from trainer.epic.sampling import EpicSamples
-from trainer.methods import EPIC, METRICS
+from trainer.methods import ABLATION_METRICS
 
 logger = logging.getLogger(__name__)
 
 AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
-ABLATION_METRICS: tuple[str, ...] = tuple(m for m in METRICS if m != EPIC)
 
 
 class CICLike(Protocol):
