@@ -199,6 +199,11 @@ def write_library(
     return write_artifact(out_dir, tensors, manifest)
 
 
+def manifest_has_model(manifest: dict[str, Any]) -> bool:
+    """Whether a version can serve the imagined metric: a CIC library with a dynamics model."""
+    return manifest.get("algo", "cic") != "dads" and DYNAMICS in manifest.get("files", {})
+
+
 def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
     p = Path(path) / MANIFEST
     try:

@@ -27,7 +27,7 @@ from trainer.epic import (
     make_samples,
 )
 from trainer.imagined_metric import imagined_end_states, imagined_loss
-from trainer.library import SkillLibrary
+from trainer.library import SkillLibrary, manifest_has_model
 from trainer.methods import (
     ABLATION_METRICS,
     DEFAULT_METHOD,
@@ -337,7 +337,7 @@ def select_for_task(
 
 
 def has_model(library: SkillLibrary) -> bool:
-    return library.algo != "dads" and library.dynamics is not None
+    return manifest_has_model(library.manifest)
 
 
 def _views(

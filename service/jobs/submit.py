@@ -10,14 +10,15 @@ from sqlalchemy.orm import Session
 
 from service import registry
 from service.db.models import LibraryVersion
-from service.errors import Invalid
+from service.errors import Conflict, Invalid
 from service.jobs import queue
 from service.jobs.params import PIN, EvaluateParams, FinetuneParams, PretrainParams
 from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.methods import DEFAULT_METHOD
+from trainer.library import manifest_has_model
+from trainer.methods import DEFAULT_METHOD, IMAGINED
 from trainer.spec import CompiledTask
 
 ANONYMOUS = "anonymous"
@@ -103,6 +104,13 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         checked_sampling(
             row.manifest, p.sampling.model_dump(exclude_none=True) if p.sampling else {}
         )
+        if IMAGINED in p.methods and not manifest_has_model(row.manifest):
+            raise Conflict(
+                f"method 'imagined' needs a library version with a dynamics model; "
+                f"{p.library} has none (format {row.manifest.get('format_version')}): "
+                "pretrain it again, or leave 'imagined' out",
+                code="model_missing",
+            )
     return params
 
 

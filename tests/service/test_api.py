@@ -442,6 +442,19 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     from trainer.train_library import make_config, train_library
 
     old = select(client, metric="imagined")  # the shipped library is of format 1: no model
+    job = client.post(
+        "/jobs",
+        json={
+            "kind": "evaluate",
+            "params": {
+                "library": "planar-default",
+                "task": TASK,
+                "methods": ["imagined"],
+                "seeds": 1,
+            },
+        },
+    )
+    assert job.status_code == 409 and job.json()["error"]["code"] == "model_missing", job.text
     assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
     assert "pretrain it again" in old.json()["error"]["message"]
     cfg = make_config(
