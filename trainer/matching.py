@@ -352,11 +352,14 @@ def _views(
     skills = [r.skill for r in results]
     z = torch.tensor([skills[k]], dtype=torch.float32)
 
+    # An imagined selection draws no env samples, so its EPIC view matches offline.
+    epic_variant = "offline" if metric == IMAGINED else variant
+
     def value(m: str) -> float:
         if m == metric:
             return results[k].loss
         with torch.no_grad():
-            return float(segment_loss_fn(matching, task, k, skills, m, variant)(z)[0])
+            return float(segment_loss_fn(matching, task, k, skills, m, epic_variant)(z)[0])
 
     imagined = -value(IMAGINED) if has_model(matching.library) else None
     return {"epic_loss": value(EPIC), "imagined_return": imagined}
