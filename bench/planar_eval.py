@@ -59,6 +59,7 @@ def main() -> None:
     sampling = json.loads(args.sampling) if args.sampling else None
     table: dict[str, list[float]] = {m: [] for m in methods}
     spear: list[float] = []
+    spear_imagined: list[float] = []
     gaps: list[float] = []
     for path in args.libraries:
         lib = load_library(path)
@@ -72,6 +73,11 @@ def main() -> None:
                 table[m].append(res["methods"][m]["normalized"])
             spear.append(res["spearman"])
             gaps.append(res["gap"])
+            # Libraries with a dynamics model also rank skills by their imagined return.
+            imagined = res.get("spearman_imagined")
+            extra = {} if imagined is None else {"spearman_imagined": round(imagined, 3)}
+            if imagined is not None:
+                spear_imagined.append(imagined)
             print(
                 json.dumps(
                     {
@@ -79,6 +85,7 @@ def main() -> None:
                         "goal": [gx, gy],
                         "gap": round(res["gap"], 1),
                         "spearman": round(res["spearman"], 3),
+                        **extra,
                         **{m: round(res["methods"][m]["normalized"], 1) for m in methods},
                     }
                 ),
@@ -94,6 +101,8 @@ def main() -> None:
         "spearman_mean": round(statistics.mean(spear), 3),
         "gap_median": round(statistics.median(gaps), 1),
     }
+    if spear_imagined:
+        summary["spearman_imagined_mean"] = round(statistics.mean(spear_imagined), 3)
     print(json.dumps(summary))
 
 
