@@ -19,6 +19,7 @@ import logging
 import statistics
 
 import torch
+from planar_eval import GOALS
 
 from trainer.dynamics import DynamicsConfig, fit_dynamics
 from trainer.envs import make_batched_env
@@ -30,16 +31,7 @@ from trainer.select import select_cem
 from trainer.spec import compile_task
 
 # The dev goals of bench/planar_eval.py (never the evaluation goals).
-DEV_GOALS = [
-    (60, 25),
-    (-75, 45),
-    (25, -85),
-    (-45, -55),
-    (115, -35),
-    (-115, 75),
-    (85, 115),
-    (-20, 120),
-]
+DEV_GOALS = GOALS["dev"]
 BASELINES = ["irm_cem", "env_rollout", "relabel"]
 
 

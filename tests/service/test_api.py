@@ -457,16 +457,9 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     assert job.status_code == 409 and job.json()["error"]["code"] == "model_missing", job.text
     assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
     assert "pretrain it again" in old.json()["error"]["message"]
-    cfg = make_config(
-        "cic",
-        "planar",
-        steps=2048,
-        learning_starts=512,
-        n_envs=16,
-        batch_size=64,
-        hidden=32,
-        dynamics_steps=50,
-    )
+    from tests.trainer.conftest import TINY
+
+    cfg = make_config("cic", "planar", **{**TINY, "steps": 2048})
     path, _ = train_library(cfg, tmp_path_factory.mktemp("imagined") / "lib")
     name = unique("imagined")
     assert register(client, name, path).status_code == 201

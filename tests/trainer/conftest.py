@@ -8,6 +8,7 @@ from typing import Any
 import pytest
 
 from trainer.epic import SamplingConfig
+from trainer.evaluate import EvalBudget
 from trainer.library import SkillLibrary, load_library
 from trainer.pretrain_cic import CICConfig
 from trainer.train_library import train_library
@@ -21,6 +22,16 @@ TINY = dict(
     hidden=64,
     log_every=50,
     dynamics_steps=100,
+)
+# An evaluation budget for tests: a few rollouts of each baseline.
+TINY_EVAL = EvalBudget(
+    oracle_skills=12,
+    spearman_skills=8,
+    env_rollout_skills=3,
+    env_cem_iterations=1,
+    env_cem_samples=4,
+    env_cem_elites=2,
+    gd_steps=5,
 )
 
 

@@ -23,12 +23,14 @@ from trainer.envs import (
     make_batched_env,
 )
 from trainer.envs.fetch import BLOCK_START, PUSH_X, push_direction
-from trainer.evaluate import EvalBudget, evaluate_task
+from trainer.evaluate import evaluate_task
 from trainer.library import load_library
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.spec import compile_task, parse_task
 from trainer.train_library import make_config, recommended_matching, train_library
+
+from .conftest import TINY_EVAL
 
 
 def fresh_return(lib: Any, task: Any, z: torch.Tensor) -> float:
@@ -41,15 +43,6 @@ def fresh_return(lib: Any, task: Any, z: torch.Tensor) -> float:
 
 TINY_FETCH = dict(
     n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10, dynamics_steps=20
-)
-TINY_EVAL = EvalBudget(
-    oracle_skills=12,
-    spearman_skills=8,
-    env_rollout_skills=3,
-    env_cem_iterations=1,
-    env_cem_samples=4,
-    env_cem_elites=2,
-    gd_steps=5,
 )
 SAMPLING = {"n_pearson": 64, "n_canonical": 16}
 

@@ -5,21 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trainer.evaluate import EvalBudget, evaluate_task
+from trainer.evaluate import evaluate_task
 from trainer.imagined_metric import MissingModelData, library_model
 from trainer.library import SkillLibrary, load_library
 from trainer.matching import Matching, sampling_config, segment_loss_fn, select_for_task
 from trainer.spec import compile_task
 
+from .conftest import TINY_EVAL
+
 GOAL = {"goal": {"feature": "pos", "target": [60.0, -40.0]}}
-TINY_EVAL = EvalBudget(
-    oracle_skills=60,
-    spearman_skills=40,
-    env_cem_iterations=1,
-    env_cem_samples=4,
-    env_cem_elites=2,
-    gd_steps=5,
-)
 
 
 def _task(lib: SkillLibrary, raw: dict = GOAL):  # noqa: ANN202
