@@ -270,7 +270,7 @@ def evaluate_task(
     rho_s = spearman(losses, returns_of(probe))
     # The same for the imagined return, where the library has a model (higher = better).
     rho_imagined: float | None = None
-    if library.dynamics is not None and library.algo != "dads":
+    if library.has_model:
         imagined = -matchings[0].loss_fn(task.segments[0].reward, IMAGINED, horizon)(probe)
         rho_imagined = spearman(imagined, returns_of(probe))
     return {

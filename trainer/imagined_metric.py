@@ -31,7 +31,7 @@ def library_model(library: SkillLibrary) -> tuple[DynamicsEnsemble, torch.Tensor
             "metric 'imagined' is not available for DADS libraries yet (their skill dynamics "
             "model s' - s, not the full observation); use metric 'epic'"
         )
-    if library.dynamics is None or "reset_obs" not in library.transitions:
+    if not library.has_model or library.dynamics is None or "reset_obs" not in library.transitions:
         raise MissingModelData(
             f"metric 'imagined' needs a dynamics model and the env's reset states; library "
             f"{library.digest[:12]} (format {library.manifest.get('format_version')}) stores "

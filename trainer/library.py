@@ -91,6 +91,11 @@ class SkillLibrary:
     dynamics: DynamicsEnsemble | None = None
 
     @property
+    def has_model(self) -> bool:
+        """Whether it can serve the imagined metric (trainer.imagined_metric)."""
+        return manifest_has_model(self.manifest)
+
+    @property
     def algo(self) -> str:
         return str(self.manifest.get("algo", "cic"))
 

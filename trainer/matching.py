@@ -27,7 +27,7 @@ from trainer.epic import (
     make_samples,
 )
 from trainer.imagined_metric import imagined_end_states, imagined_loss
-from trainer.library import SkillLibrary, manifest_has_model
+from trainer.library import SkillLibrary
 from trainer.methods import (
     ABLATION_METRICS,
     DEFAULT_METHOD,
@@ -336,10 +336,6 @@ def select_for_task(
     )
 
 
-def has_model(library: SkillLibrary) -> bool:
-    return manifest_has_model(library.manifest)
-
-
 def _views(
     matching: Matching,
     task: CompiledTask,
@@ -361,5 +357,5 @@ def _views(
         with torch.no_grad():
             return float(segment_loss_fn(matching, task, k, skills, m, epic_variant)(z)[0])
 
-    imagined = -value(IMAGINED) if has_model(matching.library) else None
+    imagined = -value(IMAGINED) if matching.library.has_model else None
     return {"epic_loss": value(EPIC), "imagined_return": imagined}

@@ -20,9 +20,7 @@ def _task(lib: SkillLibrary, raw: dict = GOAL):  # noqa: ANN202
     return compile_task(raw, lib.env.matching_schema)
 
 
-def test_imagined_selection_needs_no_env_samples_and_ranks_like_the_model(
-    tiny_library: SkillLibrary,
-) -> None:
+def test_imagined_selection_picks_the_best_imagined_candidate(tiny_library: SkillLibrary) -> None:
     m = Matching.build(
         tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
     )
@@ -30,8 +28,12 @@ def test_imagined_selection_needs_no_env_samples_and_ranks_like_the_model(
     sel = select_for_task(m, task, "random", metric="imagined", n_candidates=64)
     assert sel.metric == "imagined" and sel.env_samples == 0
     loss = m.loss_fn(task.segments[0].reward, "imagined")
-    z = torch.rand(32, tiny_library.skill_dim, generator=torch.Generator().manual_seed(0))
-    assert float(loss(torch.tensor([sel.segments[0].skill]))[0]) <= float(loss(z).min()) + 1e-9
+    # The 64 candidates select_random drew (seed 0): the pick is their best by imagined return.
+    cands = torch.rand(64, tiny_library.skill_dim, generator=torch.Generator().manual_seed(0))
+    losses = loss(cands)
+    assert sel.segments[0].skill == cands[int(losses.argmin())].tolist()
+    assert sel.segments[0].loss == pytest.approx(float(losses.min()))
+    assert float(losses.max()) > float(losses.min())  # the model tells the candidates apart
     with pytest.raises(ValueError, match="cannot score metric 'imagined'"):
         select_for_task(m, task, "gd", metric="imagined")
 
