@@ -71,6 +71,8 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
     rng = random.Random(0)
     pool = [make_task(rng) for _ in range(args.tasks)]
     base: dict[str, Any] = {"library": args.library, "method": args.method}
+    if args.metric != "default":  # default: the library's recommended metric
+        base["metric"] = args.metric
     limits = httpx.Limits(max_connections=args.clients, max_keepalive_connections=args.clients)
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
     async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60, headers=headers) as c:
@@ -119,6 +121,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         "url": url,
         "library": args.library,
         "method": args.method,
+        "metric": args.metric,
         "server_workers": args.server_workers if args.url is None else None,
         "clients": args.clients,
         "duration_s": round(wall, 2),
@@ -145,6 +148,7 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=16)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
+    ap.add_argument("--metric", default="default", help="a metric, or default (the library's)")
     ap.add_argument("--tasks", type=int, default=32, help="size of the task pool")
     ap.add_argument("--distinct", action="store_true", help="a new task for every request")
     ap.add_argument(

@@ -92,7 +92,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 def add_worker_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "worker",
-        help="run a job worker (pretrain / finetune / evaluate jobs) "
+        help="run a job worker (pretrain / finetune / evaluate / fit_dynamics jobs) "
         "against the configured database",
     )
     p.add_argument(

@@ -7,14 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from trainer.methods import (
-    DEFAULT_METHOD,
-    DEFAULT_METRIC,
-    METHOD_NAMES,
-    METRICS,
-    SEQUENCE_VARIANTS,
-    budget_params,
-)
+from trainer.methods import DEFAULT_METHOD, METHOD_NAMES, METRICS, SEQUENCE_VARIANTS, budget_params
 
 T = TypeVar("T")
 
@@ -232,7 +225,14 @@ class SelectRequest(RequestModel):
         examples=[{"reward": "-dist(pos, [50, -30])"}],
     )
     method: Method = DEFAULT_METHOD
-    metric: Metric = DEFAULT_METRIC
+    metric: Metric | None = Field(
+        default=None,
+        description="How candidates are scored. Omitted: the metric the library's manifest "
+        "recommends, or 'epic' where it recommends none or its model's held-out error is above "
+        "the manifest's threshold (the response's metric_source and metric_note say which). "
+        "'epic' is the paper's method; 'imagined' and 'epic+imagined' need a library with a "
+        "model (409 model_missing otherwise).",
+    )
     sampling: SamplingOverrides | None = None
     budget: Budget | None = None
     seed: int = Field(default=0, ge=0, le=MAX_INT, description="Seed of the search method.")
@@ -254,6 +254,9 @@ class SegmentSkill(BaseModel):
     imagined_return: float | None = Field(
         default=None, description="Its return inside the library's model (null: no model)."
     )
+    imagined_std: float | None = Field(
+        default=None, description="Spread of that return over the model's ensemble members."
+    )
     loss: float | None = Field(default=None, description="The loss the chosen metric gave it.")
     steps: int | None
 
@@ -265,7 +268,13 @@ class SelectionRead(BaseModel):
     task: dict[str, Any]
     spec_hash: str
     method: str
-    metric: str
+    metric: str = Field(description="The metric used (the request's or the library's default).")
+    metric_source: Literal["request", "library", "fallback"] = Field(
+        default="request",
+        description="'request': asked for; 'library': the manifest's recommendation; "
+        "'fallback': 'epic' because the recommended metric's model error is above its threshold.",
+    )
+    metric_note: str = Field(default="", description="Why this metric, in words.")
     variant: str | None
     seed: int
     sampling: dict[str, Any] = Field(description="The effective sampling configuration.")
@@ -277,6 +286,11 @@ class SelectionRead(BaseModel):
         default=None,
         description="Return of z* (summed over segments) rolled out in the library's dynamics "
         "model, with no env samples; null when the library has none.",
+    )
+    imagined_std: float | None = Field(
+        default=None,
+        description="Uncertainty of imagined_return: its spread over the ensemble's members "
+        "(single tasks; null for waypoints, see each segment, and for one-model libraries).",
     )
     loss: float | None = Field(
         default=None, description="The chosen metric's loss of z* (mean over segments)."

@@ -22,6 +22,7 @@ from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
+from trainer.default_metric import MetricChoice, resolve_metric
 from trainer.epic import SamplingConfig
 from trainer.imagined_metric import MissingModelData
 from trainer.library import REPLAY, SkillLibrary
@@ -34,7 +35,7 @@ from trainer.matching import (
     segment_loss_fn,
     select_for_task,
 )
-from trainer.methods import BudgetError, get_method
+from trainer.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
 from trainer.spec import CompiledTask, SpecError, compile_task
 
 log = logging.getLogger(__name__)
@@ -113,15 +114,17 @@ def run_selection(
         library.manifest, req.sampling.model_dump(exclude_none=True) if req.sampling else {}
     )
     budget = check_budget(req.method, req.budget)
+    choice = resolve_metric(library.manifest, req.metric, get_method(req.method).metrics)
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()
     task_keys = [
-        matching.loss_key(req.metric, seg.reward.spec_hash, seg.steps) for seg in compiled.segments
+        matching.loss_key(choice.metric, seg.reward.spec_hash, seg.steps)
+        for seg in compiled.segments
     ]
     cache["task"] = all(matching.losses.get(k) is not None for k in task_keys)
     try:
         result = select_for_task(
-            matching, compiled, req.method, req.seed, req.metric, req.variant, **budget
+            matching, compiled, req.method, req.seed, choice.metric, req.variant, **budget
         )
     except MissingModelData as e:
         raise Conflict(str(e), code="model_missing") from None
@@ -143,6 +146,7 @@ def run_selection(
             "context": t_context - t_load,
             "select": t_select - t_context,
         },
+        choice,
     )
     state.metrics.selections.labels(req.method).inc()
     state.metrics.matching_seconds.labels(req.method).observe(result.elapsed_ms / 1e3)
@@ -168,8 +172,9 @@ def _record(
     result: TaskSelection,
     cache: dict[str, bool],
     timings_s: dict[str, float],
+    choice: MetricChoice,
 ) -> Selection:
-    out = json_safe(result.to_dict())
+    out = json_safe({**result.to_dict(), **choice.to_dict()})
     t_store = time.perf_counter()
     timings = {k: round(v * 1e3, 3) for k, v in timings_s.items()}
     out["timings_ms"] = timings  # stored as is; "store" and "total" join it only in the answer
@@ -178,7 +183,7 @@ def _record(
         id=uuid.uuid4().hex,
         version_id=version.id,
         method=req.method,
-        metric=req.metric,
+        metric=choice.metric,
         variant=req.variant if compiled.is_sequence else None,
         seed=req.seed,
         spec_hash=compiled.spec_hash,
@@ -206,6 +211,7 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
                 skill=s["skill"],
                 epic_loss=s.get("epic_loss"),
                 imagined_return=s.get("imagined_return"),
+                imagined_std=s.get("imagined_std"),
                 loss=s.get("loss"),
                 steps=s.get("steps"),
             )
@@ -221,6 +227,9 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
         skill=res.get("skill"),
         skills=skills,
         imagined_return=res.get("imagined_return"),
+        imagined_std=res.get("imagined_std"),
+        metric_source=res.get("metric_source", "request"),
+        metric_note=res.get("metric_note", ""),
         loss=res.get("loss"),
         candidates_scored=int(res.get("candidates_scored", 0)),
         env_samples=int(res.get("env_samples", 0)),
@@ -298,7 +307,9 @@ def _render_landscape(
     matching, _ = matching_for(
         state, version.digest, library, SamplingConfig.from_dict(row.sampling)
     )
-    loss_fn = segment_loss_fn(matching, compiled, segment, skills, row.metric, row.variant)
+    # The shortlist metric is +inf off EPIC's shortlist: its picture is the imagined return.
+    metric = IMAGINED if row.metric == EPIC_IMAGINED else row.metric
+    loss_fn = segment_loss_fn(matching, compiled, segment, skills, metric, row.variant)
     title = (
         f"{name}@{version.version} · {row.method} · segment {segment}"
         if n_seg > 1
@@ -312,5 +323,5 @@ def _render_landscape(
         high,
         resolution,
         title,
-        row.metric,
+        metric,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -14,7 +15,7 @@ from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
 from trainer.matching import Matching
-from trainer.methods import DEFAULT_METRIC, IMAGINED
+from trainer.methods import DEFAULT_METRIC, MODEL_METRICS
 
 TASK_CACHE_SIZE = 256
 LANDSCAPE_CACHE_SIZE = 64
@@ -42,10 +43,16 @@ class CachedMatching(Matching):
             m.library, m.sampling, m.context, m.build_ms, losses=LRUCache(TASK_CACHE_SIZE, **hooks)
         )
 
-    def loss_fn(self, reward: Any, metric: str = DEFAULT_METRIC, steps: int | None = None) -> Any:
+    def loss_fn(
+        self,
+        reward: Any,
+        metric: str = DEFAULT_METRIC,
+        steps: int | None = None,
+        start: torch.Tensor | None = None,
+    ) -> Any:
         key = getattr(reward, "spec_hash", None)
-        if not isinstance(key, str):
-            return Matching.loss_fn(self, reward, metric, steps)
+        if not isinstance(key, str) or start is not None:  # a chained start: not reused
+            return Matching.loss_fn(self, reward, metric, steps, start)
         fn, _ = self.losses.get_or_create(
             self.loss_key(metric, key, steps), lambda: Matching.loss_fn(self, reward, metric, steps)
         )
@@ -53,7 +60,7 @@ class CachedMatching(Matching):
 
     @staticmethod
     def loss_key(metric: str, spec_hash: str, steps: int | None) -> tuple[str, str, int | None]:
-        return (metric, spec_hash, steps if metric == IMAGINED else None)
+        return (metric, spec_hash, steps if metric in MODEL_METRICS else None)
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The science commands of the ``skillmatch`` CLI: pretrain, select, evaluate.
+"""The science commands of the ``skillmatch`` CLI: pretrain, fit-dynamics, select, evaluate.
 
 ``service.cli`` adds serve / worker / migrate on top; this module never imports service.
 """
@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from trainer.methods import DEFAULT_METHOD, DEFAULT_METRIC, METHOD_NAMES, METHODS, SEQUENCE_VARIANTS
+from trainer.methods import DEFAULT_METHOD, METHOD_NAMES, METHODS, SEQUENCE_VARIANTS
 
 log = logging.getLogger("skillmatch")
 
@@ -82,6 +82,50 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fit_dynamics(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from trainer.fit_model import fit_library_model
+    from trainer.library import LibraryError, read_manifest
+
+    bars: list[tqdm[Any]] = []  # made at the first progress point: none for a refusal
+
+    def progress(step: int, total: int) -> bool:
+        if not bars:
+            bars.append(
+                tqdm(total=total, unit="step", disable=args.no_progress, dynamic_ncols=True)
+            )
+        bars[0].update(step - bars[0].n)
+        return True
+
+    try:
+        path, report = fit_library_model(
+            args.library, args.out, steps=args.steps, seed=args.seed, progress=progress
+        )
+    except (ValueError, LibraryError) as e:  # CannotFitModel is a ValueError
+        raise SystemExit(f"skillmatch fit-dynamics: {e}") from None
+    finally:
+        for bar in bars:
+            bar.close()
+    manifest, digest = read_manifest(path)
+    out = {
+        "path": str(path),
+        "digest": digest,
+        "parent": manifest["parent"],
+        "dynamics": manifest["dynamics"],
+        "selection": manifest["selection"],
+    }
+    _emit(out, True)
+    log.info(
+        "wrote %s: held-out R2 %.4f, one-step RMSE %.4g (%.1f s)",
+        path,
+        report.r2,
+        report.one_step_rmse,
+        report.wall_s,
+    )
+    return 0
+
+
 def _load_task(library_env_schema: dict[str, int], raw: Any) -> Any:
     from trainer.spec import SpecError, compile_task, parse_task
 
@@ -94,19 +138,24 @@ def _load_task(library_env_schema: dict[str, int], raw: Any) -> Any:
 
 
 def cmd_select(args: argparse.Namespace) -> int:
+    from trainer.default_metric import resolve_metric
     from trainer.library import load_library
     from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.methods import get_method
 
     lib = load_library(args.library)
     task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
     sampling = json.loads(args.sampling) if args.sampling else None
     matching = Matching.build(lib, sampling_config(lib, sampling, seed=args.seed))
-    # --metric comes with the remote options (skillmatch_client.cli) and applies locally too.
-    metric = getattr(args, "metric", None) or DEFAULT_METRIC
-    result = select_for_task(
-        matching, task, args.method, seed=args.seed, metric=metric, variant=args.variant
+    # --metric comes with the remote options (skillmatch_client.cli) and applies locally too;
+    # without it, the library's recommended metric (as on the server).
+    choice = resolve_metric(
+        lib.manifest, getattr(args, "metric", None), get_method(args.method).metrics
     )
-    out = result.to_dict()
+    result = select_for_task(
+        matching, task, args.method, seed=args.seed, metric=choice.metric, variant=args.variant
+    )
+    out = {**result.to_dict(), **choice.to_dict()}
     out.update(
         library=str(args.library),
         library_digest=lib.digest,
@@ -184,6 +233,18 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_pretrain)
+
+    p = sub.add_parser(
+        "fit-dynamics",
+        help="fit a new dynamics model for a CIC library (format 2) and write it as a new "
+        "version (same skills, new model; its manifest names the parent)",
+    )
+    p.add_argument("library", type=Path, help="the library directory to fit a model for")
+    p.add_argument("--out", required=True, type=Path, help="the new version's directory")
+    p.add_argument("--steps", type=int, default=2000, help="gradient steps per ensemble member")
+    p.add_argument("--seed", type=int, default=None, help="default: the library's seed")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_fit_dynamics)
 
     p = sub.add_parser("select", help="pick the skill whose intrinsic reward best matches a task")
     p.add_argument("--library", required=True, type=Path)

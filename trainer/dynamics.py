@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -22,6 +22,10 @@ from torch import nn
 from trainer.agents.nets import BoxNormalizer, mlp
 
 log = logging.getLogger(__name__)
+
+# ``progress(step, total) -> go on?`` of a fit: gradient steps done over all members.
+FitProgressFn = Callable[[int, int], bool]
+PROGRESS_EVERY = 50  # gradient steps between progress calls
 
 
 class Dynamics(Protocol):
@@ -99,6 +103,26 @@ class DynamicsEnsemble(nn.Module):
         deltas = [self.normalized_delta(e, obs[e], action[e]) for e in range(self.members)]
         return obs + torch.stack(deltas) * self.delta_scale
 
+    def stepper(self) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """``forward`` with the members' weights stacked once: every layer is one batched
+        matrix product over the members (an imagined rollout calls it at every step)."""
+        layers = [[m for m in net.children() if isinstance(m, nn.Linear)] for net in self.nets]
+        weights = [torch.stack([ls[i].weight.T for ls in layers]) for i in range(len(layers[0]))]
+        biases = [
+            torch.stack([ls[i].bias for ls in layers])[:, None] for i in range(len(layers[0]))
+        ]
+        scale = self.delta_scale
+
+        def step(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+            h = torch.cat([self.normalize_obs(obs), action], dim=-1)
+            for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+                h = torch.baddbmm(b, h, w)
+                if i < len(weights) - 1:
+                    h = h.relu_()
+            return obs + h * scale
+
+        return step
+
     def to_tensors(self) -> dict[str, torch.Tensor]:
         """The weights, safetensors-ready (no shared storage)."""
         return {k: v.detach().contiguous().clone() for k, v in self.state_dict().items()}
@@ -132,6 +156,11 @@ class FitReport:
         return asdict(self)
 
 
+def dynamics_entry(cfg: DynamicsConfig, report: FitReport) -> dict[str, Any]:
+    """The manifest's ``dynamics`` entry of a fitted model: its fit config and held-out errors."""
+    return {"config": asdict(cfg), "held_out": report.to_dict()}
+
+
 def fit_dynamics(
     obs: torch.Tensor,
     action: torch.Tensor,
@@ -139,8 +168,14 @@ def fit_dynamics(
     low: torch.Tensor,
     high: torch.Tensor,
     cfg: DynamicsConfig | None = None,
+    progress: FitProgressFn | None = None,
 ) -> tuple[DynamicsEnsemble, FitReport]:
-    """Fit the ensemble on transitions (N, o), (N, a), (N, o); report held-out errors."""
+    """Fit the ensemble on transitions (N, o), (N, a), (N, o); report held-out errors.
+
+    ``progress`` is called every ``PROGRESS_EVERY`` gradient steps and at the end with the
+    steps done and the total (members x steps); returning False stops the fit
+    (``InterruptedError``).
+    """
     cfg = cfg or DynamicsConfig()
     t0 = time.perf_counter()
     obs, action, next_obs = obs.float(), action.float(), next_obs.float()
@@ -159,16 +194,21 @@ def fit_dynamics(
     torch.manual_seed(cfg.seed)  # the members' initialisation
     model = DynamicsEnsemble(shape, low, high, scale)
     target = delta / scale
+    total = cfg.members * cfg.steps
     for e in range(cfg.members):
         params = list(model.nets[e].parameters())
         opt = torch.optim.Adam(params, lr=cfg.lr)
-        for _ in range(cfg.steps):
+        for i in range(cfg.steps):
             idx = train[torch.randint(len(train), (cfg.batch_size,), generator=gen)]
             pred = model.normalized_delta(e, obs[idx], action[idx])
             loss = ((pred - target[idx]) ** 2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            done = e * cfg.steps + i + 1
+            due = done % PROGRESS_EVERY == 0 or done == total
+            if progress is not None and due and not progress(done, total):
+                raise InterruptedError("fitting the dynamics model was stopped")
     model.eval()
     report = _held_out(model, obs[hold], action[hold], next_obs[hold], len(train))
     report.wall_s = round(time.perf_counter() - t0, 2)

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from trainer.default_metric import resolve_metric
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.methods import EPIC, IMAGINED, METHODS, METRICS, get_method
@@ -43,6 +44,9 @@ IRM = {m.eval_name: m.name for m in METHODS.values()}
 OTHER_METRICS = {m: m for m in METRICS if m != EPIC}
 # Baselines: the grid sweep, Env Rollout and Env CEM roll skills out; Random picks one blind.
 BASELINES = ("grid", "env_rollout", "env_cem", "random")
+# The library's recommended selector: CEM on the metric its manifest recommends
+# (trainer.default_metric), EPIC where it recommends none or its model is not trusted.
+DEFAULT = "default"
 _IRM_DEFAULT = tuple(m.eval_name for m in METHODS.values() if m.in_default_eval)
 # The order of the table (kept as it was before the registry: default IRM rows first).
 ALL_METHODS = (
@@ -51,8 +55,9 @@ ALL_METHODS = (
     *OTHER_METRICS,
     *(name for name in IRM if name not in _IRM_DEFAULT),
     "relabel",
+    DEFAULT,
 )
-DEFAULT_METHODS = (*_IRM_DEFAULT, *BASELINES, "l1", "l2")
+DEFAULT_METHODS = (*_IRM_DEFAULT, *BASELINES, "l1", "l2", DEFAULT)
 
 
 @dataclass(frozen=True)
@@ -196,14 +201,15 @@ def evaluate_task(
     matchings = [
         Matching.build(library, sampling_config(library, sampling, seed=s)) for s in range(seeds)
     ]
+    default = resolve_metric(library.manifest)
     for m in methods:
         rets: list[float] = []
         skills: list[list[float]] = []
         env_steps = 0
         for s, matching in enumerate(matchings):
-            if m in IRM or m in OTHER_METRICS:
+            if m in IRM or m in OTHER_METRICS or m == DEFAULT:
                 method = IRM.get(m, "cem")
-                metric = OTHER_METRICS.get(m, EPIC)
+                metric = default.metric if m == DEFAULT else OTHER_METRICS.get(m, EPIC)
                 extra = {k: getattr(budget, f) for k, f in get_method(method).eval_budget}
                 z = torch.tensor(
                     [
@@ -280,6 +286,7 @@ def evaluate_task(
         "gap": gap,
         "spearman": rho_s,
         "spearman_imagined": rho_imagined,
+        "default_metric": default.to_dict(),
         "spearman_skills": len(probe),
         "seeds": seeds,
         "sampling": matchings[0].sampling.to_dict(),

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import torch
 
 from trainer.agents.actor_critic import SkillActor
-from trainer.dynamics import Dynamics
+from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.dynamics import Dynamics, DynamicsEnsemble
 from trainer.envs import EnvSpec, TaskReward
 
 
@@ -44,10 +45,12 @@ def imagine_states(
     e, k, s = model.members, skills.shape[0], start_obs.shape[0]
     x = start_obs.float()[None, None].expand(e, k, s, -1).reshape(e, k * s, -1)
     states = [x]
+    # Batched fast paths where the model and the actor offer them (same functions).
+    step = model.stepper() if isinstance(model, DynamicsEnsemble) else model
     for seg, n in enumerate(steps):
-        z = skills[:, seg].repeat_interleave(s, dim=0).expand(e, -1, -1)
+        act = actor.for_skills(skills[:, seg].repeat_interleave(s, dim=0))
         for _ in range(n):
-            x = model(x, actor(x, z))
+            x = step(x, act(x))
             states.append(x)
     return torch.stack(states, dim=2).reshape(e, k, s, len(states), -1)
 
@@ -71,6 +74,14 @@ def imagined_returns(
         skills = skills[:, None]
     steps = [n for _, n in segments]
     states = spec.disc_state(imagine_states(model, actor, start_obs, skills, steps))
+    return score_states(states, segments, gamma)
+
+
+def score_states(
+    states: torch.Tensor, segments: Sequence[tuple[TaskReward, int]], gamma: float = 1.0
+) -> ImaginedReturns:
+    """The discounted task return of imagined feature trajectories (E, K, S, T + 1, d),
+    averaged over start states; mean and spread over the E members."""
     e, k, s, t1, d = states.shape
     total = torch.zeros(e, k, s, dtype=torch.float64)
     t = 0
@@ -83,3 +94,44 @@ def imagined_returns(
     return ImaginedReturns(
         per_member.mean(dim=0), per_member.std(dim=0, unbiased=False), per_member
     )
+
+
+@torch.no_grad()
+def skill_dynamics_step(dyn: SkillDynamics, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The next feature state under DADS's skill dynamics: the mean of the most likely mixture
+    component, as in DADS's model-predictive planning (Sharma et al. 2020)."""
+    log_w, mean, _ = dyn.params(x, z)
+    best = log_w.argmax(dim=-1)[..., None, None].expand(*mean.shape[:-2], 1, mean.shape[-1])
+    return x + mean.gather(-2, best).squeeze(-2) * dyn.delta_scale.to(x.dtype)
+
+
+@torch.no_grad()
+def imagine_skill_features(
+    dyn: SkillDynamics, start: torch.Tensor, skills: torch.Tensor, steps: Sequence[int]
+) -> torch.Tensor:
+    """Feature trajectories (1, K, S, sum(steps) + 1, d) of K skill sequences (K, segments, d)
+    from S start feature states, predicted by the skill dynamics alone (no policy: DADS's
+    skill dynamics already model what the skill's policy does)."""
+    if skills.dim() != 3 or skills.shape[1] != len(steps):
+        raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
+    k, s = skills.shape[0], start.shape[0]
+    x = start.float()[None].expand(k, s, -1).reshape(k * s, -1)
+    states = [x]
+    for seg, n in enumerate(steps):
+        z = skills[:, seg].repeat_interleave(s, dim=0)
+        for _ in range(n):
+            x = skill_dynamics_step(dyn, x, z)
+            states.append(x)
+    return torch.stack(states, dim=1).reshape(1, k, s, len(states), -1)
+
+
+@torch.no_grad()
+def skill_dynamics_r2(
+    dyn: SkillDynamics, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor
+) -> float:
+    """R^2 of the one-step feature change that ``skill_dynamics_step`` predicts, pooled."""
+    delta = s_next - s
+    pred = skill_dynamics_step(dyn, s, z) - s
+    sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
+    sse = float(((pred - delta) ** 2).sum())
+    return 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else float("-inf"))

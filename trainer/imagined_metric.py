@@ -1,21 +1,26 @@
-"""The ``imagined`` metric of a library: minus the return a skill earns inside its model.
+"""The model-based metrics of a library: the return a skill earns inside its model.
 
-A CIC library of format 2 stores a dynamics ensemble fitted on its pretraining transitions and
-the env's reset observations (trainer.library); older libraries, and DADS libraries (whose own
-skill dynamics are not wired to this metric yet), cannot serve it: ``MissingModelData`` names
-what is missing and the fix.
+``imagined``: minus the imagined return. ``epic+imagined``: EPIC's best candidates of each batch
+re-ranked by the imagined return. A CIC library of format 2 stores a dynamics ensemble fitted on
+its pretraining transitions and the env's reset observations (trainer.library): the skill's
+policy acts inside the ensemble. A DADS library of format 2 needs no separate model: its skill
+dynamics q(s' - s | s, z) predicts the skill's feature trajectory directly (DADS's own planner).
+Older libraries cannot serve these metrics: ``MissingModelData`` names what is missing and the fix.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
-from trainer.dynamics import DynamicsEnsemble
+from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.envs import TaskReward
-from trainer.imagine import imagine_states, imagined_returns
+from trainer.imagine import ImaginedReturns, imagine_skill_features, imagine_states, score_states
 from trainer.library import SkillLibrary
+from trainer.methods import SHORTLIST_FRACTION
 
 LossFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -24,20 +29,74 @@ class MissingModelData(ValueError):
     """The library lacks what the imagined metric needs (a fitted model, reset states)."""
 
 
-def library_model(library: SkillLibrary) -> tuple[DynamicsEnsemble, torch.Tensor]:
-    """The library's dynamics ensemble and its distinct reset observations."""
-    if library.algo == "dads":
-        raise MissingModelData(
-            "metric 'imagined' is not available for DADS libraries yet (their skill dynamics "
-            "model s' - s, not the full observation); use metric 'epic'"
+@dataclass(frozen=True)
+class Imagination:
+    """Where a library imagines skills: its start states and how it rolls a skill out.
+
+    States live in the model's own space: full observations for a CIC library's ensemble,
+    discriminator features for DADS's skill dynamics.
+    """
+
+    library: SkillLibrary
+    reset: torch.Tensor  # (S, model state dim): the distinct start states
+
+    @property
+    def members(self) -> int:
+        dyn = self.library.dynamics
+        return 1 if dyn is None else dyn.members
+
+    def trajectories(
+        self, start: torch.Tensor, skills: torch.Tensor, steps: list[int]
+    ) -> torch.Tensor:
+        """(E, K, S, sum(steps) + 1, state dim) for skills (K, segments, d)."""
+        lib = self.library
+        if isinstance(lib.discriminator, SkillDynamics):
+            return imagine_skill_features(lib.discriminator, start, skills, steps)
+        assert lib.dynamics is not None
+        return imagine_states(lib.dynamics, lib.actor, start, skills, steps)
+
+    def features(self, states: torch.Tensor) -> torch.Tensor:
+        if isinstance(self.library.discriminator, SkillDynamics):
+            return states
+        return self.library.env.disc_state(states)
+
+    def returns(
+        self, reward: TaskReward, steps: int, z: torch.Tensor, start: torch.Tensor | None = None
+    ) -> ImaginedReturns:
+        """The imagined return of each candidate z (K, d) over ``steps`` steps from ``start``
+        (default: the env's reset states)."""
+        origin = self.reset if start is None else start
+        states = self.trajectories(origin, z[:, None], [steps])
+        return score_states(self.features(states), [(reward, steps)])
+
+    @torch.no_grad()
+    def end_states(
+        self, skill: list[float], steps: int, start: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Where the skill ends after ``steps`` steps in each member's imagination: (E * S, o),
+        the start states of the next waypoint segment."""
+        origin = self.reset if start is None else start
+        z = torch.tensor([skill], dtype=torch.float32)[:, None]
+        states = self.trajectories(origin, z, [steps])  # (E, 1, S, T + 1, o)
+        return states[:, 0, :, -1].reshape(-1, states.shape[-1])
+
+
+def imagination(library: SkillLibrary) -> Imagination:
+    """The library's imagination, or MissingModelData naming what it lacks."""
+    reset = library.transitions.get("reset_obs")
+    is_dads = isinstance(library.discriminator, SkillDynamics)
+    if reset is None or (not is_dads and (not library.has_model or library.dynamics is None)):
+        needs = (
+            "the env's reset states" if is_dads else "a dynamics model and the env's reset states"
         )
-    if not library.has_model or library.dynamics is None or "reset_obs" not in library.transitions:
         raise MissingModelData(
-            f"metric 'imagined' needs a dynamics model and the env's reset states; library "
-            f"{library.digest[:12]} (format {library.manifest.get('format_version')}) stores "
-            "neither: pretrain it again (libraries of format 2 keep both), or use metric 'epic'"
+            f"the imagined metrics need {needs}; library {library.digest[:12]} (format "
+            f"{library.manifest.get('format_version')}) does not store them: pretrain it again "
+            "(libraries of format 2 keep both) or fit a model for it (skillmatch fit-dynamics), "
+            "or use metric 'epic'"
         )
-    return library.dynamics, torch.unique(library.transitions["reset_obs"], dim=0)
+    reset = torch.unique(reset, dim=0)
+    return Imagination(library, library.env.disc_state(reset) if is_dads else reset)
 
 
 def imagined_loss(
@@ -45,24 +104,26 @@ def imagined_loss(
 ) -> LossFn:
     """loss(z (K, d)) = minus the imagined return over ``steps`` steps (from ``start``, default
     the env's reset states), so every selection method minimises it."""
-    model, reset = library_model(library)
-    origin = reset if start is None else start
+    imag = imagination(library)
 
     def loss(z: torch.Tensor) -> torch.Tensor:
-        got = imagined_returns(model, library.actor, library.env, origin, z, [(reward, steps)])
-        return -got.mean
+        return -imag.returns(reward, steps, z, start).mean
 
     return loss
 
 
-@torch.no_grad()
-def imagined_end_states(
-    library: SkillLibrary, skill: list[float], steps: int, start: torch.Tensor | None = None
-) -> torch.Tensor:
-    """Where the skill ends after ``steps`` steps in each member's imagination: (E * S, o), the
-    start states of the next waypoint segment."""
-    model, reset = library_model(library)
-    origin = reset if start is None else start
-    z = torch.tensor([skill], dtype=torch.float32)[:, None]
-    states = imagine_states(model, library.actor, origin, z, [steps])  # (E, 1, S, T + 1, o)
-    return states[:, 0, :, -1].reshape(-1, states.shape[-1])
+def shortlist_loss(epic: LossFn, imagined: LossFn, fraction: float = SHORTLIST_FRACTION) -> LossFn:
+    """EPIC shortlists each batch (its best ``fraction``, at least one), the imagined return
+    ranks the shortlist; the rest of the batch gets +inf, so no search keeps it. Only the
+    shortlist is imagined: cheaper than ``imagined`` on the same budget."""
+
+    def loss(z: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            e = epic(z).double()
+        k = max(1, math.ceil(fraction * z.shape[0]))
+        best = torch.topk(torch.nan_to_num(e, nan=math.inf), k, largest=False).indices
+        out = torch.full((z.shape[0],), math.inf, dtype=torch.float64)
+        out[best] = imagined(z[best]).double()
+        return out
+
+    return loss

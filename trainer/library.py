@@ -205,8 +205,12 @@ def write_library(
 
 
 def manifest_has_model(manifest: dict[str, Any]) -> bool:
-    """Whether a version can serve the imagined metric: a CIC library with a dynamics model."""
-    return manifest.get("algo", "cic") != "dads" and DYNAMICS in manifest.get("files", {})
+    """Whether a version can serve the imagined metrics: a CIC library with a dynamics model, or
+    a DADS library (its skill dynamics is the model) that stores the env's reset states."""
+    files = manifest.get("files", {})
+    if manifest.get("algo", "cic") == "dads":
+        return TRANSITIONS in files
+    return DYNAMICS in files
 
 
 def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
@@ -246,6 +250,14 @@ def verify_library(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
                 f"{path}: {name} is corrupted (sha256 {actual[:12]}…, manifest says {expected[:12]}…)"
             )
     return manifest, digest
+
+
+def read_tensors(
+    path: str | os.PathLike[str], manifest: dict[str, Any]
+) -> dict[str, dict[str, torch.Tensor]]:
+    """Every file a version's manifest lists, as ``{file name: tensors}`` (all are safetensors):
+    what ``write_artifact`` takes to write a version derived from it. Verify it first."""
+    return {name: load_file(str(Path(path) / name)) for name in manifest["files"]}
 
 
 def load_library(path: str | os.PathLike[str]) -> SkillLibrary:

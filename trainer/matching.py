@@ -26,7 +26,7 @@ from trainer.epic import (
     SamplingConfig,
     make_samples,
 )
-from trainer.imagined_metric import imagined_end_states, imagined_loss
+from trainer.imagined_metric import imagination, imagined_loss, shortlist_loss
 from trainer.library import SkillLibrary
 from trainer.methods import (
     ABLATION_METRICS,
@@ -35,6 +35,7 @@ from trainer.methods import (
     EPIC,
     IMAGINED,
     METRICS,
+    MODEL_METRICS,
     SEQUENCE_VARIANTS,
     get_method,
 )
@@ -153,16 +154,25 @@ class Matching:
         return cls(library, sampling, ctx, ms)
 
     def loss_fn(
-        self, reward: Any, metric: str = DEFAULT_METRIC, steps: int | None = None
+        self,
+        reward: Any,
+        metric: str = DEFAULT_METRIC,
+        steps: int | None = None,
+        start: torch.Tensor | None = None,
     ) -> LossFn:
         """The loss of candidate skills for ``reward``; ``steps`` (default: the env's horizon)
-        is the rollout length of the imagined metric, which the others ignore."""
+        and ``start`` (default: the env's reset states) are the imagined rollout's, which the
+        other metrics ignore."""
         if metric == EPIC:
             return self.context.task_for_reward(reward).loss
         if metric in ABLATION_METRICS:
             return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
-        if metric == IMAGINED:
-            return imagined_loss(self.library, reward, steps or self.library.env.horizon)
+        if metric in MODEL_METRICS:
+            n = steps or self.library.env.horizon
+            imagined = imagined_loss(self.library, reward, n, start)
+            if metric == IMAGINED:
+                return imagined
+            return shortlist_loss(self.loss_fn(reward, EPIC), imagined)
         raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
 
 
@@ -245,9 +255,9 @@ def segment_loss_fn(
     skills it picked (``skills[:segment]`` are used): for rollout sequencing, segment k >= 1
     matches on the latter half of segment k - 1's states."""
     reward = task.segments[segment].reward
-    if metric == IMAGINED:
+    if metric in MODEL_METRICS:
         start = _imagined_start(matching.library, task, skills[:segment])
-        return imagined_loss(matching.library, reward, _steps(task, segment, matching), start)
+        return matching.loss_fn(reward, metric, _steps(task, segment, matching), start)
     if variant != "rollout" or segment == 0:
         return matching.loss_fn(reward, metric)
     steps = [int(s.steps or 0) for s in task.segments[:segment]]
@@ -266,8 +276,8 @@ def _imagined_start(
     env's reset states, for segment 0)."""
     start = None
     for k, skill in enumerate(skills):
-        start = imagined_end_states(
-            lib, skill, int(task.segments[k].steps or lib.env.horizon), start
+        start = imagination(lib).end_states(
+            skill, int(task.segments[k].steps or lib.env.horizon), start
         )
     return start
 
@@ -282,7 +292,10 @@ def select_for_task(
     **budget: Any,
 ) -> TaskSelection:
     """Pick z* (or one z per waypoint segment) for a compiled task."""
-    get_method(method).check_metric(metric)  # ValueError names the valid ones
+    spec = get_method(method)
+    spec.check_metric(metric)  # ValueError names the valid ones
+    if metric in MODEL_METRICS:
+        budget = {**spec.model_budget, **budget}
     t0 = time.perf_counter()
     lib = matching.library
     low, high = lib.support
@@ -292,7 +305,7 @@ def select_for_task(
     if not task.is_sequence:
         loss = matching.loss_fn(rewards[0], metric, steps[0])
         results = [select(method, loss, d, low, high, seed, **budget)]
-    elif metric == IMAGINED:
+    elif metric in MODEL_METRICS:
         # Either variant chains the segments through the model: segment k starts where the
         # imagined rollout of the skills picked for 0..k-1 ends. No env samples.
         results = []
@@ -344,18 +357,29 @@ def _views(
     metric: str,
     variant: str,
 ) -> dict[str, float | None]:
-    """Segment k's pick seen by EPIC and by the model, reusing the search's own loss."""
+    """Segment k's pick seen by EPIC and by the model (mean and spread over its members),
+    reusing the search's own loss."""
+    lib = matching.library
     skills = [r.skill for r in results]
     z = torch.tensor([skills[k]], dtype=torch.float32)
-
-    # An imagined selection draws no env samples, so its EPIC view matches offline.
-    epic_variant = "offline" if metric == IMAGINED else variant
-
-    def value(m: str) -> float:
-        if m == metric:
-            return results[k].loss
-        with torch.no_grad():
-            return float(segment_loss_fn(matching, task, k, skills, m, epic_variant)(z)[0])
-
-    imagined = -value(IMAGINED) if matching.library.has_model else None
-    return {"epic_loss": value(EPIC), "imagined_return": imagined}
+    # A model-based selection draws no env samples, so its EPIC view matches offline.
+    epic_variant = "offline" if metric in MODEL_METRICS else variant
+    with torch.no_grad():
+        epic = (
+            results[k].loss
+            if metric == EPIC
+            else float(segment_loss_fn(matching, task, k, skills, EPIC, epic_variant)(z)[0])
+        )
+    out: dict[str, float | None] = {
+        "epic_loss": epic,
+        "imagined_return": None,
+        "imagined_std": None,
+    }
+    if lib.has_model:
+        start = _imagined_start(lib, task, skills[:k])
+        imag = imagination(lib)
+        got = imag.returns(task.segments[k].reward, _steps(task, k, matching), z, start)
+        out["imagined_return"] = float(got.mean[0])
+        # One model (DADS's skill dynamics) has no spread to report.
+        out["imagined_std"] = float(got.std[0]) if imag.members > 1 else None
+    return out

@@ -16,7 +16,7 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -28,7 +28,12 @@ EPIC = "epic"
 ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
 # The return the skill earns inside the library's learned dynamics model (trainer.imagine).
 IMAGINED = "imagined"
-METRICS: tuple[str, ...] = (EPIC, *ABLATION_METRICS, IMAGINED)
+# EPIC's best candidates of each batch (SHORTLIST_FRACTION of it), re-ranked by imagined return.
+EPIC_IMAGINED = "epic+imagined"
+SHORTLIST_FRACTION = 0.125
+# The metrics that need the library's model (a 409 where it has none).
+MODEL_METRICS: tuple[str, ...] = (IMAGINED, EPIC_IMAGINED)
+METRICS: tuple[str, ...] = (EPIC, *ABLATION_METRICS, *MODEL_METRICS)
 DEFAULT_METRIC = EPIC
 SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")
 
@@ -90,6 +95,13 @@ class SelectionMethod:
     cross_check: BudgetCheck | None = None
     # Budget keywords the evaluation harness sets from its EvalBudget: (keyword, EvalBudget field).
     eval_budget: tuple[tuple[str, str], ...] = ()
+    # The default budget under a model metric, where every candidate costs an imagined rollout
+    # of the whole horizon (MODEL_METRICS); a request's own budget overrides it.
+    model_budget: Mapping[str, Any] = field(default_factory=dict)
+
+    def defaults_for(self, metric: str) -> dict[str, Any]:
+        """The budget used when a request gives none, under ``metric``."""
+        return {**self.defaults(), **(self.model_budget if metric in MODEL_METRICS else {})}
 
     @property
     def eval_name(self) -> str:
@@ -172,14 +184,17 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
             BudgetParam("samples", int, ge=2, le=20_000),
             BudgetParam("elites", int, ge=1, le=20_000, help="cem (<= samples)"),
         ),
-        "cross-entropy method on the loss (5 x 1000 samples, 100 elites)",
+        "cross-entropy method on the loss (5 x 1000 samples, 100 elites; under a model metric "
+        "3 x 64, 8 elites)",
         cross_check=_cem_elites,
+        model_budget={"iterations": 3, "samples": 64, "elites": 8},
     ),
     SelectionMethod(
         "random",
         "trainer.select:select_random",
         (BudgetParam("n_candidates", int, ge=1, le=100_000),),
-        "the best of n uniform candidates",
+        "the best of n uniform candidates (5000; under a model metric 192)",
+        model_budget={"n_candidates": 192},
     ),
     SelectionMethod(
         "gd",

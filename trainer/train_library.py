@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, fit_dynamics
+from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.default_metric import selection_entry
+from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, dynamics_entry, fit_dynamics
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.imagine import skill_dynamics_r2
 from trainer.library import write_library
 from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn
 from trainer.pretrain_cic import CICConfig, pretrain_cic
@@ -99,6 +101,8 @@ def train_library(
         raise InterruptedError("pretraining was stopped before it finished")
     last = result.metrics[-1] if result.metrics else {}
     spec = get_env_spec(cfg.env)
+    dynamics = fit_library_dynamics(cfg, spec, result.transitions)
+    r2 = model_r2(cfg, spec, result, dynamics)
     path = write_library(
         out,
         env=spec,
@@ -115,12 +119,29 @@ def train_library(
             "final_metrics": last,
             "pair_mode": cfg.pair_mode,
         },
-        extra=extra,
+        extra={**(extra or {}), "selection": selection_entry(cfg.env, cfg.algo, r2)},
         replay=result.replay,
         transitions=result.transitions,
-        dynamics=fit_library_dynamics(cfg, spec, result.transitions),
+        dynamics=dynamics,
     )
     return path, result
+
+
+def model_r2(
+    cfg: PretrainConfig,
+    spec: EnvSpec,
+    result: PretrainResult,
+    dynamics: tuple[DynamicsEnsemble, dict[str, Any]] | None,
+) -> float | None:
+    """How well the library's model predicts the change of state (None: it has none): the
+    ensemble's held-out R^2, or for DADS its skill dynamics' R^2 on the kept transitions."""
+    if dynamics is not None:
+        return float(dynamics[1]["held_out"]["r2"])
+    t = result.transitions
+    if cfg.algo != "dads" or "obs" not in t or not isinstance(result.discriminator, SkillDynamics):
+        return None
+    feats = spec.disc_state(t["obs"]), spec.disc_state(t["next_obs"])
+    return skill_dynamics_r2(result.discriminator, *feats, t["skill"])
 
 
 def fit_library_dynamics(
@@ -134,4 +155,4 @@ def fit_library_dynamics(
     low, high = spec.obs_bounds()
     t = transitions
     model, report = fit_dynamics(t["obs"], t["action"], t["next_obs"], low, high, fit_cfg)
-    return model, {"config": asdict(fit_cfg), "held_out": report.to_dict()}
+    return model, dynamics_entry(fit_cfg, report)

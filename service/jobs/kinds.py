@@ -1,4 +1,4 @@
-"""The job bodies: pretrain, finetune, evaluate.
+"""The job bodies: pretrain, finetune, evaluate, fit_dynamics.
 
 Delivery is at-least-once, so every body is safe to run again:
 
@@ -13,6 +13,9 @@ Delivery is at-least-once, so every body is safe to run again:
   content-addressed artifact store (idempotent by digest); a finished artifact of an earlier
   attempt is reused.
 - ``evaluate`` is a pure function of its params; a retry recomputes it.
+- ``fit_dynamics`` fits a new dynamics model for the pinned version and registers the result
+  as a new version exactly once, like ``pretrain``: a version with the job's lineage is
+  returned, else a finished artifact of an earlier attempt is registered, else it fits again.
 """
 
 from __future__ import annotations
@@ -29,15 +32,23 @@ from sqlalchemy.orm import Session
 
 from service import registry
 from service.db.models import Library, LibraryVersion
-from service.jobs.params import PIN, EvaluateParams, FinetuneParams, PretrainParams
+from service.jobs.params import (
+    PIN,
+    EvaluateParams,
+    FinetuneParams,
+    FitDynamicsParams,
+    PretrainParams,
+)
 from service.jobs.runner import JobContext, JobFailed
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
+from trainer.default_metric import resolve_metric
 from trainer.evaluate import EvalBudget, evaluate_task
 from trainer.finetune import FinetuneConfig, finetune, write_finetuned
+from trainer.fit_model import CannotFitModel, fit_library_model
 from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
 from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import DEFAULT_METHOD
+from trainer.methods import DEFAULT_METHOD, get_method
 from trainer.spec import CompiledTask, compile_task
 from trainer.train_library import train_library
 
@@ -202,10 +213,11 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         selection: dict[str, Any] = {"method": "explicit", "skill": skill}
     else:
         method = params.method or DEFAULT_METHOD
+        choice = resolve_metric(lib.manifest, params.metric, get_method(method).metrics)
         matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
-        sel = select_for_task(matching, compiled, method, seed=seed)
+        sel = select_for_task(matching, compiled, method, seed=seed, metric=choice.metric)
         skill = [float(x) for x in sel.segments[0].skill]
-        selection = json_safe(sel.to_dict())
+        selection = json_safe({**sel.to_dict(), **choice.to_dict()})
     ctx.log(
         f"skill z = {[round(x, 4) for x in skill]} ({selection['method']}"
         + (
@@ -318,3 +330,79 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
             },
         )
     return {"library": ctx.params[PIN], "task": params.task, **json_safe(res)}
+
+
+def _fit_result(
+    name: str, version: int, digest: str, created: bool, manifest: dict[str, Any], parent: Any
+) -> dict[str, Any]:
+    dynamics = manifest.get("dynamics", {})
+    return {
+        "library": name,
+        "version": version,
+        "ref": f"{name}@{version}",
+        "digest": digest,
+        "created": created,
+        "parent": parent,
+        "config": dynamics.get("config"),
+        "held_out": dynamics.get("held_out"),
+        "selection": manifest.get("selection"),
+    }
+
+
+def run_fit_dynamics(ctx: JobContext) -> dict[str, Any]:
+    # The source version was pinned and the new version's library name resolved at submit time.
+    name, parent = ctx.params["name"], ctx.params[PIN]
+    with ctx.state.sessions() as session:
+        found = version_of_job(session, ctx.job_id)
+        if found is not None:
+            lib_name, row = found
+            ctx.log(f"{lib_name}@{row.version} was already registered by this job; not fitting")
+            return _fit_result(lib_name, row.version, row.digest, False, row.manifest, parent)
+    artifact = finished_artifact(ctx.workdir, "library")
+    if artifact is not None:
+        ctx.log(f"resuming from the library an earlier attempt left ({artifact.parent.name})")
+    else:
+        params = parse_params(ctx, FitDynamicsParams)
+        ctx.state.store.verify(parent["digest"])  # gone or corrupted: artifact_corrupted
+        done = [0]
+
+        def progress(step: int, total: int) -> bool:
+            done[0] = step
+            ctx.progress(step, total)
+            return not ctx.should_stop()
+
+        ctx.progress(0, None)
+        ctx.log(f"fitting a dynamics model for {parent['ref']} ({params.steps} steps per member)")
+        try:
+            artifact, report = fit_library_model(
+                ctx.state.store.path(parent["digest"]),
+                fresh_output(ctx, "library"),
+                steps=params.steps,
+                seed=params.seed,
+                progress=progress,
+            )
+        except InterruptedError:
+            ctx.check_stop()
+            raise
+        except CannotFitModel as e:
+            raise JobFailed(e.code, e.message) from None
+        ctx.metric(done[0], json_safe(report.to_dict()))
+        ctx.log(
+            f"fitted: held-out R2 {report.r2:.4f}, one-step RMSE {report.one_step_rmse:.4g} "
+            f"({report.n_train} train / {report.n_holdout} held-out transitions, "
+            f"{report.wall_s:.1f} s)"
+        )
+    ctx.check_stop()
+    manifest, _ = read_manifest(artifact)
+    lineage = {
+        "job_id": ctx.job_id,
+        "kind": "fit_dynamics",
+        "attempt": ctx.attempt,
+        "params": ctx.params,
+        "parent": parent,
+        "dynamics": manifest.get("dynamics", {}),
+    }
+    reg = register_fenced(ctx, name, artifact, lineage, ctx.params.get("description", ""))
+    ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
+    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    return _fit_result(reg.library, reg.version, reg.digest, reg.created, manifest, parent)

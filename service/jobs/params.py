@@ -1,7 +1,8 @@
 """The parameters of each kind of job (``params`` of a ``POST /jobs`` body), validated, with
 limits that keep one request from asking for unbounded work: pretraining at most
 ``MAX_PRETRAIN_STEPS`` env steps, finetuning at most ``MAX_FINETUNE_STEPS``, evaluation at most
-``MAX_EVAL_SEEDS`` seeds with bounded baseline budgets, networks at most ``MAX_HIDDEN`` wide.
+``MAX_EVAL_SEEDS`` seeds with bounded baseline budgets, networks at most ``MAX_HIDDEN`` wide,
+a dynamics fit at most ``MAX_DYNAMICS_STEPS`` gradient steps per ensemble member.
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from service.schemas import MAX_INT, LibraryName, Method, RequestModel, SamplingOverrides
+from service.schemas import MAX_INT, LibraryName, Method, Metric, RequestModel, SamplingOverrides
 from trainer.envs import DEFAULT_ENV, ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
+from trainer.fit_model import DEFAULT_STEPS as DEFAULT_DYNAMICS_STEPS
 from trainer.methods import METHODS
 from trainer.pretrain import PretrainConfig
 from trainer.pretrain_cic import CICConfig
@@ -23,6 +25,7 @@ MAX_FINETUNE_STEPS = 1_000_000
 MAX_HIDDEN = 1024
 MAX_SKILL_DIM = 64
 MAX_EVAL_SEEDS = 10
+MAX_DYNAMICS_STEPS = 50_000  # per ensemble member, as pretraining's dynamics_steps
 
 if TYPE_CHECKING:
     EvalMethod = str
@@ -108,7 +111,7 @@ class PretrainHyperparameters(RequestModel):
     dynamics_steps: int | None = Field(
         default=None,
         ge=0,
-        le=50_000,
+        le=MAX_DYNAMICS_STEPS,
         description="gradient steps per member of the dynamics ensemble fitted at the end "
         "(CIC; 0: none)",
     )
@@ -269,6 +272,11 @@ class FinetuneParams(RequestModel):
     method: Method | None = Field(
         default=None, description="Selection method for z* (default 'cem' unless skill is given)."
     )
+    metric: Metric | None = Field(
+        default=None,
+        description="Metric of the selection (default: the library's recommended one, as on "
+        "/select); not with skill.",
+    )
     skill: list[float] | None = Field(
         default=None,
         min_length=1,
@@ -286,8 +294,10 @@ class FinetuneParams(RequestModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> FinetuneParams:
-        if self.skill is not None and self.method is not None:
-            raise ValueError("give either method (select z*) or skill (explicit z), not both")
+        if self.skill is not None and (self.method is not None or self.metric is not None):
+            raise ValueError(
+                "give either method/metric (select z*) or skill (explicit z), not both"
+            )
         return self
 
     @field_validator("skill")
@@ -349,3 +359,31 @@ class EvaluateParams(RequestModel):
     @classmethod
     def _unique(cls, v: list[str]) -> list[str]:
         return list(dict.fromkeys(v))
+
+
+# --- fit_dynamics --------------------------------------------------------------------------
+
+
+class FitDynamicsParams(RequestModel):
+    """Fit a new dynamics model for a CIC library of format 2 (``trainer.fit_model``) and
+    register it as a new version: same skills, new model, its parent in the lineage."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"library": "my-planar@1", "steps": 5_000, "seed": 1}]},
+    )
+
+    library: LibraryRefStr
+    name: LibraryName | None = Field(
+        default=None,
+        description="Register the new version under this library (default: the library of "
+        "the version fitted for).",
+    )
+    steps: int = Field(
+        default=DEFAULT_DYNAMICS_STEPS,
+        ge=1,
+        le=MAX_DYNAMICS_STEPS,
+        description=f"Gradient steps per ensemble member (at most {MAX_DYNAMICS_STEPS:,}).",
+    )
+    seed: Seed | None = Field(default=None, description="Seed of the fit (default: the library's).")
+    description: str = Field(default="", max_length=10_000)

@@ -12,7 +12,13 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, cast
 from pydantic import BaseModel, Field, create_model
 
 from service.jobs.models import KEY_LEN
-from service.jobs.params import EvaluateParams, FinetuneParams, PretrainParams, RequestModel
+from service.jobs.params import (
+    EvaluateParams,
+    FinetuneParams,
+    FitDynamicsParams,
+    PretrainParams,
+    RequestModel,
+)
 
 if TYPE_CHECKING:
     from service.jobs.runner import JobBody
@@ -84,6 +90,12 @@ JOB_KINDS: dict[str, JobKindSpec] = {
             EvaluateParams,
             "service.jobs.kinds:run_evaluate",
             "The zero-shot comparison table",
+        ),
+        JobKindSpec(
+            "fit_dynamics",
+            FitDynamicsParams,
+            "service.jobs.kinds:run_fit_dynamics",
+            "Fit a new dynamics model for a library and register it as a new version",
         ),
     )
 }

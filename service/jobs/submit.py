@@ -12,13 +12,20 @@ from service import registry
 from service.db.models import LibraryVersion
 from service.errors import Conflict, Invalid
 from service.jobs import queue
-from service.jobs.params import PIN, EvaluateParams, FinetuneParams, PretrainParams
+from service.jobs.params import (
+    PIN,
+    EvaluateParams,
+    FinetuneParams,
+    FitDynamicsParams,
+    PretrainParams,
+)
 from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import checked_sampling, compile_checked
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.fit_model import CannotFitModel, check_fittable
 from trainer.library import manifest_has_model
-from trainer.methods import DEFAULT_METHOD, IMAGINED
+from trainer.methods import DEFAULT_METHOD, MODEL_METRICS
 from trainer.spec import CompiledTask
 
 ANONYMOUS = "anonymous"
@@ -81,8 +88,23 @@ def _check_skill(skill: list[float], row: LibraryVersion) -> None:
         )
 
 
+def _fit_dynamics_params(
+    session: Session, p: FitDynamicsParams, params: dict[str, Any]
+) -> dict[str, Any]:
+    """The library pinned, a model fittable for it (else 409 with ``CannotFitModel``'s code:
+    ``dads_library``, ``transitions_missing``), the new version's library name resolved."""
+    row = registry.resolve(session, p.library)
+    try:
+        check_fittable(row.manifest, p.library)
+    except CannotFitModel as e:
+        raise Conflict(e.message, code=e.code) from None
+    params[PIN] = _pin(row)
+    params["name"] = registry.check_name(p.name or row.library.name)
+    return params
+
+
 def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
-    """The params stored with the job: validated, library pinned. Raises 404 / 422."""
+    """The params stored with the job: validated, library pinned. Raises 404 / 409 / 422."""
     p = body.params
     params = p.model_dump(mode="json", exclude_none=True)
     if isinstance(p, PretrainParams):
@@ -90,6 +112,8 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         registry.check_name(p.library_name)
         params["library"] = p.library_name
         return params
+    if isinstance(p, FitDynamicsParams):
+        return _fit_dynamics_params(session, p, params)
     if not isinstance(p, FinetuneParams | EvaluateParams):
         return params  # a kind without submit-time checks
     row = registry.resolve(session, p.library)
@@ -100,18 +124,24 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
             _check_skill(p.skill, row)
         else:
             params["method"] = p.method or DEFAULT_METHOD
+            _check_model([p.metric] if p.metric in MODEL_METRICS else [], row, p.library)
     else:
         checked_sampling(
             row.manifest, p.sampling.model_dump(exclude_none=True) if p.sampling else {}
         )
-        if IMAGINED in p.methods and not manifest_has_model(row.manifest):
-            raise Conflict(
-                f"method 'imagined' needs a library version with a dynamics model; "
-                f"{p.library} has none (format {row.manifest.get('format_version')}): "
-                "pretrain it again, or leave 'imagined' out",
-                code="model_missing",
-            )
+        _check_model([m for m in p.methods if m in MODEL_METRICS], row, p.library)
     return params
+
+
+def _check_model(wanted: list[str], row: LibraryVersion, ref: str) -> None:
+    """409 when the job asks for model-based metrics the library version cannot serve."""
+    if wanted and not manifest_has_model(row.manifest):
+        raise Conflict(
+            f"metric(s) {', '.join(wanted)} need a library version with a model; "
+            f"{ref} has none (format {row.manifest.get('format_version')}): "
+            "pretrain it again or fit one (skillmatch fit-dynamics), or leave them out",
+            code="model_missing",
+        )
 
 
 def submit_job(

@@ -12,7 +12,8 @@ def test_cli_choices_equal_the_server_enums(server: LiveServer) -> None:
     doc = httpx.get(f"{server.url}/openapi.json", timeout=30).json()
     props = doc["components"]["schemas"]["SelectRequest"]["properties"]
     assert tuple(props["method"]["enum"]) == cli.METHODS
-    assert tuple(props["metric"]["enum"]) == cli.METRICS
+    metric = next(v for v in props["metric"]["anyOf"] if "enum" in v)  # optional: or null
+    assert tuple(metric["enum"]) == cli.METRICS
     assert tuple(props["variant"]["enum"]) == cli.VARIANTS
 
 

@@ -439,39 +439,59 @@ def test_dads_and_fetch_libraries_select_through_the_same_api(
 def test_imagined_metric_needs_a_model_and_chains_waypoints(
     client: httpx.Client, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
+    from tests.trainer.conftest import TINY, format1_copy
+    from trainer.default_metric import resolve_metric
+    from trainer.library import read_manifest
     from trainer.train_library import make_config, train_library
 
-    old = select(client, metric="imagined")  # the shipped library is of format 1: no model
+    cfg = make_config("cic", "planar", **{**TINY, "steps": 2048})
+    tmp = tmp_path_factory.mktemp("imagined")
+    path, _ = train_library(cfg, tmp / "lib")
+    old_name, name = unique("format1"), unique("imagined")
+    assert register(client, old_name, format1_copy(path, tmp / "old")).status_code == 201
+    assert register(client, name, path).status_code == 201
+
+    # A library of format 1 serves EPIC only: the model metrics are a 409 naming the fix.
+    for metric in ("imagined", "epic+imagined"):
+        old = select(client, old_name, metric=metric)
+        assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
+        assert "pretrain it again" in old.json()["error"]["message"]
     job = client.post(
         "/jobs",
         json={
             "kind": "evaluate",
-            "params": {
-                "library": "planar-default",
-                "task": TASK,
-                "methods": ["imagined"],
-                "seeds": 1,
-            },
+            "params": {"library": old_name, "task": TASK, "methods": ["imagined"], "seeds": 1},
         },
     )
     assert job.status_code == 409 and job.json()["error"]["code"] == "model_missing", job.text
-    assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
-    assert "pretrain it again" in old.json()["error"]["message"]
-    from tests.trainer.conftest import TINY
+    plain = select(client, old_name).json()
+    assert (plain["metric"], plain["metric_source"]) == ("epic", "library")
+    assert plain["imagined_return"] is None
 
-    cfg = make_config("cic", "planar", **{**TINY, "steps": 2048})
-    path, _ = train_library(cfg, tmp_path_factory.mktemp("imagined") / "lib")
-    name = unique("imagined")
-    assert register(client, name, path).status_code == 201
     r = select(client, name, metric="imagined", method="random", budget={"n_candidates": 64})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["metric"] == "imagined" and body["env_samples"] == 0
-    # Both views of the pick, whatever the metric.
-    assert 0.0 <= body["epic_loss"] <= 1.0 and body["imagined_return"] == -body["loss"]
-    epic = select(client, name, method="random", budget={"n_candidates": 64}).json()
-    assert epic["loss"] == epic["epic_loss"] and epic["imagined_return"] is not None
-    assert select(client).json()["imagined_return"] is None  # format 1: no model
+    assert body["metric_source"] == "request"
+    # Both views of the pick, whatever the metric, and the ensemble's spread.
+    assert 0.0 <= body["epic_loss"] <= 1.0 and body["imagined_return"] == pytest.approx(
+        -body["loss"], rel=1e-5
+    )
+    assert body["imagined_std"] >= 0.0
+    epic = select(client, name, metric="epic", method="random", budget={"n_candidates": 64})
+    assert epic.json()["loss"] == epic.json()["epic_loss"]
+    assert epic.json()["imagined_return"] is not None
+    # No metric: the library's recommendation (or EPIC, where its model is not trusted).
+    want = resolve_metric(read_manifest(path)[0])
+    default = select(client, name, method="random", budget={"n_candidates": 16}).json()
+    assert (default["metric"], default["metric_source"]) == (want.metric, want.source)
+    assert default["metric_note"] == want.note
+    short = select(
+        client, name, metric="epic+imagined", method="random", budget={"n_candidates": 32}
+    )
+    assert short.status_code == 200 and short.json()["imagined_return"] == pytest.approx(
+        -short.json()["loss"], rel=1e-5
+    )
     waypoints = {
         "waypoints": [
             {"goal": {"feature": "pos", "target": [40, 0]}, "steps": 20},
@@ -483,7 +503,13 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     )
     assert seq.status_code == 200, seq.text
     assert len(seq.json()["skills"]) == 2 and seq.json()["env_samples"] == 0
+    assert all(s["imagined_std"] is not None for s in seq.json()["skills"])
     png = client.get(f"/selections/{seq.json()['id']}/landscape.png", params={"segment": 1})
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    png = client.get(f"/selections/{short.json()['id']}/landscape.png")
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
     gd = select(client, name, metric="imagined", method="gd")
     assert gd.status_code == 422 and "cannot score metric" in gd.text
+    # gd cannot score the recommended metric: without one it gets EPIC and says so.
+    gd = select(client, name, method="gd", budget={"steps": 3}).json()
+    assert gd["metric"] == "epic"

@@ -60,3 +60,34 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture()
 def tiny_library(tiny_library_path: Path) -> SkillLibrary:
     return load_library(tiny_library_path)
+
+
+def format1_copy(src: Path, out: Path) -> Path:
+    """The library at ``src`` as format 1 wrote it: no transitions, no model, no recommendation."""
+    from safetensors.torch import load_file
+
+    from trainer.library import DISCRIMINATOR, POLICY, REPLAY, read_manifest, write_artifact
+
+    manifest, _ = read_manifest(src)
+    for key in ("dynamics", "selection", "files"):
+        manifest.pop(key, None)
+    manifest["networks"].pop("dynamics", None)
+    manifest["format_version"] = 1
+    tensors = {name: load_file(str(src / name)) for name in (POLICY, DISCRIMINATOR, REPLAY)}
+    return write_artifact(out, tensors, manifest)
+
+
+@pytest.fixture(scope="session")
+def old_library_path(tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A library of format 1: it serves EPIC only."""
+    return format1_copy(tiny_library_path, tmp_path_factory.mktemp("libs") / "old")
+
+
+@pytest.fixture(scope="session")
+def tiny_dads_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real (tiny-budget) DADS library of format 2."""
+    from trainer.pretrain_dads import DADSConfig
+
+    out = tmp_path_factory.mktemp("libs") / "tiny-dads"
+    path, _ = train_library(DADSConfig(seed=0, **{**TINY, "steps": 12_800}), out)
+    return path

@@ -125,3 +125,26 @@ def test_bad_inputs_are_refused() -> None:
     with pytest.raises(ValueError, match="one batch per member"):
         model, _ = fit_dynamics(obs, action, next_obs, low, high, DynamicsConfig(steps=1))
         model(obs[None], action[None])
+
+
+def test_skill_dynamics_imagine_their_most_likely_component() -> None:
+    from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
+    from trainer.imagine import imagine_skill_features, skill_dynamics_r2
+
+    dyn = SkillDynamics(DynamicsShape(2, 3, hidden=8, components=2), -torch.ones(2), torch.ones(2))
+    dyn.set_delta_scale(torch.tensor([0.5, 2.0]))
+    with torch.no_grad():  # outputs: constant weights (component 1 wins), constant means
+        last = dyn.trunk[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[:2] = torch.tensor([0.0, 3.0])  # log-weights
+        last.bias[2:6] = torch.tensor([9.0, 9.0, 1.0, -1.0])  # means: component 0, 1
+    start = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+    z = torch.rand(4, 2, 3)
+    states = imagine_skill_features(dyn, start, z, [3, 2])
+    assert states.shape == (1, 4, 2, 6, 2)
+    step = torch.tensor([0.5, -2.0])  # component 1's mean times delta_scale
+    want = start[None, :, None] + step * torch.arange(6.0)[None, None, :, None]
+    torch.testing.assert_close(states[0], want.expand(4, -1, -1, -1))
+    s = torch.rand(16, 2)
+    assert skill_dynamics_r2(dyn, s, s + step, torch.rand(16, 3)) == 1.0

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
 from trainer.evaluate import evaluate_task
-from trainer.imagined_metric import MissingModelData, library_model
+from trainer.imagined_metric import MissingModelData, imagination
 from trainer.library import SkillLibrary, load_library
 from trainer.matching import Matching, sampling_config, segment_loss_fn, select_for_task
 from trainer.spec import compile_task
@@ -71,12 +73,69 @@ def test_the_harness_scores_the_imagined_metric(tiny_library: SkillLibrary) -> N
     assert -1.0 <= res["spearman_imagined"] <= 1.0
 
 
-def test_a_library_without_a_model_says_what_is_missing() -> None:
-    from trainer.assets import default_library_path
-
-    old = load_library(default_library_path("planar"))
-    with pytest.raises(MissingModelData, match="format 1.*pretrain it again"):
-        library_model(old)
+def test_a_library_without_a_model_says_what_is_missing(old_library_path: Path) -> None:
+    old = load_library(old_library_path)
+    assert not old.has_model
+    with pytest.raises(MissingModelData, match="format 1.*pretrain it again.*fit-dynamics"):
+        imagination(old)
     m = Matching.build(old, sampling_config(old, {"n_pearson": 64, "n_canonical": 8}))
-    with pytest.raises(MissingModelData):
-        select_for_task(m, _task(old), "cem", metric="imagined")
+    for metric in ("imagined", "epic+imagined"):
+        with pytest.raises(MissingModelData):
+            select_for_task(m, _task(old), "cem", metric=metric)
+    # EPIC still serves it, and its selection reports no imagined view.
+    sel = select_for_task(m, _task(old), "random", n_candidates=16).to_dict()
+    assert sel["metric"] == "epic" and sel["imagined_return"] is None
+
+
+def test_the_shortlist_metric_reranks_epic_s_best_by_imagined_return(
+    tiny_library: SkillLibrary,
+) -> None:
+    m = Matching.build(
+        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
+    )
+    task = _task(tiny_library)
+    reward = task.segments[0].reward
+    sel = select_for_task(m, task, "random", metric="epic+imagined", n_candidates=64)
+    cands = torch.rand(64, tiny_library.skill_dim, generator=torch.Generator().manual_seed(0))
+    epic = m.loss_fn(reward, "epic")(cands)
+    imagined = m.loss_fn(reward, "imagined")(cands)
+    short = torch.topk(epic, 8, largest=False).indices  # 1/8 of the batch
+    best = short[int(imagined[short].argmin())]
+    assert sel.segments[0].skill == cands[best].tolist()
+    assert sel.segments[0].loss == pytest.approx(float(imagined[best]))
+    # Off the shortlist nothing is imagined: +inf, so no search keeps it.
+    losses = m.loss_fn(reward, "epic+imagined")(cands)
+    assert int(torch.isfinite(losses).sum()) == 8
+    view = sel.to_dict()
+    assert view["imagined_return"] == pytest.approx(-float(imagined[best]), rel=1e-5)
+    assert view["epic_loss"] == pytest.approx(float(epic[best]), rel=1e-5)
+
+
+def test_every_selection_reports_both_views_and_the_ensemble_spread(
+    tiny_library: SkillLibrary,
+) -> None:
+    m = Matching.build(
+        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
+    )
+    task = _task(tiny_library)
+    out = select_for_task(m, task, "random", metric="epic", n_candidates=16).to_dict()
+    z = torch.tensor([out["skill"]])
+    got = imagination(tiny_library).returns(task.segments[0].reward, tiny_library.env.horizon, z)
+    assert out["imagined_return"] == pytest.approx(float(got.mean[0]))
+    assert out["imagined_std"] == pytest.approx(float(got.std[0]))
+    assert out["imagined_std"] > 0  # five members disagree somewhat on a tiny run
+
+
+def test_dads_libraries_imagine_with_their_own_skill_dynamics(tiny_dads_library_path: Path) -> None:
+    lib = load_library(tiny_dads_library_path)
+    assert lib.has_model and lib.dynamics is None  # no separate model is needed
+    assert lib.manifest["selection"]["model_error"] is not None
+    m = Matching.build(lib, sampling_config(lib, {"n_pearson": 32, "n_canonical": 8}))
+    task = _task(lib)
+    sel = select_for_task(m, task, "random", metric="imagined", n_candidates=32)
+    cands = torch.rand(32, lib.skill_dim, generator=torch.Generator().manual_seed(0))
+    losses = m.loss_fn(task.segments[0].reward, "imagined")(cands)
+    assert sel.segments[0].skill == cands[int(losses.argmin())].tolist()
+    assert float(losses.max()) > float(losses.min())
+    out = sel.to_dict()
+    assert out["env_samples"] == 0 and out["imagined_std"] is None  # one model: no spread

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +39,20 @@ class SkillActor(nn.Module):
 
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(torch.cat([self.normalize_obs(obs), center_skill(z)], dim=-1)))
+
+    def for_skills(self, z: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """obs -> pi(obs, z) for fixed skills z (..., d): the skill's share of the first layer
+        is computed once, not at every step of a rollout (the same function as ``forward``)."""
+        first, rest = self.net[0], self.net[1:]
+        assert isinstance(first, nn.Linear)
+        o = self.shape.obs_dim
+        skill_part = center_skill(z) @ first.weight[:, o:].T + first.bias
+        w_obs = first.weight[:, :o]
+
+        def act(obs: torch.Tensor) -> torch.Tensor:
+            return torch.tanh(rest(skill_part + self.normalize_obs(obs) @ w_obs.T))
+
+        return act
 
 
 class TwinCritic(nn.Module):

@@ -108,7 +108,13 @@ class LibraryRef(Model):
 class SegmentSkill(Model):
     skill: list[float]
     epic_loss: float | None = None
+    imagined_return: float | None = None
+    imagined_std: float | None = None
+    loss: float | None = None
     steps: int | None = None
+
+
+MetricSource = Literal["request", "library", "fallback"]
 
 
 class Selection(Model):
@@ -119,6 +125,11 @@ class Selection(Model):
     spec_hash: str
     method: str
     metric: str = "epic"
+    metric_source: MetricSource = Field(
+        default="request",
+        description="request | library (its recommended metric) | fallback (epic instead)",
+    )
+    metric_note: str = ""
     variant: str | None = None
     seed: int = 0
     sampling: dict[str, Any] = Field(default_factory=dict)
@@ -126,6 +137,13 @@ class Selection(Model):
     skill: list[float] | None = Field(default=None, description="z* (null for waypoints)")
     skills: list[SegmentSkill] | None = Field(default=None, description="one per segment")
     epic_loss: float | None = None
+    imagined_return: float | None = Field(
+        default=None, description="return of z* inside the library's model (null: none)"
+    )
+    imagined_std: float | None = Field(
+        default=None, description="its spread over the model's ensemble members"
+    )
+    loss: float | None = Field(default=None, description="the chosen metric's loss of z*")
     candidates_scored: int = 0
     env_samples: int = 0
     elapsed_ms: float = 0.0
@@ -141,7 +159,7 @@ class Selection(Model):
 # --- jobs ----------------------------------------------------------------------------------
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
-JobKind = Literal["pretrain", "finetune", "evaluate"]
+JobKind = Literal["pretrain", "finetune", "evaluate", "fit_dynamics"]
 TERMINAL_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "canceled"})
 
 
@@ -161,7 +179,7 @@ class JobError(Model):
 
 class Job(Model):
     id: str
-    kind: str = Field(description="pretrain | finetune | evaluate")
+    kind: str = Field(description="pretrain | finetune | evaluate | fit_dynamics")
     status: str = Field(description="queued | running | succeeded | failed | canceled")
     params: dict[str, Any] = Field(default_factory=dict)
     attempt: int = Field(default=0, description="Attempts started so far (1 on the first run)")

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from skillmatch_client.types import Job
 
 JOB_COLUMNS = ("id", "kind", "status", "progress", "attempt", "created_at")
-KINDS = ("pretrain", "finetune", "evaluate")
+KINDS = ("pretrain", "finetune", "evaluate", "fit_dynamics")
 STATUSES = ("queued", "running", "succeeded", "failed", "canceled")
 
 

@@ -1,4 +1,4 @@
-"""``/jobs``: submit pretrain / finetune / evaluate jobs, follow and cancel them."""
+"""``/jobs``: submit pretrain / finetune / evaluate / fit_dynamics jobs, follow and cancel them."""
 
 from __future__ import annotations
 
@@ -137,8 +137,8 @@ class Jobs(SyncResource):
         extra_body: Mapping[str, Any] | None = None,
         timeout: T = NOT_GIVEN,
     ) -> Job:
-        """Submit a job (``pretrain`` | ``finetune`` | ``evaluate``): 202 and the queued job.
-        ``extra_body`` is merged into the JSON body.
+        """Submit a job (``pretrain`` | ``finetune`` | ``evaluate`` | ``fit_dynamics``): 202 and
+        the queued job. ``extra_body`` is merged into the JSON body.
 
         Every submission carries an ``Idempotency-Key`` (a fresh one unless you pass yours),
         the same on every retry, so a retried submission never makes two jobs. Pass the same
