@@ -4,8 +4,9 @@
     python bench/fetch_eval.py --task push runs/fetch/push-cic-s0 ...
     python bench/fetch_eval.py --summarize eval-s0.jsonl eval-s1.jsonl ...   # lines -> summary
 
-Goals were fixed before any library was trained and are never used to choose anything.
-Reach: the paper's 4 reference goals clipped to the workspace box of ``fetch_reach`` (what the
+Evaluation goals (the default, ``--goals eval``) were fixed before any library was trained and
+are never used to choose anything; ``--goals dev`` runs 4 other goals per task, the only ones
+design choices (the metric a library recommends) were made on. Reach: the paper's 4 reference goals clipped to the workspace box of ``fetch_reach`` (what the
 arm reaches above the table) plus 4 of ours inside it. Push: 4 block goals on the table.
 The summary is mean ± standard error over libraries (pretraining seeds) of each library's mean
 normalised score (over goals and selection seeds), and the env steps each method used.
@@ -30,11 +31,31 @@ from trainer.spec import compile_task, parse_task
 REACH_REFERENCE = [(1.0, 1.2, 1.0), (0.0, 0.0, 0.5), (1.5, 0.3, 0.45), (1.0, 1.0, 0.5)]
 REACH_OURS = [(1.2, 0.6, 0.6), (1.5, 0.9, 0.8), (1.1, 1.0, 0.45), (1.6, 0.5, 0.7)]
 PUSH_GOALS = [(1.2, 0.55), (1.4, 0.55), (1.2, 0.9), (1.42, 0.88)]
+# Dev goals, for design choices (the recommended metric per env family): fixed before the
+# format-2 libraries were trained, inside the same boxes, none equal to an evaluation goal.
+REACH_DEV = [(1.3, 0.75, 0.55), (1.05, 0.45, 0.8), (1.55, 1.05, 0.6), (1.25, 0.95, 0.95)]
+PUSH_DEV = [(1.3, 0.7), (1.25, 0.8), (1.38, 0.65), (1.32, 0.95)]
 TASKS = {"reach": ("grip", "fetch_reach"), "push": ("block_xy", "fetch_push")}
-METHODS = ("irm_cem", "irm_gd", "irm_random", "env_rollout", "env_cem", "grid", "relabel", "random")
+METHODS = (
+    "default",
+    "irm_cem",
+    "irm_gd",
+    "irm_random",
+    "imagined",
+    "epic+imagined",
+    "env_rollout",
+    "env_cem",
+    "grid",
+    "relabel",
+    "random",
+)
 
 
-def goals_for(task: str, low: torch.Tensor, high: torch.Tensor) -> list[list[float]]:
+def goals_for(
+    task: str, low: torch.Tensor, high: torch.Tensor, dev: bool = False
+) -> list[list[float]]:
+    if dev:
+        return [list(g) for g in (PUSH_DEV if task == "push" else REACH_DEV)]
     if task == "push":
         return [list(g) for g in PUSH_GOALS]
     clipped = [
@@ -71,8 +92,14 @@ def summarize(lines: list[dict]) -> dict:
         },
         "env_steps": {m: max(x["env_steps"][m] for x in lines) for m in methods},
         "spearman_mean": round(statistics.mean(x["spearman"] for x in lines), 3),
+        "spearman_imagined_mean": _mean_or_none([x.get("spearman_imagined") for x in lines]),
         "gap_median": round(statistics.median(x["gap"] for x in lines), 3),
     }
+
+
+def _mean_or_none(xs: list[float | None]) -> float | None:
+    got = [x for x in xs if x is not None]
+    return round(statistics.mean(got), 3) if got else None
 
 
 def main() -> None:
@@ -87,6 +114,7 @@ def main() -> None:
     )
     ap.add_argument("--task", choices=sorted(TASKS))
     ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--goals", choices=["dev", "eval"], default="eval")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
@@ -111,7 +139,7 @@ def main() -> None:
         lib = load_library(path)
         if lib.env.name != env_name:
             raise SystemExit(f"{path} is a {lib.env.name} library, not {env_name}")
-        goals = goals_for(args.task, *lib.env.disc_bounds())
+        goals = goals_for(args.task, *lib.env.disc_bounds(), dev=args.goals == "dev")
         cache = TrajectoryCache(lib)
         for goal in goals:
             task = compile_task(
@@ -125,6 +153,10 @@ def main() -> None:
                 "goal": goal,
                 "gap": round(res["gap"], 4),
                 "spearman": round(res["spearman"], 3),
+                "spearman_imagined": None
+                if res["spearman_imagined"] is None
+                else round(res["spearman_imagined"], 3),
+                "default_metric": res["default_metric"]["metric"],
                 "rollouts_so_far": cache.rollouts,
                 "normalized": {m: round(res["methods"][m]["normalized"], 2) for m in methods},
                 "return_mean": {m: round(res["methods"][m]["return_mean"], 4) for m in methods},

@@ -269,7 +269,13 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p = sub.add_parser("evaluate", help="zero-shot comparison of selection methods on a task")
     p.add_argument("--library", required=True, type=Path)
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
-    p.add_argument("--methods", default=None, help="comma-separated, default: all main methods")
+    p.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated: default (the library's recommended selector), irm_cem, ... "
+        "(IRM with EPIC), imagined, epic+imagined, l1, l2, ... (other metrics, by CEM), grid, "
+        "env_rollout, env_cem, random, relabel; default: the main methods and 'default'",
+    )
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--sampling", default=None)
     p.add_argument("--json", action="store_true")

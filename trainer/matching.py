@@ -294,8 +294,7 @@ def select_for_task(
     """Pick z* (or one z per waypoint segment) for a compiled task."""
     spec = get_method(method)
     spec.check_metric(metric)  # ValueError names the valid ones
-    if metric in MODEL_METRICS:
-        budget = {**spec.model_budget, **budget}
+    budget = {**spec.defaults_for(metric), **budget}  # the model budget under model metrics
     t0 = time.perf_counter()
     lib = matching.library
     low, high = lib.support

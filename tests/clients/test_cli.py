@@ -35,6 +35,11 @@ def test_select_url_goes_through_the_sdk(
     assert code == 0
     sel = json.loads(out)
     assert sel["library"]["ref"] == "planar-default@1" and sel["id"] and sel["skill"]
+    assert (sel["metric"], sel["metric_source"]) == ("imagined", "library")
+    for metric in ("epic", "epic+imagined"):  # --metric round-trips
+        code, out, _ = run(capsys, f"{select} --metric {metric} --json", "--task", json.dumps(TASK))
+        assert code == 0 and json.loads(out)["metric"] == metric
+        assert json.loads(out)["metric_source"] == "request"
     # waypoints, a method and a budget, the task from a file
     task_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"task-{uuid.uuid4().hex[:6]}.json"
     task_file.write_text(
@@ -76,6 +81,9 @@ def test_select_env_url_is_remote_and_local_without(
         code, out, _ = run(capsys, "select --method random --json", *argv)
         local = json.loads(out)
         assert code == 0 and "landscape_url" not in local and local["library_digest"]
+        assert (local["metric"], local["metric_source"]) == ("imagined", "library")
+    code, out, _ = run(capsys, "select --method random --metric epic --json", *argv)
+    assert code == 0 and json.loads(out)["metric"] == "epic"  # --metric applies locally too
 
 
 def test_select_spec_error(server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:

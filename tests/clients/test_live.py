@@ -43,8 +43,16 @@ def test_select_single(client: sm.Client) -> None:
     assert sel.library.ref == "planar-default@1" and sel.library.digest == version.digest
     assert sel.skill is not None and len(sel.skill) == version.skill_dim
     assert all(0.0 <= x <= 1.0 for x in sel.skill)
-    assert sel.method == "cem" and sel.env_samples == 0 and sel.candidates_scored == 5000
+    # No metric: the shipped library's recommendation, with the model budget (CEM 3 x 64).
+    assert (sel.metric, sel.metric_source) == ("imagined", "library") and sel.metric_note
+    assert sel.method == "cem" and sel.env_samples == 0 and sel.candidates_scored == 192
     assert sel.epic_loss is not None and 0.0 <= sel.epic_loss <= 1.0
+    assert sel.imagined_return == pytest.approx(-(sel.loss or 0.0), rel=1e-5)
+    assert sel.imagined_std is not None and sel.imagined_std >= 0.0
+    # The paper's method on request: EPIC's own budget, and the imagined view beside it.
+    epic = client.select(library="planar-default:stable", task=TASK, seed=1, metric="epic")
+    assert (epic.metric, epic.metric_source, epic.candidates_scored) == ("epic", "request", 5000)
+    assert epic.loss == epic.epic_loss and epic.imagined_return is not None
     # the builders give the same selection as the dict
     same = client.select(library="planar-default:stable", task=sm.Reward(TASK["reward"]), seed=1)
     assert same.skill == sel.skill and same.spec_hash == sel.spec_hash

@@ -55,7 +55,7 @@ def test_default_library_registered(client: httpx.Client) -> None:
     assert lib["latest_version"] == 1 and lib["aliases"] == {"stable": 1}
     v = client.get("/libraries/planar-default/versions/1").json()
     assert v["ref"] == "planar-default@1" and v["env"] == "planar" and v["aliases"] == ["stable"]
-    assert len(v["digest"]) == 64 and v["manifest"]["format_version"] == 1
+    assert len(v["digest"]) == 64 and v["manifest"]["format_version"] == 2
     assert client.get("/libraries/planar-default/versions/1/verify").json()["ok"] is True
     page = client.get("/").text
     assert "planar-default" in page and "<table>" in page
@@ -79,7 +79,8 @@ def test_select_resolves_every_ref_form(client: httpx.Client) -> None:
         assert body["library"]["name"] == "planar-default" and body["library"]["version"] == 1
         digests.add(body["library"]["digest"])
         assert body["method"] == "cem" and body["env_samples"] == 0
-        assert body["candidates_scored"] == 5000
+        # the shipped library's recommended metric, with CEM's model budget (3 x 64)
+        assert body["metric"] == "imagined" and body["candidates_scored"] == 192
         assert len(body["skill"]) == skill_dim and all(0.0 <= x <= 1.0 for x in body["skill"])
         assert 0.0 <= body["epic_loss"] <= 1.0 and body["elapsed_ms"] > 0
         assert len(body["spec_hash"]) == 64 and body["skills"] is None

@@ -183,3 +183,29 @@ def test_cli_select_reports_spec_errors(tiny_library_path: Path) -> None:
     bad = {"reward": "-dist(pso, [1, 2])"}
     out = _select_cli(tiny_library_path, bad)
     assert out.returncode != 0 and "pos" in out.stderr
+
+
+def test_cli_evaluate_takes_the_default_and_the_model_metrics(tiny_library_path: Path) -> None:
+    methods = "default,imagined,epic+imagined,relabel"
+    out = run_cli(
+        "evaluate",
+        "--library",
+        str(tiny_library_path),
+        "--task",
+        json.dumps(GOAL),
+        "--methods",
+        methods,
+        "--seeds",
+        "1",
+        "--json",
+        "--no-progress",
+    )
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert list(res["methods"]) == methods.split(",")
+    assert all(isinstance(v["normalized"], float) for v in res["methods"].values())
+    assert all(v["env_steps"] == 0 for v in res["methods"].values())
+    assert -1.0 <= res["spearman"] <= 1.0 and -1.0 <= res["spearman_imagined"] <= 1.0
+    # 'default' is CEM on the metric the library's manifest resolves to, and says which.
+    assert res["default_metric"]["metric"] in ("imagined", "epic")
+    assert res["default_metric"]["metric_source"] in ("library", "fallback")

@@ -146,9 +146,20 @@ def test_pretraining_keeps_model_data_and_fits_a_dynamics_model(tiny_library) ->
     assert m["dynamics"]["config"]["steps"] == m["hyperparameters"]["dynamics_steps"]
 
 
-def test_format_1_libraries_still_load_without_model_data() -> None:
+def test_format_1_libraries_still_load_without_model_data(old_library_path: Path) -> None:
+    from trainer.library import load_library
+
+    lib = load_library(old_library_path)
+    assert lib.manifest["format_version"] == 1 and lib.transitions == {} and lib.dynamics is None
+    assert not lib.has_model and lib.replay  # it still serves EPIC and Relabel
+
+
+def test_the_shipped_planar_library_carries_a_trusted_model() -> None:
     from trainer.assets import default_library_path
+    from trainer.default_metric import resolve_metric
     from trainer.library import load_library
 
     lib = load_library(default_library_path("planar"))
-    assert lib.manifest["format_version"] == 1 and lib.transitions == {} and lib.dynamics is None
+    assert lib.manifest["format_version"] == 2 and lib.has_model
+    assert resolve_metric(lib.manifest).to_dict()["metric_source"] == "library"
+    assert resolve_metric(lib.manifest).metric == lib.manifest["selection"]["recommended_metric"]

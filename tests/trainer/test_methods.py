@@ -67,7 +67,9 @@ def test_everything_else_derives_from_the_registry() -> None:
     assert {m.eval_name for m in METHODS.values() if m.in_default_eval} <= set(DEFAULT_METHODS)
     req = SelectRequest.model_json_schema()["properties"]
     assert tuple(req["method"]["enum"]) == METHOD_NAMES
-    assert tuple(req["metric"]["enum"]) == METRICS
+    assert tuple(req["metric"]["anyOf"][0]["enum"]) == METRICS  # optional: the library's
+    fin_metric = FinetuneParams.model_json_schema()["properties"]["metric"]["anyOf"][0]
+    assert tuple(fin_metric["enum"]) == METRICS
     assert set(Budget.model_fields) == set(budget_params())
     fin = FinetuneParams.model_json_schema()["properties"]["method"]["anyOf"][0]
     assert tuple(fin["enum"]) == METHOD_NAMES
@@ -89,6 +91,15 @@ def test_metrics_and_eval_budget_come_from_the_entry() -> None:
     gd = METHODS["gd"]
     assert {k: getattr(EvalBudget(gd_steps=7), f) for k, f in gd.eval_budget} == {"steps": 7}
     assert all(not m.eval_budget for m in METHODS.values() if m.name != "gd")
+
+
+def test_model_metrics_default_to_the_model_budget() -> None:
+    cem = METHODS["cem"]
+    assert cem.defaults_for("epic") == cem.defaults()
+    small = cem.defaults_for("imagined")
+    assert small == cem.defaults_for("epic+imagined") == {**cem.defaults(), **cem.model_budget}
+    assert small["samples"] * small["iterations"] < cem.defaults()["samples"]
+    cem.check_budget(dict(cem.model_budget))  # within the request bounds
     assert "no env samples" in METHODS["random"].describe()
 
 
