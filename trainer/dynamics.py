@@ -19,7 +19,7 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from trainer.agents.nets import BoxNormalizer, mlp
+from trainer.agents.nets import BoxNormalizer, fold_input_affine, mlp
 
 log = logging.getLogger(__name__)
 
@@ -105,21 +105,31 @@ class DynamicsEnsemble(nn.Module):
 
     def stepper(self) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
         """``forward`` with the members' weights stacked once: every layer is one batched
-        matrix product over the members (an imagined rollout calls it at every step)."""
+        matrix product over the members, the observation box is folded into the first layer
+        and the Δ scale into the last (an imagined rollout calls it at every step)."""
         layers = [[m for m in net.children() if isinstance(m, nn.Linear)] for net in self.nets]
-        weights = [torch.stack([ls[i].weight.T for ls in layers]) for i in range(len(layers[0]))]
-        biases = [
-            torch.stack([ls[i].bias for ls in layers])[:, None] for i in range(len(layers[0]))
+        o = self.shape.obs_dim
+        affine = self.normalize_obs.affine()
+        firsts = [fold_input_affine(ls[0], *affine, slice(0, o)) for ls in layers]
+        w_obs = torch.stack([w for w, _ in firsts])
+        b_first = torch.stack([b for _, b in firsts])[:, None]
+        w_act = torch.stack([ls[0].weight[:, o:].T for ls in layers])
+        mid = [
+            (
+                torch.stack([ls[i].weight.T for ls in layers]),
+                torch.stack([ls[i].bias for ls in layers])[:, None],
+            )
+            for i in range(1, len(layers[0]) - 1)
         ]
         scale = self.delta_scale
+        w_last = torch.stack([ls[-1].weight.T * scale for ls in layers])
+        b_last = torch.stack([ls[-1].bias * scale for ls in layers])[:, None]
 
         def step(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-            h = torch.cat([self.normalize_obs(obs), action], dim=-1)
-            for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
-                h = torch.baddbmm(b, h, w)
-                if i < len(weights) - 1:
-                    h = h.relu_()
-            return obs + h * scale
+            h = torch.baddbmm(torch.baddbmm(b_first, obs, w_obs), action, w_act).relu_()
+            for w, b in mid:
+                h = torch.baddbmm(b, h, w).relu_()
+            return torch.baddbmm(obs + b_last, h, w_last)
 
         return step
 

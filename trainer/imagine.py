@@ -48,9 +48,9 @@ def imagine_states(
     # Batched fast paths where the model and the actor offer them (same functions).
     step = model.stepper() if isinstance(model, DynamicsEnsemble) else model
     for seg, n in enumerate(steps):
-        act = actor.for_skills(skills[:, seg].repeat_interleave(s, dim=0))
+        act = actor.for_skills(skills[:, seg].repeat_interleave(s, dim=0), repeat=e)
         for _ in range(n):
-            x = step(x, act(x))
+            x = step(x, act(x.reshape(e * k * s, -1)).view(e, k * s, -1))
             states.append(x)
     return torch.stack(states, dim=2).reshape(e, k, s, len(states), -1)
 

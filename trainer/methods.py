@@ -185,16 +185,16 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
             BudgetParam("elites", int, ge=1, le=20_000, help="cem (<= samples)"),
         ),
         "cross-entropy method on the loss (5 x 1000 samples, 100 elites; under a model metric "
-        "3 x 64, 8 elites)",
+        "4 x 40, 5 elites)",
         cross_check=_cem_elites,
-        model_budget={"iterations": 3, "samples": 64, "elites": 8},
+        model_budget={"iterations": 4, "samples": 40, "elites": 5},
     ),
     SelectionMethod(
         "random",
         "trainer.select:select_random",
         (BudgetParam("n_candidates", int, ge=1, le=100_000),),
-        "the best of n uniform candidates (5000; under a model metric 192)",
-        model_budget={"n_candidates": 192},
+        "the best of n uniform candidates (5000; under a model metric 160)",
+        model_budget={"n_candidates": 160},
     ),
     SelectionMethod(
         "gd",

@@ -43,9 +43,9 @@ def test_select_single(client: sm.Client) -> None:
     assert sel.library.ref == "planar-default@1" and sel.library.digest == version.digest
     assert sel.skill is not None and len(sel.skill) == version.skill_dim
     assert all(0.0 <= x <= 1.0 for x in sel.skill)
-    # No metric: the shipped library's recommendation, with the model budget (CEM 3 x 64).
+    # No metric: the shipped library's recommendation, with the model budget (CEM 4 x 40).
     assert (sel.metric, sel.metric_source) == ("imagined", "library") and sel.metric_note
-    assert sel.method == "cem" and sel.env_samples == 0 and sel.candidates_scored == 192
+    assert sel.method == "cem" and sel.env_samples == 0 and sel.candidates_scored == 160
     assert sel.epic_loss is not None and 0.0 <= sel.epic_loss <= 1.0
     assert sel.imagined_return == pytest.approx(-(sel.loss or 0.0), rel=1e-5)
     assert sel.imagined_std is not None and sel.imagined_std >= 0.0

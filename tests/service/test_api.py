@@ -79,8 +79,8 @@ def test_select_resolves_every_ref_form(client: httpx.Client) -> None:
         assert body["library"]["name"] == "planar-default" and body["library"]["version"] == 1
         digests.add(body["library"]["digest"])
         assert body["method"] == "cem" and body["env_samples"] == 0
-        # the shipped library's recommended metric, with CEM's model budget (3 x 64)
-        assert body["metric"] == "imagined" and body["candidates_scored"] == 192
+        # the shipped library's recommended metric, with CEM's model budget (4 x 40)
+        assert body["metric"] == "imagined" and body["candidates_scored"] == 160
         assert len(body["skill"]) == skill_dim and all(0.0 <= x <= 1.0 for x in body["skill"])
         assert 0.0 <= body["epic_loss"] <= 1.0 and body["elapsed_ms"] > 0
         assert len(body["spec_hash"]) == 64 and body["skills"] is None

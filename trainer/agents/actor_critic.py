@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from trainer.agents.nets import BoxNormalizer, center_skill, mlp
+from trainer.agents.nets import BoxNormalizer, center_skill, fold_input_affine, mlp
 
 
 @dataclass(frozen=True)
@@ -40,17 +40,26 @@ class SkillActor(nn.Module):
     def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(torch.cat([self.normalize_obs(obs), center_skill(z)], dim=-1)))
 
-    def for_skills(self, z: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
-        """obs -> pi(obs, z) for fixed skills z (..., d): the skill's share of the first layer
-        is computed once, not at every step of a rollout (the same function as ``forward``)."""
-        first, rest = self.net[0], self.net[1:]
-        assert isinstance(first, nn.Linear)
+    def for_skills(
+        self, z: torch.Tensor, repeat: int = 1
+    ) -> Callable[[torch.Tensor], torch.Tensor]:
+        """obs (repeat * N, o) -> pi(obs, z) for N fixed skills z (N, d), each repeated
+        ``repeat`` times (row r * N + i has skill i). The same function as ``forward``, with
+        the skill's share of the first layer computed once and the observation box folded into
+        it: a rollout calls it at every step, where the per-call overhead dominates."""
+        layers = [m for m in self.net.children() if isinstance(m, nn.Linear)]
+        first, hidden, last = layers[0], layers[1:-1], layers[-1]
         o = self.shape.obs_dim
-        skill_part = center_skill(z) @ first.weight[:, o:].T + first.bias
-        w_obs = first.weight[:, :o]
+        w_obs, bias = fold_input_affine(first, *self.normalize_obs.affine(), slice(0, o))
+        skill_part = (center_skill(z) @ first.weight[:, o:].T + bias).repeat(repeat, 1)
+        hidden_t = [(m.weight.T, m.bias) for m in hidden]
+        last_t = (last.weight.T, last.bias)
 
         def act(obs: torch.Tensor) -> torch.Tensor:
-            return torch.tanh(rest(skill_part + self.normalize_obs(obs) @ w_obs.T))
+            h = torch.addmm(skill_part, obs, w_obs).relu_()
+            for w, b in hidden_t:
+                h = torch.addmm(b, h, w).relu_()
+            return torch.addmm(last_t[1], h, last_t[0]).tanh_()
 
         return act
 

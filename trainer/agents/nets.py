@@ -29,6 +29,20 @@ class BoxNormalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
 
+    def affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(scale, shift) with forward(x) = x * scale + shift, to fold into a following layer."""
+        scale = 2.0 / (self.high - self.low)
+        return scale, -1.0 - self.low * scale
+
+
+def fold_input_affine(
+    linear: nn.Linear, scale: torch.Tensor, shift: torch.Tensor, columns: slice
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (weight.T, bias) of ``linear`` taking raw inputs where it took x * scale + shift on
+    its input ``columns``: W (x s + c) + b = (W s) x + (W c + b)."""
+    w = linear.weight[:, columns]
+    return (w * scale).T, linear.bias + w @ shift
+
 
 def center_skill(z: torch.Tensor) -> torch.Tensor:
     """Skills live in [0, 1]^d; networks see them in [-1, 1]^d.
