@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded defaults: start the service (SQLite, local artifact store,
-# in-process worker, shipped default library), do a real /select, print z* and the EPIC loss.
+# in-process worker, shipped default library), do a real /select, print z*, the metric the
+# library recommends and both views of the pick (EPIC loss, imagined return).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -20,4 +21,4 @@ body='{"library": "planar-default:stable", "method": "cem",
        "task": {"goal": {"feature": "pos", "target": [100, -100]}}}'
 echo "POST /select $body"
 curl -fsS -X POST "http://127.0.0.1:$PORT/select" -H 'content-type: application/json' -d "$body" \
-  | $BIN/python -c 'import json,sys; r=json.load(sys.stdin); print(json.dumps({k: r.get(k) for k in ("skill","epic_loss","method","candidates_scored","env_samples","elapsed_ms","library","id") if k in r}, indent=2))'
+  | $BIN/python -c 'import json,sys; r=json.load(sys.stdin); print(json.dumps({k: r.get(k) for k in ("skill","metric","metric_source","metric_note","epic_loss","imagined_return","imagined_std","method","candidates_scored","env_samples","elapsed_ms","library","id") if k in r}, indent=2))'
