@@ -9,8 +9,9 @@ config and held-out errors (manifest ``dynamics``); the metric recommendation th
 (``selection``, ``trainer.default_metric``); and its parent (``parent``: the parent's digest,
 ``"fit": "dynamics"``). Everything else in the manifest is carried over.
 
-A DADS library has no ensemble to fit (its skill dynamics is its model), and a library that
-stores no transitions (format 1) has nothing to fit one on: both are ``CannotFitModel``.
+A DADS library gets an ensemble the same way (its skill dynamics can imagine alone, but the
+ensemble with the policy predicts better; docs/decisions.md). A library that stores no
+transitions (format 1) has nothing to fit one on: ``CannotFitModel``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ DEFAULT_STEPS = 2_000  # gradient steps per member, as pretraining's dynamics_st
 FIT = "dynamics"  # what a derived version fitted anew (its manifest's parent.fit)
 
 # CannotFitModel codes (the service answers them with a 409 of the same code).
-DADS_LIBRARY = "dads_library"
 TRANSITIONS_MISSING = "transitions_missing"
 TRANSITIONS_INVALID = "transitions_invalid"
 UNSUPPORTED_ALGO = "unsupported_algo"
@@ -57,13 +57,7 @@ def check_fittable(manifest: dict[str, Any], name: str = "the library") -> None:
     """Raise ``CannotFitModel`` unless a dynamics model can be fitted for the version whose
     manifest this is (``name`` names it in the message). Reads the manifest only."""
     algo = manifest.get("algo", "cic")
-    if algo == "dads":
-        raise CannotFitModel(
-            DADS_LIBRARY,
-            f"{name} is a DADS library: its skill dynamics is already its model (the imagined "
-            "metrics use it); there is no dynamics ensemble to fit",
-        )
-    if algo != "cic":
+    if algo not in ("cic", "dads"):
         raise CannotFitModel(UNSUPPORTED_ALGO, f"{name}: no dynamics model for algo {algo!r}")
     if TRANSITIONS not in manifest.get("files", {}):
         fmt = manifest.get("format_version")

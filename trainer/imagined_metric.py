@@ -1,10 +1,10 @@
 """The model-based metrics of a library: the return a skill earns inside its model.
 
 ``imagined``: minus the imagined return. ``epic+imagined``: EPIC's best candidates of each batch
-re-ranked by the imagined return. A CIC library of format 2 stores a dynamics ensemble fitted on
+re-ranked by the imagined return. A library of format 2 stores a dynamics ensemble fitted on
 its pretraining transitions and the env's reset observations (trainer.library): the skill's
-policy acts inside the ensemble. A DADS library of format 2 needs no separate model: its skill
-dynamics q(s' - s | s, z) predicts the skill's feature trajectory directly (DADS's own planner).
+policy acts inside the ensemble. A DADS library without an ensemble imagines with its skill
+dynamics q(s' - s | s, z) alone, which predicts the skill's feature trajectory (DADS's planner).
 Older libraries cannot serve these metrics: ``MissingModelData`` names what is missing and the fix.
 """
 
@@ -33,12 +33,16 @@ class MissingModelData(ValueError):
 class Imagination:
     """Where a library imagines skills: its start states and how it rolls a skill out.
 
-    States live in the model's own space: full observations for a CIC library's ensemble,
-    discriminator features for DADS's skill dynamics.
+    States live in the model's own space: full observations for an ensemble, discriminator
+    features for DADS's skill dynamics.
     """
 
     library: SkillLibrary
     reset: torch.Tensor  # (S, model state dim): the distinct start states
+
+    @property
+    def by_skill_dynamics(self) -> bool:
+        return self.library.dynamics is None
 
     @property
     def members(self) -> int:
@@ -50,13 +54,13 @@ class Imagination:
     ) -> torch.Tensor:
         """(E, K, S, sum(steps) + 1, state dim) for skills (K, segments, d)."""
         lib = self.library
-        if isinstance(lib.discriminator, SkillDynamics):
-            return imagine_skill_features(lib.discriminator, start, skills, steps)
-        assert lib.dynamics is not None
-        return imagine_states(lib.dynamics, lib.actor, start, skills, steps)
+        if lib.dynamics is not None:
+            return imagine_states(lib.dynamics, lib.actor, start, skills, steps)
+        assert isinstance(lib.discriminator, SkillDynamics)
+        return imagine_skill_features(lib.discriminator, start, skills, steps)
 
     def features(self, states: torch.Tensor) -> torch.Tensor:
-        if isinstance(self.library.discriminator, SkillDynamics):
+        if self.by_skill_dynamics:
             return states
         return self.library.env.disc_state(states)
 
@@ -85,7 +89,7 @@ def imagination(library: SkillLibrary) -> Imagination:
     """The library's imagination, or MissingModelData naming what it lacks."""
     reset = library.transitions.get("reset_obs")
     is_dads = isinstance(library.discriminator, SkillDynamics)
-    if reset is None or (not is_dads and (not library.has_model or library.dynamics is None)):
+    if reset is None or (not is_dads and library.dynamics is None):
         needs = (
             "the env's reset states" if is_dads else "a dynamics model and the env's reset states"
         )
@@ -96,7 +100,8 @@ def imagination(library: SkillLibrary) -> Imagination:
             "or use metric 'epic'"
         )
     reset = torch.unique(reset, dim=0)
-    return Imagination(library, library.env.disc_state(reset) if is_dads else reset)
+    by_features = library.dynamics is None  # DADS's skill dynamics, on features
+    return Imagination(library, library.env.disc_state(reset) if by_features else reset)
 
 
 def imagined_loss(

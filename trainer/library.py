@@ -205,11 +205,11 @@ def write_library(
 
 
 def manifest_has_model(manifest: dict[str, Any]) -> bool:
-    """Whether a version can serve the imagined metrics: a CIC library with a dynamics model, or
-    a DADS library (its skill dynamics is the model) that stores the env's reset states."""
+    """Whether a version can serve the imagined metrics: a library with a dynamics ensemble, or
+    a DADS library (its skill dynamics can imagine alone) that stores the env's reset states."""
     files = manifest.get("files", {})
-    if manifest.get("algo", "cic") == "dads":
-        return TRANSITIONS in files
+    if manifest.get("algo", "cic") == "dads" and TRANSITIONS in files:
+        return True
     return DYNAMICS in files
 
 

@@ -147,9 +147,10 @@ def model_r2(
 def fit_library_dynamics(
     cfg: PretrainConfig, spec: EnvSpec, transitions: dict[str, torch.Tensor]
 ) -> tuple[DynamicsEnsemble, dict[str, Any]] | None:
-    """The dynamics ensemble of a CIC library, fitted on its kept transitions (DADS libraries
-    have their own skill dynamics), with the manifest entry that records the fit."""
-    if cfg.algo == "dads" or not cfg.dynamics_steps or not transitions:
+    """The dynamics ensemble of a library, fitted on its kept transitions, with the manifest
+    entry that records the fit. DADS libraries get one too: their skill dynamics can imagine a
+    skill alone, but the ensemble with the policy predicts far better (docs/decisions.md)."""
+    if not cfg.dynamics_steps or not transitions:
         return None
     fit_cfg = DynamicsConfig(steps=cfg.dynamics_steps, seed=cfg.seed)
     low, high = spec.obs_bounds()

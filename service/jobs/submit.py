@@ -92,7 +92,7 @@ def _fit_dynamics_params(
     session: Session, p: FitDynamicsParams, params: dict[str, Any]
 ) -> dict[str, Any]:
     """The library pinned, a model fittable for it (else 409 with ``CannotFitModel``'s code:
-    ``dads_library``, ``transitions_missing``), the new version's library name resolved."""
+    ``transitions_missing``), the new version's library name resolved."""
     row = registry.resolve(session, p.library)
     try:
         check_fittable(row.manifest, p.library)

@@ -52,15 +52,11 @@ def test_submit_refuses_what_cannot_be_fitted(
     c: httpx.Client, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
     from tests.trainer.conftest import format1_copy
-    from trainer.train_library import make_config, train_library
 
     tmp = tmp_path_factory.mktemp("fit-refused")
-    dads = make_config("dads", "planar", steps=2048, learning_starts=512, model_transitions=512)
-    register(c, "tiny-dads", train_library(dads, tmp / "dads")[0])
     register(c, "tiny-old", format1_copy(tiny_library_path, tmp / "old"))
     for body, status, code, needle in (
         (fit_body(library="nope"), 404, "library_not_found", "nope"),
-        (fit_body(library="tiny-dads"), 409, "dads_library", "skill dynamics is already"),
         (fit_body(library="tiny-old@1"), 409, "transitions_missing", "pretrain it again"),
         (fit_body(steps=10**6), 422, "validation_error", "50000"),
         (fit_body(steps=0), 422, "validation_error", "steps"),

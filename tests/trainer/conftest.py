@@ -85,9 +85,11 @@ def old_library_path(tiny_library_path: Path, tmp_path_factory: pytest.TempPathF
 
 @pytest.fixture(scope="session")
 def tiny_dads_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real (tiny-budget) DADS library of format 2."""
+    """A real (tiny-budget) DADS library of format 2 without an ensemble: it imagines with its
+    skill dynamics alone."""
     from trainer.pretrain_dads import DADSConfig
 
     out = tmp_path_factory.mktemp("libs") / "tiny-dads"
-    path, _ = train_library(DADSConfig(seed=0, **{**TINY, "steps": 12_800}), out)
+    cfg = DADSConfig(seed=0, **{**TINY, "steps": 12_800, "dynamics_steps": 0})
+    path, _ = train_library(cfg, out)
     return path

@@ -12,7 +12,6 @@ from safetensors.torch import load_file
 from trainer import cli
 from trainer.default_metric import selection_entry
 from trainer.fit_model import (
-    DADS_LIBRARY,
     FIT,
     TRANSITIONS_MISSING,
     CannotFitModel,
@@ -72,16 +71,25 @@ def test_a_stopped_fit_writes_nothing(tiny_library_path: Path, tmp_path: Path) -
     assert list(tmp_path.iterdir()) == []
 
 
-def test_dads_and_format_1_libraries_are_refused(
-    tiny_dads_library_path: Path, old_library_path: Path, tmp_path: Path
-) -> None:
-    with pytest.raises(CannotFitModel, match="skill dynamics is already its model") as dads:
-        fit_library_model(tiny_dads_library_path, tmp_path / "a")
-    assert dads.value.code == DADS_LIBRARY and isinstance(dads.value, ValueError)
+def test_format_1_libraries_are_refused(old_library_path: Path, tmp_path: Path) -> None:
     with pytest.raises(CannotFitModel, match="format 1 .*pretrain it again") as old:
         fit_library_model(old_library_path, tmp_path / "b")
-    assert old.value.code == TRANSITIONS_MISSING
+    assert old.value.code == TRANSITIONS_MISSING and isinstance(old.value, ValueError)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_dads_library_gets_an_ensemble_beside_its_skill_dynamics(
+    tiny_dads_library_path: Path, tmp_path: Path
+) -> None:
+    from trainer.imagined_metric import imagination
+
+    before = load_library(tiny_dads_library_path)
+    assert before.dynamics is None and imagination(before).by_skill_dynamics
+    path, report = fit_library_model(tiny_dads_library_path, tmp_path / "dads", steps=STEPS)
+    after = load_library(path)
+    assert after.dynamics is not None and not imagination(after).by_skill_dynamics
+    assert after.manifest["parent"]["digest"] == before.digest
+    assert after.manifest["selection"]["model_error"] == pytest.approx(1 - report.r2, abs=1e-6)
 
 
 def test_a_format_2_library_without_transitions_is_refused() -> None:
