@@ -166,9 +166,16 @@ class FitReport:
         return asdict(self)
 
 
-def dynamics_entry(cfg: DynamicsConfig, report: FitReport) -> dict[str, Any]:
-    """The manifest's ``dynamics`` entry of a fitted model: its fit config and held-out errors."""
-    return {"config": asdict(cfg), "held_out": report.to_dict()}
+def dynamics_entry(
+    cfg: DynamicsConfig, report: FitReport, multi_step: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The manifest's ``dynamics`` entry of a fitted model: its fit config, held-out one-step
+    errors and, where measured, its multi-step error on fresh rollouts
+    (``trainer.imagine.rollout_error``)."""
+    entry: dict[str, Any] = {"config": asdict(cfg), "held_out": report.to_dict()}
+    if multi_step is not None:
+        entry["multi_step"] = dict(multi_step)
+    return entry
 
 
 def fit_dynamics(

@@ -24,6 +24,7 @@ from typing import Any
 
 from trainer.default_metric import selection_entry
 from trainer.dynamics import DynamicsConfig, FitProgressFn, FitReport, dynamics_entry, fit_dynamics
+from trainer.imagine import rollout_error
 from trainer.library import (
     DYNAMICS,
     FORMAT_VERSION,
@@ -110,7 +111,9 @@ def fit_library_model(
     derived.update(
         format_version=FORMAT_VERSION,
         networks={**lib.manifest["networks"], "dynamics": asdict(model.shape)},
-        dynamics=dynamics_entry(cfg, report),
+        dynamics=dynamics_entry(
+            cfg, report, rollout_error(model, lib.actor, lib.env, seed=cfg.seed)
+        ),
         selection=selection_entry(lib.env.name, lib.algo, report.r2),
         parent={"digest": lib.digest, "fit": FIT, "created_at": lib.manifest.get("created_at")},
         created_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -18,6 +18,7 @@ from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.dynamics import Dynamics, DynamicsEnsemble
 from trainer.envs import EnvSpec, TaskReward
+from trainer.rollout import rollout_skills
 
 
 @dataclass
@@ -135,3 +136,30 @@ def skill_dynamics_r2(
     sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
     sse = float(((pred - delta) ** 2).sum())
     return 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else float("-inf"))
+
+
+@torch.no_grad()
+def rollout_error(
+    model: Dynamics, actor: SkillActor, spec: EnvSpec, n_skills: int = 32, seed: int = 0
+) -> dict[str, float | int]:
+    """The model's multi-step error on fresh rollouts: ``n_skills`` random skills run for the
+    env's horizon in the env and, from the same start states, inside the model (its members'
+    mean). Errors are RMSEs in the discriminator's features (the units task rewards see): at
+    the last step (where a skill stops, which sets most of a goal task's return) and over all
+    steps. Costs ``n_skills * horizon`` env steps, at pretraining or fitting time."""
+    z = torch.rand(n_skills, actor.shape.skill_dim, generator=torch.Generator().manual_seed(seed))
+    full = rollout_skills(actor, spec, z)  # (K, T + 1, o), from the env's reset states
+    real, start = spec.disc_state(full), full[:, 0]
+    e, x = model.members, start.expand(model.members, -1, -1)
+    imagined = [start]
+    for _ in range(spec.horizon):
+        x = model(x, actor(x, z.expand(e, -1, -1)))
+        imagined.append(x.mean(dim=0))
+    fake = spec.disc_state(torch.stack(imagined, dim=1))
+    err = ((fake - real) ** 2).sum(dim=-1)  # (K, T + 1)
+    return {
+        "skills": n_skills,
+        "steps": spec.horizon,
+        "endpoint_rmse": round(float(err[:, -1].mean().sqrt()), 6),
+        "path_rmse": round(float(err.mean().sqrt()), 6),
+    }

@@ -8,11 +8,12 @@ from typing import Any
 
 import torch
 
+from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.default_metric import selection_entry
 from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, dynamics_entry, fit_dynamics
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.imagine import skill_dynamics_r2
+from trainer.imagine import rollout_error, skill_dynamics_r2
 from trainer.library import write_library
 from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn
 from trainer.pretrain_cic import CICConfig, pretrain_cic
@@ -101,7 +102,7 @@ def train_library(
         raise InterruptedError("pretraining was stopped before it finished")
     last = result.metrics[-1] if result.metrics else {}
     spec = get_env_spec(cfg.env)
-    dynamics = fit_library_dynamics(cfg, spec, result.transitions)
+    dynamics = fit_library_dynamics(cfg, spec, result.transitions, result.actor)
     r2 = model_r2(cfg, spec, result, dynamics)
     path = write_library(
         out,
@@ -145,7 +146,7 @@ def model_r2(
 
 
 def fit_library_dynamics(
-    cfg: PretrainConfig, spec: EnvSpec, transitions: dict[str, torch.Tensor]
+    cfg: PretrainConfig, spec: EnvSpec, transitions: dict[str, torch.Tensor], actor: SkillActor
 ) -> tuple[DynamicsEnsemble, dict[str, Any]] | None:
     """The dynamics ensemble of a library, fitted on its kept transitions, with the manifest
     entry that records the fit. DADS libraries get one too: their skill dynamics can imagine a
@@ -156,4 +157,4 @@ def fit_library_dynamics(
     low, high = spec.obs_bounds()
     t = transitions
     model, report = fit_dynamics(t["obs"], t["action"], t["next_obs"], low, high, fit_cfg)
-    return model, dynamics_entry(fit_cfg, report)
+    return model, dynamics_entry(fit_cfg, report, rollout_error(model, actor, spec, seed=cfg.seed))

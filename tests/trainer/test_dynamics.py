@@ -11,6 +11,7 @@ from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, fit_dynamics, mul
 from trainer.envs import PLANAR
 from trainer.envs.planar import planar_step
 from trainer.imagine import imagine_states, imagined_returns
+from trainer.library import SkillLibrary
 from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
 from trainer.spec import compile_task
 
@@ -148,3 +149,15 @@ def test_skill_dynamics_imagine_their_most_likely_component() -> None:
     torch.testing.assert_close(states[0], want.expand(4, -1, -1, -1))
     s = torch.rand(16, 2)
     assert skill_dynamics_r2(dyn, s, s + step, torch.rand(16, 3)) == 1.0
+
+
+def test_the_multi_step_error_is_zero_for_an_exact_model_and_recorded_at_pretraining(
+    tiny_library: SkillLibrary,
+) -> None:
+    from trainer.imagine import rollout_error
+
+    exact = rollout_error(ExactPlanar(), tiny_library.actor, tiny_library.env, n_skills=4)
+    assert exact["endpoint_rmse"] == exact["path_rmse"] == 0.0
+    assert exact["steps"] == tiny_library.env.horizon
+    multi = tiny_library.manifest["dynamics"]["multi_step"]
+    assert multi["skills"] == 32 and multi["endpoint_rmse"] > 0.0 and multi["path_rmse"] > 0.0
