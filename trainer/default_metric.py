@@ -23,11 +23,12 @@ from trainer.methods import EPIC, IMAGINED
 MAX_MODEL_ERROR = 0.3
 
 # The recommended metric per (env, algo), measured on each family's dev goals only
-# (docs/benchmarks.md, "Imagined returns"). Anything else recommends the paper's EPIC.
+# (docs/benchmarks.md, "Zero-shot selection by imagined return"). Fetch Push stays with the
+# paper's EPIC: its push-level model is poor (R^2 0.45) and EPIC scored higher on its dev goals.
+# Anything not listed recommends EPIC.
 RECOMMENDED: Mapping[tuple[str, str], str] = {
     ("planar", "cic"): IMAGINED,
     ("fetch_reach", "cic"): IMAGINED,
-    ("fetch_push", "cic"): IMAGINED,
     ("fetch_reach", "dads"): IMAGINED,
     ("planar", "dads"): IMAGINED,
 }

@@ -53,6 +53,7 @@ def test_the_recommendation_needs_a_model() -> None:
     assert entry["recommended_metric"] == "imagined"
     assert entry["model_error"] == pytest.approx(0.01)
     assert selection_entry("some_env", "cic", 0.99)["recommended_metric"] == "epic"
+    assert selection_entry("fetch_push", "cic", 0.99)["recommended_metric"] == "epic"  # dev goals
 
 
 def test_pretraining_records_the_recommendation(
