@@ -98,6 +98,26 @@ def fresh_output(ctx: JobContext, name: str) -> Path:
     return out
 
 
+def register_result(
+    ctx: JobContext, name: str, artifact: Path, **lineage: Any
+) -> RegisteredVersion:
+    """The job's artifact registered once (``register_fenced``), its lineage naming the job and
+    ``lineage``'s entries; the work directory is removed afterwards."""
+    ctx.check_stop()
+    head = {
+        "job_id": ctx.job_id,
+        "kind": ctx.claimed.kind,
+        "attempt": ctx.attempt,
+        "params": ctx.params,
+    }
+    reg = register_fenced(
+        ctx, name, artifact, {**head, **lineage}, ctx.params.get("description", "")
+    )
+    ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
+    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    return reg
+
+
 def register_fenced(
     ctx: JobContext, name: str, artifact: Path, lineage: dict[str, Any], description: str
 ) -> RegisteredVersion:
@@ -114,16 +134,23 @@ def register_fenced(
         )
 
 
-def _version_result(
-    name: str, version: int, digest: str, created: bool, manifest: dict[str, Any]
-) -> dict[str, Any]:
-    training = manifest.get("training", {})
+def _registered(name: str, version: int, digest: str, created: bool) -> dict[str, Any]:
+    """The head of a job result that registered (or found) a library version."""
     return {
         "library": name,
         "version": version,
         "ref": f"{name}@{version}",
         "digest": digest,
         "created": created,
+    }
+
+
+def _version_result(
+    name: str, version: int, digest: str, created: bool, manifest: dict[str, Any]
+) -> dict[str, Any]:
+    training = manifest.get("training", {})
+    return {
+        **_registered(name, version, digest, created),
         "env": manifest.get("env"),
         "skill_dim": manifest.get("skill_dim"),
         "env_steps": training.get("env_steps"),
@@ -176,18 +203,8 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             ctx.check_stop()
             raise
         ctx.log(f"trained: {res.env_steps} env steps, {res.updates} updates in {res.wall_s:.1f} s")
-    ctx.check_stop()
     manifest, _ = read_manifest(artifact)
-    lineage = {
-        "job_id": ctx.job_id,
-        "kind": "pretrain",
-        "attempt": ctx.attempt,
-        "params": ctx.params,
-        "training": manifest.get("training", {}),
-    }
-    reg = register_fenced(ctx, name, artifact, lineage, ctx.params.get("description", ""))
-    ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
-    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    reg = register_result(ctx, name, artifact, training=manifest.get("training", {}))
     return _version_result(reg.library, reg.version, reg.digest, reg.created, manifest)
 
 
@@ -337,11 +354,7 @@ def _fit_result(
 ) -> dict[str, Any]:
     dynamics = manifest.get("dynamics", {})
     return {
-        "library": name,
-        "version": version,
-        "ref": f"{name}@{version}",
-        "digest": digest,
-        "created": created,
+        **_registered(name, version, digest, created),
         "parent": parent,
         "config": dynamics.get("config"),
         "held_out": dynamics.get("held_out"),
@@ -392,17 +405,6 @@ def run_fit_dynamics(ctx: JobContext) -> dict[str, Any]:
             f"({report.n_train} train / {report.n_holdout} held-out transitions, "
             f"{report.wall_s:.1f} s)"
         )
-    ctx.check_stop()
     manifest, _ = read_manifest(artifact)
-    lineage = {
-        "job_id": ctx.job_id,
-        "kind": "fit_dynamics",
-        "attempt": ctx.attempt,
-        "params": ctx.params,
-        "parent": parent,
-        "dynamics": manifest.get("dynamics", {}),
-    }
-    reg = register_fenced(ctx, name, artifact, lineage, ctx.params.get("description", ""))
-    ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
-    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    reg = register_result(ctx, name, artifact, parent=parent, dynamics=manifest.get("dynamics", {}))
     return _fit_result(reg.library, reg.version, reg.digest, reg.created, manifest, parent)

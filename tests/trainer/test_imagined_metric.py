@@ -22,10 +22,12 @@ def _task(lib: SkillLibrary, raw: dict = GOAL):  # noqa: ANN202
     return compile_task(raw, lib.env.matching_schema)
 
 
+def _matching(lib: SkillLibrary) -> Matching:
+    return Matching.build(lib, sampling_config(lib, {"n_pearson": 64, "n_canonical": 8}))
+
+
 def test_imagined_selection_picks_the_best_imagined_candidate(tiny_library: SkillLibrary) -> None:
-    m = Matching.build(
-        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
-    )
+    m = _matching(tiny_library)
     task = _task(tiny_library)
     sel = select_for_task(m, task, "random", metric="imagined", n_candidates=64)
     assert sel.metric == "imagined" and sel.env_samples == 0
@@ -41,9 +43,7 @@ def test_imagined_selection_picks_the_best_imagined_candidate(tiny_library: Skil
 
 
 def test_imagined_waypoints_chain_through_the_model(tiny_library: SkillLibrary) -> None:
-    m = Matching.build(
-        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
-    )
+    m = _matching(tiny_library)
     raw = {
         "waypoints": [
             {"goal": {"feature": "pos", "target": [40, 0]}, "steps": 30},
@@ -90,9 +90,7 @@ def test_a_library_without_a_model_says_what_is_missing(old_library_path: Path) 
 def test_the_shortlist_metric_reranks_epic_s_best_by_imagined_return(
     tiny_library: SkillLibrary,
 ) -> None:
-    m = Matching.build(
-        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
-    )
+    m = _matching(tiny_library)
     task = _task(tiny_library)
     reward = task.segments[0].reward
     sel = select_for_task(m, task, "random", metric="epic+imagined", n_candidates=64)
@@ -114,9 +112,7 @@ def test_the_shortlist_metric_reranks_epic_s_best_by_imagined_return(
 def test_every_selection_reports_both_views_and_the_ensemble_spread(
     tiny_library: SkillLibrary,
 ) -> None:
-    m = Matching.build(
-        tiny_library, sampling_config(tiny_library, {"n_pearson": 64, "n_canonical": 8})
-    )
+    m = _matching(tiny_library)
     task = _task(tiny_library)
     out = select_for_task(m, task, "random", metric="epic", n_candidates=16).to_dict()
     z = torch.tensor([out["skill"]])
