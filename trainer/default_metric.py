@@ -5,8 +5,10 @@ for its env family and algorithm (chosen on dev goals, docs/benchmarks.md), its 
 the error above which the recommendation is not trusted. ``resolve_metric`` turns a request's
 metric (or none) into the metric used, with the reason, so a response can say which it was.
 
-The model error is the fraction of the variance of the one-step change that the model does not
-explain on held-out transitions, 1 - R^2: 0 is a perfect model, 1 predicts the mean change.
+The model error is the fraction of the variance of the one-step change of the features task
+rewards see (the discriminator's) that the model does not explain on held-out transitions,
+1 - R^2: 0 is a perfect model, 1 predicts the mean change. (Pooled over every observation
+dimension instead, Fetch Push's velocities would hide a block model that serves its tasks well.)
 """
 
 from __future__ import annotations
@@ -23,12 +25,12 @@ from trainer.methods import EPIC, IMAGINED
 MAX_MODEL_ERROR = 0.3
 
 # The recommended metric per (env, algo), measured on each family's dev goals only
-# (docs/benchmarks.md, "Zero-shot selection by imagined return"). Fetch Push stays with the
-# paper's EPIC: its push-level model is poor (R^2 0.45) and EPIC scored higher on its dev goals.
-# Anything not listed recommends EPIC.
+# (docs/benchmarks.md, "Zero-shot selection by imagined return"). Anything not listed
+# recommends the paper's EPIC.
 RECOMMENDED: Mapping[tuple[str, str], str] = {
     ("planar", "cic"): IMAGINED,
     ("fetch_reach", "cic"): IMAGINED,
+    ("fetch_push", "cic"): IMAGINED,
     ("fetch_reach", "dads"): IMAGINED,
     ("planar", "dads"): IMAGINED,
 }

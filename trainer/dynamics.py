@@ -161,6 +161,13 @@ class FitReport:
     n_train: int
     n_holdout: int
     wall_s: float
+    # R^2 of the change of the features task rewards see (the discriminator's), where given:
+    # the model error a library's metric recommendation is judged by (trainer.default_metric).
+    feature_r2: float | None = None
+
+    @property
+    def task_r2(self) -> float:
+        return self.r2 if self.feature_r2 is None else self.feature_r2
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -186,8 +193,10 @@ def fit_dynamics(
     high: torch.Tensor,
     cfg: DynamicsConfig | None = None,
     progress: FitProgressFn | None = None,
+    features: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[DynamicsEnsemble, FitReport]:
-    """Fit the ensemble on transitions (N, o), (N, a), (N, o); report held-out errors.
+    """Fit the ensemble on transitions (N, o), (N, a), (N, o); report held-out errors (also
+    in ``features(obs)``, the space task rewards see, where given).
 
     ``progress`` is called every ``PROGRESS_EVERY`` gradient steps and at the end with the
     steps done and the total (members x steps); returning False stops the fit
@@ -227,7 +236,7 @@ def fit_dynamics(
             if progress is not None and due and not progress(done, total):
                 raise InterruptedError("fitting the dynamics model was stopped")
     model.eval()
-    report = _held_out(model, obs[hold], action[hold], next_obs[hold], len(train))
+    report = _held_out(model, obs[hold], action[hold], next_obs[hold], len(train), features)
     report.wall_s = round(time.perf_counter() - t0, 2)
     log.info(
         "dynamics: %d members, held-out one-step RMSE %.4g, R2 %.3f (%d transitions, %.1f s)",
@@ -247,17 +256,26 @@ def _held_out(
     action: torch.Tensor,
     next_obs: torch.Tensor,
     n_train: int,
+    features: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> FitReport:
     e = model.members
     pred = model(obs.expand(e, -1, -1), action.expand(e, -1, -1))  # (E, N, o)
     mean = pred.mean(dim=0)
     rmse = float(((mean - next_obs) ** 2).sum(dim=-1).mean().sqrt())
-    delta = next_obs - obs
-    sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
-    sse = float(((mean - next_obs) ** 2).sum())
-    r2 = 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else -math.inf)
     members = [float(((p - next_obs) ** 2).sum(dim=-1).mean().sqrt()) for p in pred]
-    return FitReport(rmse, r2, members, n_train, obs.shape[0], 0.0)
+    report = FitReport(rmse, delta_r2(obs, next_obs, mean), members, n_train, obs.shape[0], 0.0)
+    if features is not None:
+        report.feature_r2 = delta_r2(features(obs), features(next_obs), features(mean))
+    return report
+
+
+def delta_r2(x: torch.Tensor, x_next: torch.Tensor, predicted: torch.Tensor) -> float:
+    """R^2 of the predicted change x_next - x, pooled over dimensions (1 = perfect, 0 = the
+    mean change)."""
+    delta = x_next - x
+    sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
+    sse = float(((predicted - x_next) ** 2).sum())
+    return 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else -math.inf)
 
 
 @torch.no_grad()

@@ -102,7 +102,9 @@ def fit_library_model(
     t = lib.transitions
     low, high = lib.env.obs_bounds()
     try:
-        model, report = fit_dynamics(t["obs"], t["action"], t["next_obs"], low, high, cfg, progress)
+        model, report = fit_dynamics(
+            t["obs"], t["action"], t["next_obs"], low, high, cfg, progress, lib.env.disc_state
+        )
     except (KeyError, ValueError) as e:
         raise CannotFitModel(
             TRANSITIONS_INVALID, f"{src}: its transitions cannot be fitted on ({e})"
@@ -114,7 +116,7 @@ def fit_library_model(
         dynamics=dynamics_entry(
             cfg, report, rollout_error(model, lib.actor, lib.env, seed=cfg.seed)
         ),
-        selection=selection_entry(lib.env.name, lib.algo, report.r2),
+        selection=selection_entry(lib.env.name, lib.algo, report.task_r2),
         parent={"digest": lib.digest, "fit": FIT, "created_at": lib.manifest.get("created_at")},
         created_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     )

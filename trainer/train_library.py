@@ -134,10 +134,13 @@ def model_r2(
     result: PretrainResult,
     dynamics: tuple[DynamicsEnsemble, dict[str, Any]] | None,
 ) -> float | None:
-    """How well the library's model predicts the change of state (None: it has none): the
-    ensemble's held-out R^2, or for DADS its skill dynamics' R^2 on the kept transitions."""
+    """How well the library's model predicts the change of the features task rewards see
+    (None: it has none): the ensemble's held-out R^2, or for DADS without one its skill
+    dynamics' R^2 on the kept transitions."""
     if dynamics is not None:
-        return float(dynamics[1]["held_out"]["r2"])
+        held_out = dynamics[1]["held_out"]
+        got = held_out.get("feature_r2")
+        return float(held_out["r2"] if got is None else got)
     t = result.transitions
     if cfg.algo != "dads" or "obs" not in t or not isinstance(result.discriminator, SkillDynamics):
         return None
@@ -156,5 +159,7 @@ def fit_library_dynamics(
     fit_cfg = DynamicsConfig(steps=cfg.dynamics_steps, seed=cfg.seed)
     low, high = spec.obs_bounds()
     t = transitions
-    model, report = fit_dynamics(t["obs"], t["action"], t["next_obs"], low, high, fit_cfg)
+    model, report = fit_dynamics(
+        t["obs"], t["action"], t["next_obs"], low, high, fit_cfg, features=spec.disc_state
+    )
     return model, dynamics_entry(fit_cfg, report, rollout_error(model, actor, spec, seed=cfg.seed))

@@ -53,7 +53,6 @@ def test_the_recommendation_needs_a_model() -> None:
     assert entry["recommended_metric"] == "imagined"
     assert entry["model_error"] == pytest.approx(0.01)
     assert selection_entry("some_env", "cic", 0.99)["recommended_metric"] == "epic"
-    assert selection_entry("fetch_push", "cic", 0.99)["recommended_metric"] == "epic"  # dev goals
 
 
 def test_pretraining_records_the_recommendation(
@@ -61,5 +60,6 @@ def test_pretraining_records_the_recommendation(
 ) -> None:
     lib = load_library(tiny_library_path)
     held_out = lib.manifest["dynamics"]["held_out"]
-    assert lib.manifest["selection"] == selection_entry("planar", "cic", held_out["r2"])
+    assert held_out["feature_r2"] == pytest.approx(held_out["r2"])  # planar: features = obs
+    assert lib.manifest["selection"] == selection_entry("planar", "cic", held_out["feature_r2"])
     assert resolve_metric(load_library(old_library_path).manifest).metric == "epic"

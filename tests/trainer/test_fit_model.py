@@ -42,7 +42,7 @@ def test_the_new_version_has_a_new_model_and_everything_else_of_its_parent(
     assert m["parent"] == {"digest": parent.digest, "fit": FIT, "created_at": pm["created_at"]}
     assert m["dynamics"]["config"]["steps"] == STEPS and m["dynamics"]["config"]["seed"] == 7
     assert m["dynamics"]["held_out"] == report.to_dict()
-    assert m["selection"] == selection_entry("planar", "cic", report.r2)
+    assert m["selection"] == selection_entry("planar", "cic", report.task_r2)
     assert m["networks"] == {**pm["networks"], "dynamics": m["networks"]["dynamics"]}
     changed = {"files", "dynamics", "selection", "networks", "created_at", "parent"}
     assert {k: v for k, v in m.items() if k not in changed} == {
@@ -89,7 +89,7 @@ def test_a_dads_library_gets_an_ensemble_beside_its_skill_dynamics(
     after = load_library(path)
     assert after.dynamics is not None and not imagination(after).by_skill_dynamics
     assert after.manifest["parent"]["digest"] == before.digest
-    assert after.manifest["selection"]["model_error"] == pytest.approx(1 - report.r2, abs=1e-6)
+    assert after.manifest["selection"]["model_error"] == pytest.approx(1 - report.task_r2, abs=1e-6)
 
 
 def test_a_format_2_library_without_transitions_is_refused() -> None:
