@@ -16,7 +16,7 @@ import torch
 
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.dynamics import Dynamics, DynamicsEnsemble
+from trainer.dynamics import Dynamics, DynamicsEnsemble, delta_r2
 from trainer.envs import EnvSpec, TaskReward
 from trainer.rollout import rollout_skills
 
@@ -131,11 +131,7 @@ def skill_dynamics_r2(
     dyn: SkillDynamics, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor
 ) -> float:
     """R^2 of the one-step feature change that ``skill_dynamics_step`` predicts, pooled."""
-    delta = s_next - s
-    pred = skill_dynamics_step(dyn, s, z) - s
-    sst = float(((delta - delta.mean(dim=0)) ** 2).sum())
-    sse = float(((pred - delta) ** 2).sum())
-    return 1.0 - sse / sst if sst > 0 else (1.0 if sse == 0 else float("-inf"))
+    return delta_r2(s, s_next, skill_dynamics_step(dyn, s, z))
 
 
 @torch.no_grad()

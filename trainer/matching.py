@@ -275,10 +275,10 @@ def _imagined_start(
     """Where the imagined rollout of the skills chosen for the first segments ends (None: the
     env's reset states, for segment 0)."""
     start = None
-    for k, skill in enumerate(skills):
-        start = imagination(lib).end_states(
-            skill, int(task.segments[k].steps or lib.env.horizon), start
-        )
+    if skills:
+        imag = imagination(lib)
+        for k, skill in enumerate(skills):
+            start = imag.end_states(skill, int(task.segments[k].steps or lib.env.horizon), start)
     return start
 
 
