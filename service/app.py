@@ -6,11 +6,12 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from typing import Any
 
-import anyio
 import torch
 from fastapi import FastAPI
 
+from service.admission import Admission
 from service.api.routes import health, jobs, libraries, selections, ui
 from service.bootstrap import register_default_library
 from service.config import Settings
@@ -34,6 +35,27 @@ def prepare(state: ServiceState) -> None:
         register_default_library(state)
 
 
+def document_auth_as_enforced(app: FastAPI, settings: Settings) -> None:
+    """OpenAPI marks an operation as secured only where this server checks a token: none
+    without SKILLMATCH_TOKENS, /select only with SKILLMATCH_PROTECT_SELECT."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = generate()
+        for path, operations in schema.get("paths", {}).items():
+            open_here = not settings.auth_enabled or (
+                path == "/select" and not settings.protect_select
+            )
+            for op in operations.values():
+                if open_here and isinstance(op, dict):
+                    op.pop("security", None)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     torch.set_num_threads(settings.torch_threads)
@@ -41,7 +63,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        state.cpu_limiter = anyio.CapacityLimiter(settings.resolved_select_concurrency)
+        state.admission = Admission(
+            settings.resolved_select_concurrency,
+            settings.select_queue,
+            settings.select_timeout_s,
+            state.metrics,
+        )
         try:
             prepare(state)
         except migrate.DatabaseNotMigrated as e:
@@ -76,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_handlers(app)
     for r in (selections.router, libraries.router, health.router, ui.router, jobs.router):
         app.include_router(r)
+    document_auth_as_enforced(app, settings)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=state.metrics)
     return app

@@ -1,42 +1,56 @@
 """Content-addressed artifact store: ``<artifact_dir>/<digest>/`` holds one library version.
 
-``digest`` is the sha256 of the version's manifest.json. A version is copied into a temporary
-directory inside the store, fsynced, verified, then renamed into place (atomic on POSIX), so a
-crash mid-copy leaves only a ``.tmp-*`` directory that is never visible as a version and is
-removed later. Loaded libraries are cached by digest; every access re-checks the files' sizes
-and mtimes and verifies the checksums again when they changed, so an artifact corrupted while
-the server runs is reported for that version only.
+``digest`` is the sha256 of the version's manifest.json. A version is written into a staging
+directory inside the store (copied, or extracted from an upload), fsynced, verified, then
+renamed into place (atomic on POSIX), so a crash mid-write leaves only a ``.tmp-*`` directory
+that is never visible as a version.
+
+Each staging directory holds ``.lock``, exclusively flock-ed by its writer from before the
+directory gets its ``.tmp-`` name until it is renamed or removed. So ``cleanup`` (at start-up,
+and after a failed registration) removes a ``.tmp-*`` directory at once when it can take that
+lock (its writer is gone, whichever process on whichever host sharing the store it was) and
+never while a writer holds it; only directories without a lock (written by older versions)
+wait for the age threshold.
+
+Loaded libraries are cached by digest; every access re-checks the files' identity (size,
+mtime, ctime, inode) and checks them again when it changed, so an artifact corrupted while the
+server runs is reported for that version only. A version that fails to load is remembered
+the same way and answered with a 409 at once. ``verify`` caches its result likewise.
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import re
 import shutil
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from service.cache import LRUCache
 from service.errors import ArtifactCorrupted, Invalid
-from trainer.library import (
-    MANIFEST,
-    LibraryError,
-    LibraryIntegrityError,
-    SkillLibrary,
-    load_library,
-    verify_library,
-)
+from trainer.artifact_check import check_library
+from trainer.library import MANIFEST, LibraryError, SkillLibrary, verify_library
 
 log = logging.getLogger(__name__)
 
 DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
 TMP_PREFIX = ".tmp-"
+NEW_PREFIX = ".new-"  # a staging dir before its lock is held (only a crash leaves one)
+LOCK = ".lock"
 STALE_TMP_S = 3600.0
+VERIFY_CACHE_SIZE = 256
+
+# What identifies the bytes of an artifact directory without reading them: its inode and, per
+# entry, (name, size, mtime_ns, ctime_ns, inode). None: the directory is gone.
+Identity = tuple[int, tuple[tuple[str, int, int, int, int], ...]] | None
+Check = Callable[[Path], tuple[dict[str, Any], str]]
 
 
 def _fsync_dir(path: Path) -> None:
@@ -54,6 +68,30 @@ def _copy_file(src: Path, dst: Path) -> None:
         os.fsync(fo.fileno())
 
 
+def identity(path: Path) -> Identity:
+    try:
+        st = os.stat(path)
+        entries = []
+        with os.scandir(path) as it:
+            for e in it:
+                s = e.stat(follow_symlinks=False)
+                entries.append((e.name, s.st_size, s.st_mtime_ns, s.st_ctime_ns, s.st_ino))
+    except OSError:
+        return None
+    return (st.st_ino, tuple(sorted(entries)))
+
+
+def check_stored_library(path: Path) -> tuple[dict[str, Any], str]:
+    """``ArtifactStore.put``'s ``check`` for library versions: the strict checks and one load
+    (``trainer.artifact_check``); ``Invalid`` (422, naming the file and field) when refused."""
+    try:
+        checked = check_library(path)
+    except LibraryError as e:
+        detail = {"file": getattr(e, "file", None), "field": getattr(e, "field", None)}
+        raise Invalid(e.reason, code="invalid_artifact", detail=detail) from None
+    return checked.manifest, checked.digest
+
+
 @dataclass(frozen=True)
 class StoredArtifact:
     digest: str
@@ -62,119 +100,229 @@ class StoredArtifact:
     size_bytes: int
 
 
+@dataclass
+class Staging:
+    """A private directory in the store being written; ``fd`` holds the flock on its lock
+    until ``close``, which removes the directory unless it was committed."""
+
+    path: Path
+    fd: int
+    committed: bool = False
+    closed: bool = False
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if not self.committed:
+                shutil.rmtree(self.path, ignore_errors=True)  # while still holding the lock
+        finally:
+            os.close(self.fd)
+
+
 class ArtifactStore:
     def __init__(self, root: Path) -> None:
         self.root = root
         root.mkdir(parents=True, exist_ok=True)
+        self._verified: LRUCache[str, tuple[Identity, dict[str, Any] | ArtifactCorrupted]] = (
+            LRUCache(VERIFY_CACHE_SIZE)
+        )
 
     def path(self, digest: str) -> Path:
         if not DIGEST_RE.match(digest):
             raise ValueError(f"not a sha256 digest: {digest!r}")
         return self.root / digest
 
+    # --- writing -----------------------------------------------------------------------------
+
+    def open_staging(self) -> Staging:
+        """A new staging directory, locked (``Staging.close`` removes it unless committed)."""
+        uid = uuid.uuid4().hex
+        born, path = self.root / f"{NEW_PREFIX}{uid}", self.root / f"{TMP_PREFIX}{uid}"
+        born.mkdir()
+        fd = -1
+        try:
+            fd = os.open(born / LOCK, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            os.rename(born, path)  # visible to cleanup only once its lock is held
+        except BaseException:
+            shutil.rmtree(born, ignore_errors=True)
+            if fd >= 0:
+                os.close(fd)
+            raise
+        return Staging(path, fd)
+
+    @contextmanager
+    def staging(self) -> Iterator[Staging]:
+        st = self.open_staging()
+        try:
+            yield st
+        finally:
+            st.close()
+
     def put(
-        self, src: Path, *, before_rename: Callable[[Path], None] | None = None
+        self,
+        src: Path,
+        *,
+        check: Check | None = None,
+        before_rename: Callable[[Path], None] | None = None,
     ) -> StoredArtifact:
         """Verify ``src`` and copy it into the store (idempotent by digest).
 
-        Raises ``Invalid`` when ``src`` is not a valid library (bad manifest or checksums).
-        ``before_rename`` is a test hook called with the finished temp directory.
+        Raises ``Invalid`` when ``src`` is not a valid artifact (bad manifest or checksums) or
+        ``check`` (run on the stored bytes: the copy, or the copy already there) refuses it.
+        ``before_rename`` is a test hook called with the finished staging directory.
         """
         try:
             manifest, digest = verify_library(src)
         except LibraryError as e:
-            raise Invalid(str(e), code="invalid_artifact") from None
+            raise Invalid(e.reason, code="invalid_artifact") from None
+        dest = self.path(digest)
+        if dest.exists() and self._intact(digest):
+            if check is not None:
+                check(dest)
+            return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+        with self.staging() as st:
+            for name in [MANIFEST, *manifest["files"]]:
+                _copy_file(src / name, st.path / name)
+            _fsync_dir(st.path)
+            try:
+                manifest, copied = (check or verify_library)(st.path)
+            except LibraryError as e:
+                raise Invalid(e.reason, code="invalid_artifact") from None
+            if copied != digest:
+                raise Invalid("the library changed while it was copied", code="invalid_artifact")
+            return self.commit(st, manifest, digest, before_rename=before_rename)
+
+    def commit(
+        self,
+        st: Staging,
+        manifest: dict[str, Any],
+        digest: str,
+        *,
+        before_rename: Callable[[Path], None] | None = None,
+    ) -> StoredArtifact:
+        """Rename the verified staging dir ``st`` into place as ``digest``; when an intact copy
+        is there already it is kept (and ``st`` removed); a corrupted one is moved aside."""
         dest = self.path(digest)
         if dest.exists():
-            try:
-                verify_library(dest)
+            if self._intact(digest):
                 return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
-            except LibraryError as e:
-                # A corrupted copy: move it aside and store the good bytes again (heals it).
-                aside = self.root / f".corrupt-{digest}-{uuid.uuid4().hex[:8]}"
-                log.warning("artifact %s is corrupted (%s); replacing it from %s", digest, e, src)
-                os.rename(dest, aside)
-        tmp = self.root / f"{TMP_PREFIX}{digest[:12]}-{uuid.uuid4().hex}"
-        tmp.mkdir()
+            aside = self.root / f".corrupt-{digest}-{uuid.uuid4().hex[:8]}"
+            log.warning("artifact %s is corrupted; replacing it with a good copy", digest[:12])
+            os.rename(dest, aside)
+        os.unlink(st.path / LOCK)  # not part of the artifact; cleanup sees a fresh dir now
+        if before_rename is not None:
+            before_rename(st.path)
         try:
-            for name in [MANIFEST, *manifest["files"]]:
-                _copy_file(src / name, tmp / name)
-            _fsync_dir(tmp)
-            _, copied = verify_library(tmp)
-            if copied != digest:
-                raise Invalid(f"{src} changed while it was being copied", code="invalid_artifact")
-            if before_rename is not None:
-                before_rename(tmp)
-            try:
-                os.rename(tmp, dest)
-            except OSError:
-                # Someone else stored the same digest first (rename onto a non-empty dir fails).
-                if dest.exists():
-                    verify_library(dest)
-                    shutil.rmtree(tmp, ignore_errors=True)
-                else:
-                    raise
-            _fsync_dir(self.root)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            os.rename(st.path, dest)
+        except OSError:
+            # Someone else stored the same digest first (rename onto a non-empty dir fails).
+            if not (dest.exists() and self._intact(digest)):
+                raise
+            return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+        st.committed = True
+        _fsync_dir(self.root)
         return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
 
+    def _intact(self, digest: str) -> bool:
+        try:
+            self.verify(digest)
+        except ArtifactCorrupted:
+            return False
+        return True
+
+    # --- reading -----------------------------------------------------------------------------
+
     def verify(self, digest: str) -> dict[str, Any]:
+        """Every checksum of a stored version (409 ``artifact_corrupted`` if any is wrong);
+        cached by the files' identity, so only a changed artifact is hashed again."""
         path = self.path(digest)
+        ident = identity(path)
+        cached = self._verified.get(digest)
+        if cached is None or cached[0] != ident:
+            cached = (ident, self._verify(digest, path))
+            self._verified.put(digest, cached)
+        result = cached[1]
+        if isinstance(result, ArtifactCorrupted):
+            raise corrupted(digest, result.message)
+        return result
+
+    @staticmethod
+    def _verify(digest: str, path: Path) -> dict[str, Any] | ArtifactCorrupted:
         try:
             manifest, actual = verify_library(path)
         except LibraryError as e:
-            raise _corrupted(digest, e) from None
+            return corrupted(digest, f"the artifact is corrupted or missing: {e.reason}")
         if actual != digest:
-            raise _corrupted(
-                digest, LibraryIntegrityError(f"{path}: manifest.json has digest {actual[:12]}…")
-            )
+            return corrupted(digest, "the artifact's manifest.json was replaced")
         return manifest
 
+    # --- clean-up ----------------------------------------------------------------------------
+
     def cleanup(self, max_age_s: float = STALE_TMP_S) -> int:
-        """Remove temp directories of interrupted copies older than ``max_age_s``."""
+        """Remove the staging directories of writers that are gone: at once when their lock is
+        free, after ``max_age_s`` when they have none (older versions, or a crash between
+        ``mkdir`` and taking the lock). Safe while other processes write to the store."""
         removed = 0
         now = time.time()
-        for p in self.root.glob(f"{TMP_PREFIX}*"):
+        for p in list(self.root.iterdir()):
             try:
-                if now - p.stat().st_mtime >= max_age_s:
+                if p.name.startswith(TMP_PREFIX) and p.is_dir() and not p.is_symlink():
+                    removed += self._remove_if_abandoned(p, now - p.stat().st_mtime >= max_age_s)
+                elif p.name.startswith(NEW_PREFIX) and now - p.stat().st_mtime >= max_age_s:
                     shutil.rmtree(p, ignore_errors=True)
                     removed += 1
             except FileNotFoundError:
-                continue
+                continue  # its writer finished meanwhile
         if removed:
-            log.info("removed %d interrupted artifact copies from %s", removed, self.root)
+            log.info("removed %d abandoned artifact staging directories", removed)
         return removed
+
+    @staticmethod
+    def _remove_if_abandoned(p: Path, stale: bool) -> int:
+        try:
+            fd = os.open(p / LOCK, os.O_RDWR | os.O_NOFOLLOW)
+        except FileNotFoundError:
+            if stale:
+                shutil.rmtree(p, ignore_errors=True)
+                return 1
+            return 0
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return 0  # its writer is alive
+            shutil.rmtree(p, ignore_errors=True)  # while holding the lock
+            return 1
+        finally:
+            os.close(fd)
 
 
 def _size(path: Path, manifest: dict[str, Any]) -> int:
     return sum((path / n).stat().st_size for n in [MANIFEST, *manifest.get("files", {})])
 
 
-def _corrupted(digest: str, err: Exception) -> ArtifactCorrupted:
+def corrupted(digest: str, message: str) -> ArtifactCorrupted:
     return ArtifactCorrupted(
-        f"the artifact of this library version is corrupted or missing: {err}",
-        detail={"digest": digest},
+        f"the artifact of this library version cannot be used: {message}", detail={"digest": digest}
     )
 
 
-def _signature(path: Path, files: list[str]) -> tuple[tuple[str, int, int], ...]:
-    out = []
-    for name in [MANIFEST, *files]:
-        st = (path / name).stat()
-        out.append((name, st.st_size, st.st_mtime_ns))
-    return tuple(out)
-
-
 @dataclass
-class _Loaded:
-    library: SkillLibrary
-    signature: tuple[tuple[str, int, int], ...]
+class _Entry:
+    """A load of one version: the library, or why it cannot be used, and the files' identity
+    it was made from."""
+
+    identity: Identity
+    library: SkillLibrary | None = None
+    error: str | None = None
 
 
 class LibraryLoader:
-    """Loads verified libraries from the store, cached by digest."""
+    """Loads stored libraries, checked (``trainer.artifact_check``) and cached by digest; a
+    version that fails is cached too, so every later call is a 409 at once."""
 
     def __init__(
         self,
@@ -184,30 +332,29 @@ class LibraryLoader:
         on_miss: Callable[[], None] | None = None,
     ) -> None:
         self.store = store
-        self._cache: LRUCache[str, _Loaded] = LRUCache(maxsize, on_hit, on_miss)
+        self._cache: LRUCache[str, _Entry] = LRUCache(maxsize, on_hit, on_miss)
 
     def get(self, digest: str) -> SkillLibrary:
         path = self.store.path(digest)
+        ident = identity(path)
         cached = self._cache.get(digest)
-        if cached is not None:
-            try:
-                sig = _signature(path, list(cached.library.manifest["files"]))
-            except OSError as e:
-                self._cache.discard(digest)
-                raise _corrupted(digest, e) from None
-            if sig == cached.signature:
-                loaded, _ = self._cache.get_or_create(digest, lambda: cached)
-                return loaded.library
-            self._cache.discard(digest)  # changed on disk: verify again
+        if cached is not None and cached.identity != ident:
+            self._cache.discard(digest)  # changed on disk: check it again
 
-        def load() -> _Loaded:
+        def load() -> _Entry:
             try:
-                lib = load_library(path)
+                checked = check_library(path)
             except LibraryError as e:
-                raise _corrupted(digest, e) from None
-            if lib.digest != digest:
-                raise _corrupted(digest, LibraryIntegrityError("manifest.json was replaced"))
-            return _Loaded(lib, _signature(path, list(lib.manifest["files"])))
+                log.warning("library version %s cannot be loaded: %s", digest[:12], e.reason)
+                return _Entry(ident, error=e.reason)
+            except Exception as e:  # noqa: BLE001 - whatever it is, it is this version's fault
+                log.exception("library version %s cannot be loaded", digest[:12])
+                return _Entry(ident, error=f"it cannot be loaded ({type(e).__name__})")
+            if checked.digest != digest:
+                return _Entry(ident, error="its manifest.json was replaced")
+            return _Entry(ident, library=checked.library)
 
-        loaded, _ = self._cache.get_or_create(digest, load)
-        return loaded.library
+        entry, _ = self._cache.get_or_create(digest, load)
+        if entry.library is None:
+            raise corrupted(digest, entry.error or "it cannot be loaded")
+        return entry.library

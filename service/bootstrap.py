@@ -65,7 +65,7 @@ def _register(
                 session,
                 name,
                 path,
-                {"source": "shipped default library", "path": str(path)},
+                {"source": "shipped default library", "library": path.name},  # no server path
                 store=state.store,
                 description="",
             )

@@ -65,6 +65,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         finally:
             engine.dispose()
     if args.host not in LOOPBACK and not settings.tokens:
+        if not (settings.allow_anonymous or args.allow_anonymous):
+            log.error(
+                "refusing to serve on %s without SKILLMATCH_TOKENS: every write endpoint would "
+                "be open to the network; set tokens, or pass --allow-anonymous "
+                "(SKILLMATCH_ALLOW_ANONYMOUS=true) to accept that",
+                args.host,
+            )
+            return 2
         log.warning("serving on %s without SKILLMATCH_TOKENS: write endpoints are open", args.host)
     if args.workers > 1 and args.migrate:
         log.error("--migrate with --workers > 1 would race; run `skillmatch migrate` first")
@@ -117,6 +125,11 @@ def add_service_commands(sub: argparse._SubParsersAction) -> None:
         help="apply pending migrations at start (SKILLMATCH_AUTO_MIGRATE=true)",
     )
     p.add_argument("--access-log", action="store_true", help="log every request")
+    p.add_argument(
+        "--allow-anonymous",
+        action="store_true",
+        help="serve a non-loopback address without SKILLMATCH_TOKENS (writes open to anyone)",
+    )
     p.add_argument(
         "--workers",
         type=int,

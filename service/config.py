@@ -28,6 +28,14 @@ class Settings(BaseSettings):
     # /select stores a record but is a query: open unless this is set (then it needs a token).
     protect_select: bool = False
     max_body_bytes: int = Field(default=1 << 20, ge=1)
+    # Library uploads (POST /libraries/{name}/versions, a tar or tar.gz body; service.intake):
+    # the body as sent, and what it may expand to (files, bytes). Shipped libraries: 1-3 MB.
+    max_upload_bytes: int = Field(default=512 << 20, ge=1)
+    max_artifact_bytes: int = Field(default=1 << 30, ge=1)
+    max_artifact_files: int = Field(default=16, ge=2, le=10_000)
+    # Registration from a directory on the server (JSON {"artifact_path"}) reads only below
+    # this directory (symlinks refused); unset, that route is refused (403).
+    import_root: Path | None = None
     worker: bool = True
     auto_migrate: bool = False
     register_default: bool = True
@@ -41,6 +49,15 @@ class Settings(BaseSettings):
     # Selections / landscapes computed at once (CPU-bound); others wait their turn.
     # Default: the number of CPUs.
     select_concurrency: int | None = Field(default=None, ge=1)
+    # Bounded cost per selection: refused (422) when its estimate (trainer.cost) is above
+    # select_max_cost_s; stopped (504) when it runs past select_timeout_s from its arrival
+    # (queueing included); 429 when select_queue requests already wait for a CPU slot.
+    select_max_cost_s: float = Field(default=20.0, gt=0.0, le=3600.0)
+    select_timeout_s: float = Field(default=30.0, gt=0.0, le=3600.0)
+    select_queue: int = Field(default=32, ge=0, le=10_000)
+    # Serving on a non-loopback address without tokens leaves every write open: refused at
+    # start unless the operator says so explicitly.
+    allow_anonymous: bool = False
     log_level: str = "INFO"
     # A running job whose worker has not heartbeated for this long is re-queued (or failed
     # when no attempts are left). Workers heartbeat six times per lease.

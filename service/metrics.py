@@ -42,6 +42,26 @@ class Metrics:
         self.cache_misses = Counter(
             "skillmatch_cache_misses_total", "Cache misses", ["cache"], registry=r
         )
+        # CPU-bound requests (service.admission): running, waiting, stopped and refused.
+        self.cpu_running = Gauge(
+            "skillmatch_cpu_requests_running", "Selections/landscapes computing", registry=r
+        )
+        self.cpu_waiting = Gauge(
+            "skillmatch_cpu_requests_waiting",
+            "Selections/landscapes waiting for a slot",
+            registry=r,
+        )
+        self.cpu_stopped = Counter(
+            "skillmatch_cpu_requests_stopped_total",
+            "Selections/landscapes stopped before they finished",
+            ["reason"],
+            registry=r,
+        )
+        self.cpu_refused = Counter(
+            "skillmatch_cpu_requests_refused_total", "Refused with 429 (queue full)", registry=r
+        )
+        for reason in ("client", "deadline"):
+            self.cpu_stopped.labels(reason)
         for cache in ("library", "context", "task", "landscape"):
             self.cache_hits.labels(cache)
             self.cache_misses.labels(cache)

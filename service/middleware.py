@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,17 @@ class _HTTPMiddleware:
         raise NotImplementedError
 
 
+_UPLOAD_PATH = re.compile(r"^/libraries/[^/]+/versions/?$")
+
+
+def _is_upload(scope: Scope, headers: dict[bytes, bytes]) -> bool:
+    """A POST of a library archive (any body but JSON) to ``/libraries/{name}/versions``."""
+    if scope.get("method") != "POST" or not _UPLOAD_PATH.match(scope.get("path", "")):
+        return False
+    media = headers.get(b"content-type", b"").split(b";")[0].strip().lower()
+    return media != b"application/json"
+
+
 @dataclass(eq=False)
 class BodyLimitMiddleware(_HTTPMiddleware):
     """Reject bodies over ``max_bytes`` with 413: by Content-Length before reading, and by
@@ -38,6 +50,11 @@ class BodyLimitMiddleware(_HTTPMiddleware):
 
     async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         headers = dict(scope.get("headers") or [])
+        if _is_upload(scope, headers):
+            # A library archive: streamed to disk by its route under its own cap
+            # (SKILLMATCH_MAX_UPLOAD_BYTES, service.intake), never held in memory here.
+            await self.app(scope, receive, send)
+            return
         length = headers.get(b"content-length")
         if length is not None:
             try:

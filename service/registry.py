@@ -21,7 +21,7 @@ from sqlalchemy import Select, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.artifacts import ArtifactStore
+from service.artifacts import ArtifactStore, StoredArtifact, check_stored_library
 from service.db.base import to_read
 from service.db.models import Alias, AliasEvent, Library, LibraryVersion
 from service.errors import Conflict, Invalid, NotFound
@@ -350,23 +350,43 @@ def register_version(
     description: str = "",
     alias: str | None = None,
 ) -> RegisteredVersion:
-    """Register the library directory ``artifact_dir`` as the next version of ``name``.
+    """Register the library directory ``artifact_dir`` (a path this process trusts: the
+    shipped default, a job's output) as the next version of ``name``.
 
-    Verifies every checksum, copies the artifact into the content-addressed store (atomic),
-    then commits the version row. Idempotent: content already registered under ``name`` returns
-    that version (``created=False``; lineage/tags/description of the existing row are kept).
-    The library is created on its first version. ``store`` defaults to the store configured by
-    the environment (SKILLMATCH_ARTIFACT_DIR / SKILLMATCH_DATA_DIR). Commits the session.
+    Checks it as every registration is checked (``trainer.artifact_check``: the schema, every
+    tensor, one load; ``Invalid`` naming the file and field), copies it into the
+    content-addressed store (atomic), then commits the version row (``record_version``).
+    Requests never reach this with a path of theirs: see ``service.intake``. ``store``
+    defaults to the store configured by the environment (SKILLMATCH_ARTIFACT_DIR /
+    SKILLMATCH_DATA_DIR). Commits the session.
     """
     check_name(name)
     if alias is not None:
         check_alias(alias)
-    src = Path(artifact_dir)
-    if not src.is_dir():
-        raise Invalid(f"{src} is not a directory", code="invalid_artifact")
     store = store or default_store()
-    stored = store.put(src)
-    manifest = stored.manifest
+    stored = store.put(Path(artifact_dir), check=check_stored_library)
+    return record_version(
+        session, name, stored, lineage, tags=tags, description=description, alias=alias
+    )
+
+
+def record_version(
+    session: Session,
+    name: str,
+    stored: StoredArtifact,
+    lineage: dict[str, Any] | None = None,
+    *,
+    tags: list[str] | None = None,
+    description: str = "",
+    alias: str | None = None,
+) -> RegisteredVersion:
+    """Commit the version row of an artifact already in the store. Idempotent: content
+    already registered under ``name`` returns that version (``created=False``; lineage, tags
+    and description of the existing row are kept). The library is created on its first
+    version. Commits the session."""
+    check_name(name)
+    if alias is not None:
+        check_alias(alias)
     result: RegisteredVersion | None = None
     for attempt in range(5):
         try:
@@ -374,7 +394,7 @@ def register_version(
                 session,
                 name,
                 stored.digest,
-                manifest,
+                stored.manifest,
                 stored.size_bytes,
                 lineage,
                 tags or [],

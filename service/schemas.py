@@ -24,9 +24,10 @@ Description = Annotated[str, Field(max_length=10_000)]
 
 
 class RequestModel(BaseModel):
-    """A request body or a part of one: unknown fields are refused."""
+    """A request body or a part of one: unknown fields are refused, and so are non-finite
+    floats (service.errors refuses them anywhere in a JSON body; this covers typed fields)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 # --- errors and lists ----------------------------------------------------------------------
@@ -85,7 +86,10 @@ class VersionRead(BaseModel):
 
 class VersionCreate(RequestModel):
     artifact_path: str = Field(
-        min_length=1, max_length=4096, description="A library directory readable by the server."
+        min_length=1,
+        max_length=4096,
+        description="A library directory below the server's SKILLMATCH_IMPORT_ROOT (relative "
+        "to it, or absolute); refused (403) when none is configured: upload an archive instead.",
     )
     lineage: dict[str, Any] | None = None
     tags: list[Tag] = Field(default_factory=list, max_length=32)
@@ -300,6 +304,11 @@ class SelectionRead(BaseModel):
     elapsed_ms: float = Field(description="Server-side time of the matching (selection) itself.")
     timings_ms: dict[str, float] = Field(default_factory=dict)
     cache: dict[str, bool] = Field(default_factory=dict, description="Which caches were hit.")
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="Things about the task worth knowing that did not stop the selection, e.g. "
+        "a goal target outside the range of its feature in the env (no state reaches it).",
+    )
     landscape_url: str
 
 

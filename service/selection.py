@@ -7,7 +7,7 @@ import datetime as dt
 import logging
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -22,8 +22,9 @@ from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
+from trainer.cost import CostEstimate, estimate_selection
 from trainer.default_metric import MetricChoice, resolve_metric
-from trainer.epic import SamplingConfig
+from trainer.epic import DegenerateReward, SamplingConfig
 from trainer.imagined_metric import MissingModelData
 from trainer.library import REPLAY, SkillLibrary
 from trainer.matching import (
@@ -37,6 +38,8 @@ from trainer.matching import (
 )
 from trainer.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
 from trainer.spec import CompiledTask, SpecError, compile_task
+from trainer.spec.ast import node_count
+from trainer.spec.compiler import CompiledSegment
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +86,59 @@ def checked_sampling(manifest: Mapping[str, Any], overrides: Mapping[str, Any]) 
     return cfg
 
 
+def check_steps(compiled: CompiledTask, library: SkillLibrary) -> None:
+    """A waypoint segment runs at most the env's horizon (422 naming the segment)."""
+    horizon = library.env.horizon
+    for i, seg in enumerate(compiled.segments):
+        if seg.steps is not None and seg.steps > horizon:
+            raise Invalid(
+                f"task.waypoints[{i}].steps is {seg.steps}, above the horizon of env "
+                f"{library.env.name!r} ({horizon} steps)",
+                code="invalid_steps",
+                detail={"segment": i, "steps": seg.steps, "horizon": horizon},
+            )
+
+
+def check_cost(
+    state: ServiceState,
+    digest: str,
+    library: SkillLibrary,
+    segments: Sequence[CompiledSegment],
+    sampling: SamplingConfig,
+    *,
+    method: str,
+    metric: str,
+    budget: Mapping[str, Any],
+    variant: str | None,
+) -> CostEstimate:
+    """The selection's estimated cost (trainer.cost), or a 422 when it is above the budget."""
+    estimate = estimate_selection(
+        library,
+        method=method,
+        metric=metric,
+        budget=budget,
+        segments=[(node_count(s.reward.ast), s.steps) for s in segments],
+        variant=variant,
+        n_pearson=sampling.n_pearson,
+        n_canonical=sampling.n_canonical,
+        context_cached=state.matchings.get((digest, sampling.key())) is not None,
+    )
+    limit = state.settings.select_max_cost_s
+    if estimate.seconds > limit:
+        raise Invalid(
+            f"this request would cost {estimate.describe()} of compute by the server's "
+            f"estimate, above its limit of {limit:g} s (SKILLMATCH_SELECT_MAX_COST_S): ask for "
+            "a smaller budget, fewer samples, steps or waypoints",
+            code="too_expensive",
+            detail={
+                "estimate_s": round(estimate.seconds, 3),
+                "limit_s": limit,
+                "parts": {k: round(v, 3) for k, v in estimate.parts.items()},
+            },
+        )
+    return estimate
+
+
 def matching_for(
     state: ServiceState, digest: str, library: SkillLibrary, sampling: SamplingConfig
 ) -> tuple[CachedMatching, bool]:
@@ -115,6 +171,18 @@ def run_selection(
     )
     budget = check_budget(req.method, req.budget)
     choice = resolve_metric(library.manifest, req.metric, get_method(req.method).metrics)
+    check_steps(compiled, library)
+    check_cost(
+        state,
+        version.digest,
+        library,
+        compiled.segments,
+        sampling,
+        method=req.method,
+        metric=choice.metric,
+        budget={**get_method(req.method).defaults_for(choice.metric), **budget},
+        variant=req.variant if compiled.is_sequence else None,
+    )
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)
     t_context = time.perf_counter()
     task_keys = [
@@ -128,6 +196,8 @@ def run_selection(
         )
     except MissingModelData as e:
         raise Conflict(str(e), code="model_missing") from None
+    except DegenerateReward as e:  # no skill can be ranked by this reward
+        raise Invalid(str(e), code="degenerate_reward", detail=e.to_dict()) from None
     except ValueError as e:
         raise Invalid(f"selection failed: {e}", code="selection_failed") from None
     t_select = time.perf_counter()
@@ -235,6 +305,7 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
         env_samples=int(res.get("env_samples", 0)),
         timings_ms=res.get("timings_ms", {}),
         cache=res.get("cache", {}),
+        warnings=[str(w) for w in res.get("warnings", [])],
         landscape_url=f"/selections/{row.id}/landscape.png",
     )
 
@@ -304,11 +375,21 @@ def _render_landscape(
         )
     res = row.result
     skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
-    matching, _ = matching_for(
-        state, version.digest, library, SamplingConfig.from_dict(row.sampling)
-    )
     # The shortlist metric is +inf off EPIC's shortlist: its picture is the imagined return.
     metric = IMAGINED if row.metric == EPIC_IMAGINED else row.metric
+    sampling = SamplingConfig.from_dict(row.sampling)
+    check_cost(
+        state,
+        version.digest,
+        library,
+        compiled.segments[: segment + 1],
+        sampling,
+        method="grid",
+        metric=metric,
+        budget={"n_points": resolution * resolution},
+        variant=row.variant,
+    )
+    matching, _ = matching_for(state, version.digest, library, sampling)
     loss_fn = segment_loss_fn(matching, compiled, segment, skills, metric, row.variant)
     title = (
         f"{name}@{version.version} · {row.method} · segment {segment}"

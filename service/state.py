@@ -73,8 +73,9 @@ class ServiceState:
     matchings: LRUCache[tuple[str, str], CachedMatching]
     landscapes: LRUCache[tuple[str, int, int], bytes]
     metrics: Metrics
-    # Bounds concurrent CPU-bound work (set in the app's lifespan: it needs the event loop).
-    cpu_limiter: Any = None
+    # Gates CPU-bound requests (service.admission; set in the app's lifespan: it needs the
+    # event loop).
+    admission: Any = None
 
     @classmethod
     def create(cls, settings: Settings) -> ServiceState:

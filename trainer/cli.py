@@ -152,9 +152,16 @@ def cmd_select(args: argparse.Namespace) -> int:
     choice = resolve_metric(
         lib.manifest, getattr(args, "metric", None), get_method(args.method).metrics
     )
-    result = select_for_task(
-        matching, task, args.method, seed=args.seed, metric=choice.metric, variant=args.variant
-    )
+    from trainer.epic import DegenerateReward
+
+    try:
+        result = select_for_task(
+            matching, task, args.method, seed=args.seed, metric=choice.metric, variant=args.variant
+        )
+    except DegenerateReward as e:
+        raise SystemExit(f"task error [degenerate_reward]: {e}") from None
+    for warning in result.warnings:
+        log.warning("%s", warning)
     out = {**result.to_dict(), **choice.to_dict()}
     out.update(
         library=str(args.library),
@@ -177,15 +184,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     sampling = json.loads(args.sampling) if args.sampling else None
     from tqdm import tqdm
 
+    from trainer.epic import DegenerateReward
+
     with tqdm(total=len(methods), unit="method", disable=args.no_progress) as bar:
-        res = evaluate_task(
-            lib,
-            task,
-            methods,
-            seeds=args.seeds,
-            sampling=sampling,
-            progress=lambda m: bar.update(1),
-        )
+        try:
+            res = evaluate_task(
+                lib,
+                task,
+                methods,
+                seeds=args.seeds,
+                sampling=sampling,
+                progress=lambda m: bar.update(1),
+            )
+        except DegenerateReward as e:
+            raise SystemExit(f"task error [degenerate_reward]: {e}") from None
     _emit(res, args.json)
     return 0
 
@@ -298,7 +310,15 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
-    return int(args.func(args))
+    if not args.verbose:  # httpx logs every request at INFO: noise before our own messages
+        logging.getLogger("httpx").setLevel(logging.WARNING)
+    from trainer.library import LibraryError
+
+    try:
+        return int(args.func(args))
+    except LibraryError as e:  # a path that is not a (valid) library: say so, no traceback
+        log.error("%s", e)
+        return 2
 
 
 def main(argv: list[str] | None = None) -> int:

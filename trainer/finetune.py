@@ -322,7 +322,7 @@ def load_finetuned(path: str | os.PathLike[str]) -> FinetunedPolicy:
     """Load and verify a finetuned-policy artifact (safetensors + JSON only, no pickle)."""
     manifest, digest = verify_library(path)
     if manifest.get("kind") != ARTIFACT_KIND:
-        raise LibraryError(f"{path}: not a finetuned policy (kind {manifest.get('kind')!r})")
+        raise LibraryError(f"not a finetuned policy (kind {manifest.get('kind')!r})", path)
     spec = get_env_spec(manifest["env"])
     low, high = spec.disc_bounds()
     try:
@@ -330,7 +330,7 @@ def load_finetuned(path: str | os.PathLike[str]) -> FinetunedPolicy:
         actor = SkillActor(PolicyShape.from_dict(p), low, high)
         actor.load_state_dict(load_file(str(Path(path) / POLICY)))
     except (KeyError, TypeError, RuntimeError) as e:
-        raise LibraryError(f"{path}: cannot build the policy from the manifest ({e})") from None
+        raise LibraryError(f"cannot build the policy from the manifest ({e})", path) from None
     actor.eval()
     actor.requires_grad_(False)
     return FinetunedPolicy(Path(path), manifest, actor, list(manifest["skill"]), digest)

@@ -92,9 +92,10 @@ def fit_library_model(
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     if Path(out).exists():
-        raise LibraryError(f"{out} already exists; artifacts are immutable")
+        raise LibraryError("it already exists; artifacts are immutable", out)
     manifest, _ = read_manifest(src)
-    check_fittable(manifest, str(src))  # before loading (and verifying) every tensor
+    # Named by its directory's name only: a server's job error must not show its paths.
+    check_fittable(manifest, Path(src).name)  # before loading (and verifying) every tensor
     lib = load_library(src)
     cfg = DynamicsConfig(
         steps=steps, seed=int(lib.manifest.get("seed", 0)) if seed is None else seed
@@ -107,7 +108,7 @@ def fit_library_model(
         )
     except (KeyError, ValueError) as e:
         raise CannotFitModel(
-            TRANSITIONS_INVALID, f"{src}: its transitions cannot be fitted on ({e})"
+            TRANSITIONS_INVALID, f"{Path(src).name}: its transitions cannot be fitted on ({e})"
         ) from None
     derived = {k: v for k, v in lib.manifest.items() if k != "files"}
     derived.update(

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
+from trainer import cancel
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.dynamics import Dynamics, DynamicsEnsemble, delta_r2
@@ -38,19 +39,24 @@ def imagine_states(
 ) -> torch.Tensor:
     """Imagined states (E, K, S, sum(steps) + 1, o) of K skill sequences from S start states.
 
-    ``skills`` is (K, n_segments, d): segment k runs skills[:, k] for steps[k] steps, as in
-    ``trainer.rollout.rollout_sequence``; segment k starts where segment k - 1 ended.
+    ``start_obs`` is (S, o), the same for every member, or (E, S, o), each member's own (where
+    its imagination of an earlier segment ended: members stay separate hypotheses, and the
+    number of start states does not grow along a chain). ``skills`` is (K, n_segments, d):
+    segment k runs skills[:, k] for steps[k] steps, as in ``trainer.rollout.rollout_sequence``;
+    segment k starts where segment k - 1 ended.
     """
     if skills.dim() != 3 or skills.shape[1] != len(steps):
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
-    e, k, s = model.members, skills.shape[0], start_obs.shape[0]
-    x = start_obs.float()[None, None].expand(e, k, s, -1).reshape(e, k * s, -1)
+    e, k, s = model.members, skills.shape[0], start_obs.shape[-2]
+    per_member = start_obs.float() if start_obs.dim() == 3 else start_obs.float()[None]
+    x = per_member[:, None].expand(e, k, s, -1).reshape(e, k * s, -1)
     states = [x]
     # Batched fast paths where the model and the actor offer them (same functions).
     step = model.stepper() if isinstance(model, DynamicsEnsemble) else model
     for seg, n in enumerate(steps):
         act = actor.for_skills(skills[:, seg].repeat_interleave(s, dim=0), repeat=e)
         for _ in range(n):
+            cancel.checkpoint()
             x = step(x, act(x.reshape(e * k * s, -1)).view(e, k * s, -1))
             states.append(x)
     return torch.stack(states, dim=2).reshape(e, k, s, len(states), -1)
@@ -115,12 +121,14 @@ def imagine_skill_features(
     skill dynamics already model what the skill's policy does)."""
     if skills.dim() != 3 or skills.shape[1] != len(steps):
         raise ValueError("skills must be (K, segments, skill_dim) with one entry per segment")
+    start = start.reshape(-1, start.shape[-1])  # (S, d), or (1, S, d) from ``end_states``
     k, s = skills.shape[0], start.shape[0]
     x = start.float()[None].expand(k, s, -1).reshape(k * s, -1)
     states = [x]
     for seg, n in enumerate(steps):
         z = skills[:, seg].repeat_interleave(s, dim=0)
         for _ in range(n):
+            cancel.checkpoint()
             x = skill_dynamics_step(dyn, x, z)
             states.append(x)
     return torch.stack(states, dim=1).reshape(1, k, s, len(states), -1)

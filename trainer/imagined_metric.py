@@ -77,12 +77,12 @@ class Imagination:
     def end_states(
         self, skill: list[float], steps: int, start: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """Where the skill ends after ``steps`` steps in each member's imagination: (E * S, o),
-        the start states of the next waypoint segment."""
+        """Where the skill ends after ``steps`` steps in each member's imagination: (E, S, o),
+        each member's start states of the next waypoint segment."""
         origin = self.reset if start is None else start
         z = torch.tensor([skill], dtype=torch.float32)[:, None]
         states = self.trajectories(origin, z, [steps])  # (E, 1, S, T + 1, o)
-        return states[:, 0, :, -1].reshape(-1, states.shape[-1])
+        return states[:, 0, :, -1]
 
 
 def imagination(library: SkillLibrary) -> Imagination:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor
@@ -48,7 +49,16 @@ ALGOS: dict[str, tuple[type[Any], type[Any]]] = {
 
 
 class LibraryError(Exception):
-    """A library directory that cannot be used (missing, malformed, or corrupted)."""
+    """A library directory that cannot be used (missing, malformed, or corrupted).
+
+    ``reason`` says what is wrong without the directory's path (what a server may show a
+    client); ``str()`` leads with the path when one is given, for local callers.
+    """
+
+    def __init__(self, reason: str, path: str | os.PathLike[str] | None = None) -> None:
+        self.reason = reason
+        self.path = None if path is None else Path(path)
+        super().__init__(reason if path is None else f"{path}: {reason}")
 
 
 class LibraryIntegrityError(LibraryError):
@@ -129,7 +139,7 @@ def write_artifact(
     """
     out = Path(out_dir)
     if out.exists():
-        raise LibraryError(f"{out} already exists; artifacts are immutable")
+        raise LibraryError("it already exists; artifacts are immutable", out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
@@ -217,17 +227,18 @@ def read_manifest(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
     p = Path(path) / MANIFEST
     try:
         raw = p.read_bytes()
-    except FileNotFoundError:
-        raise LibraryError(f"{path}: no {MANIFEST}; not a skill library") from None
+    except (FileNotFoundError, NotADirectoryError):
+        raise LibraryError(f"no {MANIFEST}; not a skill library", path) from None
     try:
         manifest = json.loads(raw)
-    except json.JSONDecodeError as e:
-        raise LibraryError(f"{p}: manifest is not valid JSON ({e})") from None
+    except (ValueError, RecursionError) as e:  # also not UTF-8, or nested too deeply
+        raise LibraryError(f"{MANIFEST} is not valid JSON ({e})", path) from None
     if not isinstance(manifest, dict) or manifest.get("format_version") not in READABLE_FORMATS:
         raise LibraryError(
-            f"{p}: unsupported manifest format {manifest.get('format_version')!r}"
+            f"unsupported manifest format {manifest.get('format_version')!r}"
             if isinstance(manifest, dict)
-            else f"{p}: manifest is not an object"
+            else f"{MANIFEST} is not an object",
+            path,
         )
     return manifest, hashlib.sha256(raw).hexdigest()
 
@@ -237,17 +248,18 @@ def verify_library(path: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
     manifest, digest = read_manifest(path)
     files = manifest.get("files")
     if not isinstance(files, dict) or not files:
-        raise LibraryError(f"{path}: manifest lists no files")
+        raise LibraryError("the manifest lists no files", path)
     for name, expected in files.items():
-        if "/" in name or name.startswith(".") or name == MANIFEST:
-            raise LibraryError(f"{path}: manifest names an invalid file {name!r}")
+        if not isinstance(name, str) or "/" in name or name.startswith(".") or name == MANIFEST:
+            raise LibraryError(f"the manifest names an invalid file {name!r}", path)
         f = Path(path) / name
         if not f.is_file():
-            raise LibraryIntegrityError(f"{path}: {name} is missing")
-        actual = sha256_file(f)
-        if actual != expected:
+            raise LibraryIntegrityError(f"{name} is missing", path)
+        # Only the manifest's hash is named: the file's own would tell a caller about its bytes.
+        if sha256_file(f) != expected:
             raise LibraryIntegrityError(
-                f"{path}: {name} is corrupted (sha256 {actual[:12]}…, manifest says {expected[:12]}…)"
+                f"{name} is corrupted (its sha256 is not the manifest's {str(expected)[:12]}…)",
+                path,
             )
     return manifest, digest
 
@@ -263,13 +275,21 @@ def read_tensors(
 def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
     """Load and verify a library directory. Never unpickles: safetensors + JSON only."""
     manifest, digest = verify_library(path)
+    return build_library(path, manifest, digest)
+
+
+def build_library(
+    path: str | os.PathLike[str], manifest: dict[str, Any], digest: str
+) -> SkillLibrary:
+    """The networks and tensors of a verified library (``load_library`` after the checksums;
+    ``trainer.artifact_check`` calls it after its own checks so the bytes are hashed once)."""
     try:
         env = get_env_spec(manifest["env"])
-    except ValueError as e:
-        raise LibraryError(f"{path}: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise LibraryError(f"the manifest names no known env ({e})", path) from None
     algo = manifest.get("algo", "cic")
     if algo not in ALGOS:
-        raise LibraryError(f"{path}: unknown algo {algo!r}; known: {', '.join(ALGOS)}")
+        raise LibraryError(f"unknown algo {algo!r}; known: {', '.join(ALGOS)}", path)
     disc_cls, shape_cls = ALGOS[algo]
     try:
         p = manifest["networks"]["policy"]
@@ -285,8 +305,8 @@ def load_library(path: str | os.PathLike[str]) -> SkillLibrary:
             shape = EnsembleShape.from_dict(manifest["networks"]["dynamics"])
             dynamics = DynamicsEnsemble.from_tensors(shape, load_file(str(Path(path) / DYNAMICS)))
             dynamics.requires_grad_(False)
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise LibraryError(f"{path}: cannot build the networks from the manifest ({e})") from None
+    except (KeyError, TypeError, ValueError, RuntimeError, SafetensorError) as e:
+        raise LibraryError(f"cannot build the networks from the manifest ({e})", path) from None
     actor.eval()
     disc.eval()
     for m in (actor, disc):

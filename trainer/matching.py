@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -26,6 +26,7 @@ from trainer.epic import (
     SamplingConfig,
     make_samples,
 )
+from trainer.epic.degenerate import DegenerateReward, check_loss, check_pairs, checked_matcher
 from trainer.imagined_metric import imagination, imagined_loss, shortlist_loss
 from trainer.library import SkillLibrary
 from trainer.methods import (
@@ -48,6 +49,7 @@ from trainer.select import (
     select_sequence,
     select_sequence_rollout,
 )
+from trainer.spec.targets import segment_locations, target_warnings
 
 if TYPE_CHECKING:
     from trainer.spec import CompiledTask
@@ -162,9 +164,10 @@ class Matching:
     ) -> LossFn:
         """The loss of candidate skills for ``reward``; ``steps`` (default: the env's horizon)
         and ``start`` (default: the env's reset states) are the imagined rollout's, which the
-        other metrics ignore."""
+        other metrics ignore. EPIC refuses a reward whose canonicalisation is not finite or
+        constant on the samples (DegenerateReward): no candidate could be ranked by it."""
         if metric == EPIC:
-            return self.context.task_for_reward(reward).loss
+            return checked_matcher(self.context, reward).loss
         if metric in ABLATION_METRICS:
             return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
         if metric in MODEL_METRICS:
@@ -189,6 +192,8 @@ class TaskSelection:
     # Both views of each segment's pick, whatever the metric: its EPIC loss and its imagined
     # return (None where the library has no model).
     views: list[dict[str, float | None]] = field(default_factory=list)
+    # Things about the task the answer should carry (e.g. a target outside the workspace).
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def env_samples(self) -> int:
@@ -222,6 +227,7 @@ class TaskSelection:
             out["skill"] = self.segments[0].skill
             out["loss"] = self.segments[0].loss
             out.update(views[0])
+        out["warnings"] = list(self.warnings)
         out.update(self.extra)
         return out
 
@@ -282,6 +288,27 @@ def _imagined_start(
     return start
 
 
+def _located(where: str, make: Callable[[], LossFn]) -> LossFn:
+    """``make()``, with a DegenerateReward it raises placed at ``where`` in the task."""
+    try:
+        return make()
+    except DegenerateReward as e:
+        raise (e if e.location else e.at(where)) from None
+
+
+def check_task(matching: Matching, task: CompiledTask) -> list[str]:
+    """Refuse (DegenerateReward) a task with a reward that is not finite, or constant, on the
+    context's sampled states; return its warnings (targets outside their feature's range)."""
+    for seg, where in zip(task.segments, segment_locations(task), strict=True):
+        try:
+            check_pairs(seg.reward, matching.context.samples)
+        except DegenerateReward as e:
+            raise e.at(where) from None
+    env = matching.library.env
+    bounds = {f.name: (f.low, f.high) for f in env.features}
+    return target_warnings(task, bounds, env.name)
+
+
 def select_for_task(
     matching: Matching,
     task: CompiledTask,
@@ -291,33 +318,44 @@ def select_for_task(
     variant: str = "offline",
     **budget: Any,
 ) -> TaskSelection:
-    """Pick z* (or one z per waypoint segment) for a compiled task."""
+    """Pick z* (or one z per waypoint segment) for a compiled task.
+
+    A reward no skill can be ranked by (not finite or constant on the sampled states, or no
+    candidate with a finite loss) raises DegenerateReward, located in the task."""
     spec = get_method(method)
     spec.check_metric(metric)  # ValueError names the valid ones
     budget = {**spec.defaults_for(metric), **budget}  # the model budget under model metrics
     t0 = time.perf_counter()
+    warnings = check_task(matching, task)
     lib = matching.library
     low, high = lib.support
     d = lib.skill_dim
     rewards = [seg.reward for seg in task.segments]
     steps = [seg.steps for seg in task.segments]
+    where = segment_locations(task)
     if not task.is_sequence:
-        loss = matching.loss_fn(rewards[0], metric, steps[0])
+        loss = _located(where[0], lambda: matching.loss_fn(rewards[0], metric, steps[0]))
         results = [select(method, loss, d, low, high, seed, **budget)]
     elif metric in MODEL_METRICS:
         # Either variant chains the segments through the model: segment k starts where the
         # imagined rollout of the skills picked for 0..k-1 ends. No env samples.
         results = []
         for k in range(len(rewards)):
-            loss = segment_loss_fn(matching, task, k, [r.skill for r in results], metric)
+            skills = [r.skill for r in results]
+            loss = _located(
+                where[k], functools.partial(segment_loss_fn, matching, task, k, skills, metric)
+            )
             results.append(select(method, loss, d, low, high, seed + k, **budget))
     elif variant == "offline":
-        fns = [matching.loss_fn(r, metric) for r in rewards]
+        fns = [
+            _located(w, functools.partial(matching.loss_fn, r, metric))
+            for r, w in zip(rewards, where, strict=True)
+        ]
         results = select_sequence(fns, method, d, low, high, seed, **budget)
     elif variant == "rollout":
 
         def make_loss(k: int, pearson: torch.Tensor | None) -> LossFn:
-            return _loss_on(matching, rewards[k], metric, pearson)
+            return _located(where[k], lambda: _loss_on(matching, rewards[k], metric, pearson))
 
         rollout = functools.partial(_last_segment_states, lib)
         results = select_sequence_rollout(
@@ -335,6 +373,11 @@ def select_for_task(
         raise ValueError(
             f"unknown sequencing variant {variant!r}; valid: {', '.join(SEQUENCE_VARIANTS)}"
         )
+    for result, w in zip(results, where, strict=True):
+        try:
+            check_loss(result.loss, metric)
+        except DegenerateReward as e:
+            raise e.at(w) from None
     views = [_views(matching, task, k, results, metric, variant) for k in range(len(results))]
     return TaskSelection(
         method,
@@ -345,6 +388,7 @@ def select_for_task(
         1e3 * (time.perf_counter() - t0),
         variant if task.is_sequence else None,
         views=views,
+        warnings=warnings,
     )
 
 
@@ -363,12 +407,14 @@ def _views(
     z = torch.tensor([skills[k]], dtype=torch.float32)
     # A model-based selection draws no env samples, so its EPIC view matches offline.
     epic_variant = "offline" if metric in MODEL_METRICS else variant
-    with torch.no_grad():
-        epic = (
-            results[k].loss
-            if metric == EPIC
-            else float(segment_loss_fn(matching, task, k, skills, EPIC, epic_variant)(z)[0])
-        )
+    epic: float | None = results[k].loss
+    if metric != EPIC:
+        try:
+            with torch.no_grad():
+                fn = segment_loss_fn(matching, task, k, skills, EPIC, epic_variant)
+                epic = float(fn(z)[0])
+        except DegenerateReward:  # EPIC cannot rank by this reward; the chosen metric could
+            epic = None
     out: dict[str, float | None] = {
         "epic_loss": epic,
         "imagined_return": None,

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
+from trainer import cancel
 from trainer.agents.actor_critic import SkillActor
 from trainer.envs import EnvSpec, TaskReward, make_batched_env
 
@@ -45,6 +46,7 @@ def rollout_sequence(
         for k, n in enumerate(steps):
             z = skills[:, k]
             for _ in range(n):
+                cancel.checkpoint()
                 obs = env.step(actor(obs, z))
                 states.append(obs)
     finally:

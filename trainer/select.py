@@ -17,6 +17,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from trainer import cancel
 from trainer.methods import get_method
 
 logger = logging.getLogger(__name__)
@@ -142,6 +143,7 @@ def select_cem(
     mean, std, floor = lo + init_mean * width, init_std * width, min_std * width
     best, history = _Best(), []
     for _ in range(iterations):
+        cancel.checkpoint()
         z = mean + std * torch.randn(samples, skill_dim, generator=gen)
         z = torch.clamp(z, min=lo, max=hi)
         losses = _score(loss_fn, z)
@@ -178,6 +180,7 @@ def select_gd(
     opt = torch.optim.Adam([z], lr=lr)
     best, history = _Best(), []
     for step in range(steps + 1):
+        cancel.checkpoint()
         losses = loss_fn(z)
         history.append(best.update(z, _check(losses, z.shape[0])))
         if step == steps:
@@ -279,6 +282,7 @@ def select_sequence_rollout(
             raise ValueError(f"n_segments={n_segments} but {len(steps)} segment lengths given")
     results: list[SelectionResult] = []
     for k in range(len(steps)):
+        cancel.checkpoint()
         pearson: Tensor | None = None
         env_samples = 0
         if k > 0:

@@ -296,8 +296,7 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
         "updates": m["training"]["updates"],
         "wall_s": m["training"]["wall_s"],
         "artifact": {
-            "digest": stored.digest,
-            "path": str(stored.path),
+            "digest": stored.digest,  # in the artifact store; its server path is not shown
             "size_bytes": stored.size_bytes,
             "kind": m.get("kind"),
         },

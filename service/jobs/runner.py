@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from service.jobs.models import CANCELED, FAILED, SUCCEEDED
 from service.jobs.queue import CancelRequested, Claimed, LeaseLost
 from service.jobs.schemas import JOB_KINDS, JobError
 from service.state import ServiceState
+from trainer.library import LibraryError
 from trainer.spec import SpecError
 
 log = logging.getLogger(__name__)
@@ -185,6 +185,15 @@ def job_bodies() -> dict[str, JobBody]:
     return {name: kind.load_body() for name, kind in JOB_KINDS.items()}
 
 
+def _pathless(e: Exception) -> str:
+    """An unexpected error as a job shows it: no file names (an OSError's, a library's)."""
+    if isinstance(e, LibraryError):
+        return f"{type(e).__name__}: {e.reason}"
+    if isinstance(e, OSError):
+        return f"{type(e).__name__}: {e.strerror or 'I/O error'}"
+    return f"{type(e).__name__}: {e}"
+
+
 def run_job(ctx: JobContext, bodies: Mapping[str, JobBody]) -> str:
     """Run ``ctx``'s job to an outcome with ``bodies[kind]``; returns the status it ended in
     (or 'lost')."""
@@ -209,14 +218,11 @@ def run_job(ctx: JobContext, bodies: Mapping[str, JobBody]) -> str:
     except SpecError as e:
         failure, permanent = JobError(code="spec_error", message=e.message), True
     except Exception as e:
+        # The traceback goes to the server's log only: events and errors are read over the
+        # API, and neither may show the server's paths.
         log.exception("job %s attempt %d raised", c.id, c.attempt)
-        tb = traceback.format_exc(limit=8)
-        ctx.log(
-            f"attempt {c.attempt} raised {type(e).__name__}: {e}",
-            level="error",
-            traceback=tb[-4000:],
-        )
-        failure = JobError(code="internal_error", message=f"{type(e).__name__}: {e}")
+        ctx.log(f"attempt {c.attempt} raised {_pathless(e)}", level="error")
+        failure = JobError(code="internal_error", message=_pathless(e))
     except BaseException:
         ctx.stop(SHUTDOWN)
         _end(ctx, hb, None, None, False)

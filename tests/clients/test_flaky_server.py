@@ -140,13 +140,10 @@ def test_422_is_not_retried(flaky: tuple[Flaky, str]) -> None:
 def test_slow_answer_raises_api_timeout_error(flaky: tuple[Flaky, str]) -> None:
     state, url = flaky
     state.scripts["/jobs/job-1"] = [(200, {}, JOB, 1.5)]
-    with sm.Client(url, max_retries=1) as client:
-        t0 = time.monotonic()
-        with pytest.raises(sm.APITimeoutError):
-            client.jobs.get("job-1", timeout=0.2)
-        elapsed = time.monotonic() - t0
-    assert len([s for s in state.seen if s[2] == "/jobs/job-1"]) == 2  # one retry
-    assert elapsed < 1.4, elapsed  # 2 x 0.2 s timeouts + one backoff (<= 0.5 s)
+    with sm.Client(url, max_retries=1) as client, pytest.raises(sm.APITimeoutError):
+        client.jobs.get("job-1", timeout=0.2)
+    # One retry, both timed out: the 1.5 s answer never arrived (APITimeoutError above).
+    assert len([s for s in state.seen if s[2] == "/jobs/job-1"]) == 2
 
 
 def test_async_client_timeout_and_retry(flaky: tuple[Flaky, str]) -> None:

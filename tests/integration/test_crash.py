@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import threading
 import time
 from pathlib import Path
@@ -21,21 +20,36 @@ from tests.service.support import (
     LiveServer,
     backend_params,
     engine_for,
+    library_tar,
     library_variant,
     migrated,
+    upload,
 )
+from trainer.library import REPLAY
 
 TASK = {"reward": "-dist(pos, [40, 40])"}
 BLOB_MB = 32
 
 
 def big_variant(src: Path, dst: Path) -> Path:
-    """A valid library with an extra 32 MiB file, so copying it into the store takes a while."""
+    """A valid library with a 32 MiB replay sample, so storing it takes a while."""
+    import torch
+    from safetensors.torch import save_file
+
     lib = library_variant(src, dst, note="big")
-    blob = os.urandom(1 << 20) * BLOB_MB
-    (lib / "blob.bin").write_bytes(blob)
     manifest = json.loads((lib / "manifest.json").read_text())
-    manifest["files"]["blob.bin"] = hashlib.sha256(blob).hexdigest()
+    d, k = manifest["networks"]["discriminator"]["state_dim"], manifest["skill_dim"]
+    n = (BLOB_MB << 20) // (4 * (2 * d + k))
+    g = torch.Generator().manual_seed(0)
+    save_file(
+        {
+            "s": torch.rand(n, d, generator=g),
+            "s_next": torch.rand(n, d, generator=g),
+            "z": torch.rand(n, k, generator=g),
+        },
+        str(lib / REPLAY),
+    )
+    manifest["files"][REPLAY] = hashlib.sha256((lib / REPLAY).read_bytes()).hexdigest()
     (lib / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
     return lib
 
@@ -52,16 +66,16 @@ def snapshot(c: httpx.Client) -> dict:
     return out
 
 
-def fire(server: LiveServer, method: str, path: str, body: dict) -> threading.Thread:
+def fire(server: LiveServer, method: str, path: str, body: dict | bytes) -> threading.Thread:
+    """Send a request in a thread (a JSON body, or bytes: a library archive)."""
+    kw: dict = {"json": body} if isinstance(body, dict) else {"content": body}
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    if isinstance(body, bytes):
+        headers["Content-Type"] = "application/x-tar"
+
     def go() -> None:
         with contextlib.suppress(httpx.HTTPError):  # the server is killed under it
-            httpx.request(
-                method,
-                server.url + path,
-                json=body,
-                timeout=60,
-                headers={"Authorization": f"Bearer {TOKEN}"},
-            )
+            httpx.request(method, server.url + path, timeout=60, headers=headers, **kw)
 
     t = threading.Thread(target=go, daemon=True)
     t.start()
@@ -78,13 +92,8 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
     server = LiveServer(data, url, env).start()
     try:
         with server.client() as c:
-            assert (
-                c.post(
-                    "/libraries/crashy/versions",
-                    json={"artifact_path": str(library_path), "alias": "prod"},
-                ).status_code
-                == 201
-            )
+            r = upload(c, "crashy", library_tar(library_path), alias="prod")
+            assert r.status_code == 201, r.text
             done = c.post("/select", json={"library": "crashy", "task": TASK}).json()
             before = snapshot(c)
 
@@ -122,7 +131,8 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
         big = big_variant(library_path, tmp_path / "big")
         digest = hashlib.sha256((big / "manifest.json").read_bytes()).hexdigest()
         store = server.artifact_dir
-        thread = fire(server, "POST", "/libraries/crashy/versions", {"artifact_path": str(big)})
+        archive = library_tar(big)
+        thread = fire(server, "POST", "/libraries/crashy/versions", archive)
         deadline = time.monotonic() + 30
         saw_tmp = False
         while time.monotonic() < deadline and not saw_tmp:
@@ -134,11 +144,13 @@ def test_sigkill_mid_request_keeps_the_registry_intact(
         assert saw_tmp, "the registration finished before it could be interrupted"
         assert not (store / digest).exists(), "a half-copied artifact is in place"
         server.start()
+        # the dead writer's staging dir is gone at start-up (its lock is free: no age wait)
+        assert not [p for p in store.iterdir() if p.name.startswith(".tmp-")]
         with server.client() as c:
             assert snapshot(c) == before  # no version 2, nothing else changed
             assert c.get("/libraries/crashy/versions/2").status_code == 404
             # registering again works and gives the next version, complete and verified
-            r = c.post("/libraries/crashy/versions", json={"artifact_path": str(big)})
+            r = upload(c, "crashy", archive)
             assert r.status_code == 201 and r.json()["version"] == 2, r.text
             assert c.get("/libraries/crashy/versions/2/verify").json()["ok"] is True
             assert (

@@ -314,7 +314,9 @@ def test_finetune_job_curve_rises_from_the_zero_shot_return(
             [p["eval_return"] for p in res["curve"]]
         )
         assert len(res["artifact"]["digest"]) == 64
-        assert Path(res["artifact"]["path"]).is_dir()
+        # in the store under its digest; the server's paths are not in the result
+        assert "path" not in res["artifact"]
+        assert (busy_server.artifact_dir / res["artifact"]["digest"]).is_dir()
         logs = [e["message"] for e in all_events(c, job_id, type="log")]
         assert any(m.startswith("zero-shot return") for m in logs)
 

@@ -10,7 +10,14 @@ import httpx
 import pytest
 
 from tests.jobs.support import all_events, wait_terminal
-from tests.service.support import Databases, LiveServer, assert_error, fresh_live_server
+from tests.service.support import (
+    Databases,
+    LiveServer,
+    assert_error,
+    fresh_live_server,
+    library_tar,
+    upload,
+)
 from trainer.library import DYNAMICS
 
 LIB = "planar-default"  # the tiny CIC library (format 2, with transitions and a model)
@@ -44,7 +51,7 @@ def fit_body(**params: object) -> dict:
 
 
 def register(c: httpx.Client, name: str, path: Path) -> None:
-    r = c.post(f"/libraries/{name}/versions", json={"artifact_path": str(path)})
+    r = upload(c, name, library_tar(path))
     assert r.status_code == 201, r.text
 
 

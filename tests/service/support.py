@@ -202,3 +202,28 @@ def library_variant(src: Path, dst: Path, **extra: Any) -> Path:
     manifest.update(extra)
     (dst / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
     return dst
+
+
+def library_tar(src: Path, *, gzip: bool = False, prefix: str = "") -> bytes:
+    """The regular files of the directory ``src`` as a tar archive (what an upload sends);
+    ``prefix`` puts them below one directory of that name."""
+    import io
+    import tarfile
+
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz" if gzip else "w") as tar:
+        for p in sorted(src.iterdir()):
+            if p.is_file() and not p.is_symlink():
+                tar.add(p, arcname=f"{prefix}/{p.name}" if prefix else p.name)
+    return buf.getvalue()
+
+
+def upload(
+    client: httpx.Client, name: str, body: bytes, media: str = "application/x-tar", **query: Any
+) -> httpx.Response:
+    """``POST /libraries/{name}/versions`` with an archive body; ``query``: its metadata
+    (``lineage`` as a JSON object, ``tags`` a list)."""
+    params = {k: json.dumps(v) if k == "lineage" else v for k, v in query.items()}
+    return client.post(
+        f"/libraries/{name}/versions", content=body, params=params, headers={"content-type": media}
+    )

@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.support import LiveServer, assert_error, library_variant
+from tests.service.support import LiveServer, assert_error, library_tar, library_variant, upload
 
 TASK = {"reward": "-dist(pos, [50, -30])"}
 WAYPOINTS = {
@@ -33,7 +33,8 @@ def select(
 
 
 def register(client: httpx.Client, name: str, path: Path, **extra: object) -> httpx.Response:
-    return client.post(f"/libraries/{name}/versions", json={"artifact_path": str(path), **extra})
+    """Upload the library directory ``path`` as a tar archive (``extra``: its metadata)."""
+    return upload(client, name, library_tar(path), **extra)
 
 
 # --- health, default library ---------------------------------------------------------------
@@ -288,8 +289,12 @@ def test_concurrent_registration_of_the_same_content(
 def test_register_rejects_bad_input(
     client: httpx.Client, tmp_path: Path, library_path: Path
 ) -> None:
-    assert_error(register(client, "ok-name", tmp_path / "missing"), 422, "invalid_artifact")
+    # a directory on the server is not read without an import root; an empty one is no library
+    r = client.post("/libraries/ok-name/versions", json={"artifact_path": str(library_path)})
+    assert_error(r, 403, "path_import_disabled")
     (tmp_path / "empty").mkdir()
+    assert_error(register(client, "ok-name", tmp_path / "empty"), 422, "invalid_archive")
+    (tmp_path / "empty" / "notes.txt").write_text("no manifest")
     assert_error(register(client, "ok-name", tmp_path / "empty"), 422, "invalid_artifact")
     broken = library_variant(library_path, tmp_path / "broken", note="x")
     manifest = json.loads((broken / "manifest.json").read_text())

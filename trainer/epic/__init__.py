@@ -15,6 +15,7 @@ from trainer.epic.cic import (
 )
 from trainer.epic.context import Matcher, MatchingContext
 from trainer.epic.dads import DADSMatchingContext
+from trainer.epic.degenerate import DegenerateReward
 from trainer.epic.distance import (
     DEFAULT_MAX_PAIRS,
     RewardFn,
@@ -57,6 +58,7 @@ __all__ = [
     "CICLike",
     "CICMatchingContext",
     "DADSMatchingContext",
+    "DegenerateReward",
     "EpicSamples",
     "Matcher",
     "MatchingContext",

@@ -19,6 +19,7 @@ from typing import Any, Literal, Protocol, cast
 import torch
 from torch import Tensor
 
+from trainer import cancel
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import (
     _EPS64,
@@ -84,6 +85,8 @@ class TaskMatcher:
         h = embed(self.disc, z)
         if self.c_norm == 0.0:  # constant external reward: rho = 0 by definition
             return (h * 0.0).sum(dim=-1)  # zeros that keep the graph, so GD sees a zero gradient
+        if not math.isfinite(self.c_norm):  # a non-finite external reward: no correlation at all
+            return (h * math.nan).sum(dim=-1)  # NaN: distance +inf for every candidate
         q = ((h @ self.sigma) * h).sum(dim=-1)  # |centred C(r_int)|^2 * T^2
         ok = q > self.q_tol
         denom = torch.sqrt(q.clamp_min(max(self.q_tol, torch.finfo(q.dtype).tiny))) * self.c_norm
@@ -204,6 +207,7 @@ class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
 
             parts = []
             for a in range(0, samples.n, rows):
+                cancel.checkpoint()
                 b = a + rows
                 from_next = mean_g(
                     enc_sn_first[a:b], samples.next_anchor(samples.s[a:b], samples.s_next[a:b])

@@ -42,6 +42,10 @@ class MatchingContext(Protocol):
         """EPIC matcher: canonicalise reward_fn on the samples, compare by Pearson distance."""
         ...
 
+    def task(self, c_ext: Tensor) -> Matcher:
+        """EPIC matcher for a reward given by its canonicalised vector C(r_ext), (N,)."""
+        ...
+
     def ablation(self, reward_fn: RewardFn, metric: AblationMetric) -> Matcher:
         """L1/L2 (+scale) matcher against reward_fn on the Pearson pairs, no canonicalisation."""
         ...

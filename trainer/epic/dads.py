@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
+from trainer import cancel
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
 from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
 from trainer.epic.context import CanonicalisingContext
@@ -263,6 +264,7 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
         grad = torch.is_grad_enabled() and enc_z.requires_grad
         out = []
         for a in range(0, n, rows):
+            cancel.checkpoint()
             b = min(n, a + rows)
             feats: tuple[Tensor, ...] = ()
             if canonical:

@@ -6,9 +6,11 @@ sampled transitions (the constant term dropped, Pearson ignores it)
     C(r)_i = r(s_i, s'_i) + gamma * mean_j r(s'_i, X_j(a_i)) - mean_j r(s_i, X_j(s_i))
 
 and compares two rewards by D = sqrt((1 - rho(C(r_a), C(r_b))) / 2), rho the Pearson correlation
-clipped to [-1, 1] (0 for a numerically constant vector). The canonical next-states X_j(x) are one
-shared set X_j ("workspace", the EPIC reference) or x plus shared offsets ("local", "gaussian"),
-see trainer.epic.sampling; a_i is s'_i (anchor "each") or s_i (anchor "first").
+clipped to [-1, 1] (0 for a numerically constant vector; NaN where a vector is not finite, and a
+NaN rho is distance +inf, the worst: a non-finite reward never looks like a match). The
+canonical next-states X_j(x) are one shared set X_j ("workspace", the EPIC reference) or x plus
+shared offsets ("local", "gaussian"), see trainer.epic.sampling; a_i is s'_i (anchor "each") or
+s_i (anchor "first").
 
 Potential shaping F = gamma * Phi(s') - Phi(s) is removed exactly (up to a constant, which Pearson
 ignores) only with a shared canonical set: there C(F)_i = (gamma^2 - gamma) * mean_j Phi(X_j). With
@@ -26,6 +28,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from trainer import cancel
 from trainer.epic.sampling import EpicSamples
 
 RewardFn = Callable[[Tensor, Tensor], Tensor]
@@ -64,6 +67,7 @@ def canonicalize(
     rows = max(1, max_pairs // samples.m)
     out = []
     for start in range(0, samples.n, rows):
+        cancel.checkpoint()
         s = samples.s[start : start + rows]
         s_next = samples.s_next[start : start + rows]
         direct = _eval_reward(reward_fn, s, s_next)
@@ -81,12 +85,12 @@ def constant_tol(x: Tensor) -> Tensor:
 def rho_to_distance(rho: Tensor) -> Tensor:
     """sqrt((1 - rho) / 2) with rho clipped to [-1, 1]: rho rounding above 1 gives 0, not 1.
 
+    A NaN rho (a non-finite reward) is +inf, worse than any real distance, never 0.
     Gradient-safe at rho = 1 (the gradient there is set to 0 instead of inf).
     """
     x = 0.5 * (1.0 - rho.clamp(-1.0, 1.0))
-    return torch.where(
-        x > 0, torch.sqrt(x.clamp_min(torch.finfo(x.dtype).tiny)), torch.zeros_like(x)
-    )
+    d = torch.where(x > 0, torch.sqrt(x.clamp_min(torch.finfo(x.dtype).tiny)), torch.zeros_like(x))
+    return torch.where(torch.isnan(rho), torch.full_like(d, math.inf), d)
 
 
 def batched_pearson_rho(a: Tensor, b: Tensor) -> Tensor:
@@ -94,7 +98,8 @@ def batched_pearson_rho(a: Tensor, b: Tensor) -> Tensor:
 
     A (numerically) constant vector has no correlation: rho = 0 by definition, i.e. distance
     sqrt(1/2), the distance of uncorrelated rewards. That keeps a degenerate reward from looking
-    like a perfect (0) or worst (1) match.
+    like a perfect (0) or worst (1) match. A row with a non-finite entry has rho = NaN (distance
+    +inf), whatever the constant rule would say of it.
     """
     a, b = torch.broadcast_tensors(a.to(torch.float64), b.to(torch.float64))
     ac = a - a.mean(dim=-1, keepdim=True)
@@ -103,7 +108,8 @@ def batched_pearson_rho(a: Tensor, b: Tensor) -> Tensor:
     ok = (na > constant_tol(a)) & (nb > constant_tol(b))
     denom = torch.where(ok, na * nb, torch.ones_like(na))
     rho = torch.where(ok, (ac * bc).sum(dim=-1) / denom, torch.zeros_like(na))
-    return rho.clamp(-1.0, 1.0)
+    finite = torch.isfinite(a).all(dim=-1) & torch.isfinite(b).all(dim=-1)
+    return torch.where(finite, rho.clamp(-1.0, 1.0), torch.full_like(rho, math.nan))
 
 
 def pearson_distance(a: Tensor, b: Tensor) -> float:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from trainer import cancel
 from trainer.epic.cic import AblationMatcher, AblationMetric, CICLike, embed, param_dtype
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import RewardFn, pairs_reward, pearson_distance_batched
@@ -58,6 +59,7 @@ class KernelTaskMatcher:
         h_all = embed(ctx.disc, z).to(ctx.g_direct.dtype)
         rows = []
         for a in range(0, h_all.shape[0], CANDIDATE_CHUNK):
+            cancel.checkpoint()
             h = h_all[a : a + CANDIDATE_CHUNK].T  # (e, k)
             direct = vmf(ctx.g_direct @ h, ctx.tau)
             from_next = vmf(ctx.g_next @ h, ctx.tau).reshape(n, m, -1).mean(dim=1)

@@ -76,7 +76,7 @@ def compile_ast(
     if depth(root) > MAX_DEPTH:
         raise SpecError("limit", f"the expression is nested more than {MAX_DEPTH} deep", root.span)
     info = check_reward(root, schema)
-    fn, const = build(root, schema, info)
+    fn, const = build(root, schema, info, source)
     text = source if source is not None else to_source(root)
     logger.debug("compiled %r (%d nodes) against %s", text, count, schema.to_dict())
     return CompiledReward(text, root, schema, fn, const, uses_prev(root), spec_hash)

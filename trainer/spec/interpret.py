@@ -7,8 +7,10 @@ Runtime values are laid out so that plain torch broadcasting does the right thin
   (reductions of constants give shape ``(1,)``, which broadcasts the same way).
 
 Constant sub-expressions (no feature inside) are computed once per (dtype, device)
-and cached, so ``9 ** 9 ** 9`` costs one tiny tensor op ever, and yields ``inf``.
-Runtime values may be ``inf``/``nan`` (``log(0)``, ``1 / 0``); that is by design.
+and cached. Each is also folded once at compile time in float64: one that is not finite
+there (``9 ** 9 ** 9``, ``1 / 0``, ``log(0)``) is a ``number`` SpecError with its span.
+Runtime values on states may still be ``inf``/``nan`` (``log(pos.x)`` at 0); callers that
+need finite rewards check them on their states (trainer.epic.degenerate).
 """
 
 from __future__ import annotations
@@ -22,9 +24,21 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from trainer.spec.ast import Binary, Call, Component, Feature, Node, Number, Unary, Vector, fold
+from trainer.spec.ast import (
+    Binary,
+    Call,
+    Component,
+    Feature,
+    Node,
+    Number,
+    Unary,
+    Vector,
+    fold,
+    to_source,
+)
+from trainer.spec.errors import SpecError
 from trainer.spec.schema import FeatureSchema
-from trainer.spec.typecheck import TypeInfo
+from trainer.spec.typecheck import TypeInfo, shorten
 
 logger = logging.getLogger(__name__)
 
@@ -196,8 +210,46 @@ def _call(node: Call, args: list[Fn], vector_args: bool) -> Fn:
     raise AssertionError(f"function {func!r} passed the type checker but has no closure")
 
 
-def build(root: Node, schema: FeatureSchema, info: TypeInfo) -> tuple[Fn, bool]:
-    """Closure tree of a type-checked expression, and whether it is constant."""
+def _balanced(text: str) -> bool:
+    depth = 0
+    for ch in text:
+        depth += (ch in "([") - (ch in ")]")
+        if depth < 0:
+            return False
+    return depth == 0
+
+
+def _check_constant(node: Node, fn: Fn, probe: Tensor, source: str | None) -> None:
+    """Fold a constant sub-expression in float64; a non-finite value is a spec error at its span.
+
+    Called bottom-up, so the innermost offending sub-expression is the one reported.
+    """
+    value = fn(probe, probe).flatten()
+    finite = torch.isfinite(value)
+    if bool(finite.all()):
+        return
+    bad = float(value[~finite][0])
+    text = to_source(node)
+    if source is not None and node.span is not None:
+        quoted = source[node.span[0] : node.span[1]]
+        if _balanced(quoted):  # a span may cut parentheses: "(-8) ** (1/3)" spans "-8) ** (1/3"
+            text = quoted
+    raise SpecError(
+        "number",
+        f"the constant '{shorten(text, 60)}' evaluates to {bad}, not a finite number",
+        node.span,
+    )
+
+
+def build(
+    root: Node, schema: FeatureSchema, info: TypeInfo, source: str | None = None
+) -> tuple[Fn, bool]:
+    """Closure tree of a type-checked expression, and whether it is constant.
+
+    Raises SpecError ``number`` for a constant sub-expression that is not finite (quoted from
+    ``source`` when the spans index into it).
+    """
+    probe = torch.zeros((1, schema.dim), dtype=torch.float64)
 
     def make(node: Node, kids: list[tuple[Fn, bool]]) -> tuple[Fn, bool]:
         fns = [k[0] for k in kids]
@@ -224,7 +276,11 @@ def build(root: Node, schema: FeatureSchema, info: TypeInfo) -> tuple[Fn, bool]:
             fn = _call(node, fns, any(t.dim is not None for t in pair))
         else:  # pragma: no cover - the type checker rejects unknown nodes first
             raise TypeError(f"not a spec AST node: {type(node).__name__}")
-        return (_const_cache(fn), True) if const else (fn, False)
+        if not const:
+            return fn, False
+        fn = _const_cache(fn)
+        _check_constant(node, fn, probe, source)
+        return fn, True
 
     return fold(root, make)
 

@@ -68,6 +68,7 @@ class SendArgs(TypedDict):
 
     params: dict[str, Any] | None
     json: Any
+    content: Any  # a raw body (an upload), sent again by each attempt
     headers: dict[str, str]
     timeout: httpx.Timeout
 
@@ -264,11 +265,13 @@ class BaseClient(Generic[HttpT]):
         headers: Mapping[str, str] | None,
         timeout: Timeout | NotGiven,
         max_retries: int | None,
+        content: Any = None,
     ) -> Attempts:
         """The attempts of one :meth:`request` (its arguments, resolved)."""
         args: SendArgs = {
             "params": self._clean_params(params),
             "json": json,
+            "content": content,
             "headers": self._headers(headers),
             "timeout": self._timeout(timeout),
         }

@@ -50,12 +50,14 @@ class Client(BaseClient[httpx.Client]):
         *,
         params: Mapping[str, Any] | None = None,
         json: Any = None,
+        content: Any = None,
         headers: Mapping[str, str] | None = None,
         timeout: Timeout | NotGiven = NOT_GIVEN,
         max_retries: int | None = None,
     ) -> httpx.Response:
         """Send one API request (with retries); the response of a 2xx/3xx, else raise.
-        ``params`` is the query (None values dropped); ``timeout`` and ``max_retries`` are
+        ``params`` is the query (None values dropped); ``content`` a raw body instead of
+        ``json`` (re-iterable: each retry sends it again); ``timeout`` and ``max_retries`` are
         this call's instead of the client's."""
         attempts = self._attempts(
             method,
@@ -65,6 +67,7 @@ class Client(BaseClient[httpx.Client]):
             headers=headers,
             timeout=timeout,
             max_retries=max_retries,
+            content=content,
         )
         return self._send(attempts)
 
@@ -157,6 +160,7 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
         *,
         params: Mapping[str, Any] | None = None,
         json: Any = None,
+        content: Any = None,
         headers: Mapping[str, str] | None = None,
         timeout: Timeout | NotGiven = NOT_GIVEN,
         max_retries: int | None = None,
@@ -169,6 +173,7 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
             headers=headers,
             timeout=timeout,
             max_retries=max_retries,
+            content=content,
         )
         return await self._send(attempts)
 

@@ -149,6 +149,11 @@ class Selection(Model):
     elapsed_ms: float = 0.0
     timings_ms: dict[str, float] = Field(default_factory=dict)
     cache: dict[str, bool] = Field(default_factory=dict)
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="what the selection noticed but did not refuse, e.g. a goal target "
+        "outside its feature's range in the env",
+    )
     landscape_url: str | None = None
 
     @property

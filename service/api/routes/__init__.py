@@ -19,7 +19,9 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
         409: "Conflict (e.g. artifact_corrupted)",
         413: "Body over the size limit",
         422: "Invalid request",
+        429: "Too many requests waiting (Retry-After says when to try again)",
         503: "Not ready",
+        504: "The work ran past its deadline and was stopped",
     }
     return {c: {**_E, "description": descriptions.get(c, "Error")} for c in codes}
 

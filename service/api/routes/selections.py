@@ -2,28 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import partial
-from typing import Annotated, Any, TypeVar
+from typing import Annotated
 
-import anyio
-from fastapi import APIRouter, Depends, Path, Query, Response
+from fastapi import APIRouter, Depends, Path, Query, Request, Response
 
 from service import selection
+from service.admission import run_admitted
 from service.api.deps import SessionDep, StateDep, select_auth
 from service.api.routes import errors, non_json
 from service.pagination import DEFAULT_LIMIT, MAX_LIMIT
 from service.schemas import Page, SelectionRead, SelectRequest
-from service.state import ServiceState
-
-T = TypeVar("T")
-
-
-async def run_cpu(state: ServiceState, fn: Callable[..., T], *args: Any) -> T:
-    """Run blocking CPU work in a worker thread, at most ``select_concurrency`` at once, so
-    the event loop stays responsive and concurrent requests queue instead of thrashing."""
-    return await anyio.to_thread.run_sync(partial(fn, *args), limiter=state.cpu_limiter)
-
 
 router = APIRouter(tags=["selection"], responses=errors(400, 404, 413, 422))
 
@@ -33,13 +21,18 @@ SelectionId = Annotated[str, Path(max_length=64, description="Selection id.")]
 @router.post(
     "/select",
     response_model=SelectionRead,
-    responses=errors(401, 409),
+    responses=errors(401, 409, 429, 504),
     summary="Select the skill (or one skill per waypoint) that best matches a task",
 )
 async def select(
-    state: StateDep, body: SelectRequest, _auth: Annotated[None, Depends(select_auth)] = None
+    state: StateDep,
+    request: Request,
+    body: SelectRequest,
+    _auth: Annotated[None, Depends(select_auth)] = None,
 ) -> SelectionRead:
-    return await run_cpu(state, selection.run_selection, state, body)
+    return await run_admitted(
+        state.admission, request, "selection", selection.run_selection, state, body
+    )
 
 
 @router.get(
@@ -64,15 +57,25 @@ def get_selection(session: SessionDep, selection_id: SelectionId) -> SelectionRe
     "/selections/{selection_id}/landscape.png",
     summary="EPIC loss over a 2-D slice of skill space through z*",
     response_class=Response,
-    responses=non_json("image/png", "PNG: loss over skill dims 0 and 1 through z*", 409),
+    responses=non_json("image/png", "PNG: loss over skill dims 0 and 1 through z*", 409, 429, 504),
 )
 async def landscape(
     state: StateDep,
+    request: Request,
     selection_id: SelectionId,
     segment: Annotated[int, Query(ge=0, le=64, description="Waypoint segment")] = 0,
     resolution: Annotated[int, Query(ge=8, le=128, description="Grid points per axis")] = 41,
 ) -> Response:
-    png = await run_cpu(state, selection.landscape_png, state, selection_id, segment, resolution)
+    png = await run_admitted(
+        state.admission,
+        request,
+        "landscape",
+        selection.landscape_png,
+        state,
+        selection_id,
+        segment,
+        resolution,
+    )
     return Response(
         png, media_type="image/png", headers={"Cache-Control": "public, max-age=86400, immutable"}
     )

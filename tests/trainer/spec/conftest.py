@@ -6,6 +6,9 @@ import torch
 from trainer.spec import FeatureSchema
 
 PLANAR = FeatureSchema({"pos": 2})
+# Tests assert behaviour, not speed (bench/ measures that): a time bound is only a guard against
+# a hang, seconds above anything a loaded machine takes.
+HANG_GUARD_S = 10.0
 FETCH = FeatureSchema({"grip": 3, "grip_vel": 3, "block": 3, "block_rel": 3})
 
 

@@ -1,5 +1,6 @@
-"""Hostile inputs: every one is a SpecError (never another exception, a hang or a crash),
-and each is rejected quickly."""
+"""Hostile inputs: every one is a SpecError (never another exception, a hang or a crash).
+How fast they are rejected is bench/fuzz_spec.py's business; here a time bound only guards
+against a hang."""
 
 from __future__ import annotations
 
@@ -12,9 +13,7 @@ import torch
 
 from trainer.spec import SpecError, compile_expression, compile_task, parse_task
 
-from .conftest import FETCH, PLANAR, batch
-
-BUDGET_S = 0.050  # per case, best of 3 runs (the machine may be shared)
+from .conftest import FETCH, HANG_GUARD_S, PLANAR, batch
 
 HOSTILE: dict[str, str] = {
     "dunder import": "__import__('os')",
@@ -148,13 +147,10 @@ HOSTILE: dict[str, str] = {
 }
 
 
-def _time_best_of_3(fn) -> float:
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -164,7 +160,7 @@ def _warm() -> None:
 
 @pytest.mark.parametrize("src", list(HOSTILE.values()), ids=list(HOSTILE))
 @pytest.mark.parametrize("schema", [PLANAR, FETCH], ids=["planar", "fetch"])
-def test_hostile_input_is_a_fast_spec_error(src: str, schema) -> None:
+def test_hostile_input_is_a_spec_error(src: str, schema) -> None:
     limit = sys.getrecursionlimit()
 
     def attempt() -> None:
@@ -188,8 +184,8 @@ def test_hostile_input_is_a_fast_spec_error(src: str, schema) -> None:
             assert 0 <= start <= end <= len(src)
         json.dumps(err.to_dict())
 
-    elapsed = _time_best_of_3(attempt)
-    assert elapsed < BUDGET_S, f"{elapsed * 1000:.1f} ms"
+    elapsed = _timed(attempt)
+    assert elapsed < HANG_GUARD_S, f"{elapsed:.1f} s"
     assert sys.getrecursionlimit() == limit
 
 
@@ -202,7 +198,7 @@ def test_hostile_input_inside_a_task(src: str) -> None:
             t0 = time.perf_counter()
             with pytest.raises(SpecError) as info:
                 compile_task(doc, PLANAR)
-            assert time.perf_counter() - t0 < 0.5
+            assert time.perf_counter() - t0 < HANG_GUARD_S
             err = info.value
             if err.location is None:  # only a whole document over the size cap
                 assert err.code == "limit" and isinstance(doc, str)
@@ -211,16 +207,40 @@ def test_hostile_input_inside_a_task(src: str) -> None:
 
 
 @pytest.mark.parametrize(
-    "src", ["9**9**9", "10**10**10", "9 ** 9 ** 9 ** 9 ** 9", "(-8) ** (1/3)", "2 ** 1024 * pos.x"]
+    ("src", "quoted"),
+    [
+        ("9**9**9", "9**9**9"),
+        ("10**10**10", "10**10**10"),
+        ("9 ** 9 ** 9 ** 9 ** 9", "9 ** 9 ** 9"),
+        ("9**9**9**9", "9**9**9"),
+        ("(-8) ** (1/3)", "(-8.0) ** (1.0 / 3.0)"),
+        ("2 ** 1024 * pos.x", "2 ** 1024"),
+        ("pos.x + exp(1000)", "exp(1000)"),
+        ("pos.x / 0 + 1/0", "1/0"),
+        ("dist(pos, [log(0), 1])", "log(0)"),
+    ],
 )
-def test_huge_powers_compile_to_fast_float_math(src: str) -> None:
-    t0 = time.perf_counter()
+def test_constant_folding_that_overflows_is_a_spec_error(src: str, quoted: str) -> None:
+    """A constant sub-expression is folded once in float64; the innermost one that is not
+    finite is a ``number`` error quoting it, with its span."""
+    with pytest.raises(SpecError) as info:
+        compile_expression(src, PLANAR)
+    err = info.value
+    assert err.code == "number" and err.span is not None
+    assert quoted in err.message and "not a finite number" in err.message
+    start, end = err.span
+    assert 0 <= start < end <= len(src)
+
+
+@pytest.mark.parametrize("src", ["2 ** 1000 * pos.x", "pos.x ** 9 ** 9", "1e300 * pos.x"])
+def test_runtime_overflow_compiles_and_is_float_math(src: str) -> None:
+    """Only constants are folded: overflow that depends on the state is a runtime value (the
+    reward check of selection refuses it on the sampled states)."""
     reward = compile_expression(src, PLANAR)
     s, n = batch(PLANAR, 1000, dtype=torch.float32)
     out = reward(s, n)
-    assert time.perf_counter() - t0 < 0.5
     assert out.dtype == torch.float32 and out.shape == (1000,)
-    assert not torch.isfinite(out).any() or src == "(-8) ** (1/3)"
+    assert not torch.isfinite(out).all()
 
 
 def test_hostile_task_documents() -> None:
@@ -243,6 +263,6 @@ def test_hostile_task_documents() -> None:
         with pytest.raises(SpecError) as info:
             compile_task(doc, PLANAR)
         assert info.value.code in ("invalid_task", "limit", "dimension")
-        assert time.perf_counter() - t0 < 0.5, doc[:40]
+        assert time.perf_counter() - t0 < HANG_GUARD_S, doc[:40]
     with pytest.raises(SpecError):
         parse_task({"reward": None})

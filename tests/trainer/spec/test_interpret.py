@@ -12,7 +12,7 @@ from torch import Tensor
 from trainer.spec import FUNCTIONS, compile_expression, parse_expression
 from trainer.spec.ast import BINARY_OPS, UNARY_OPS, Binary, Call, Unary, walk
 
-from .conftest import FETCH, PLANAR, batch
+from .conftest import FETCH, HANG_GUARD_S, PLANAR, batch
 
 Ref = Callable[[Tensor, Tensor], Tensor]
 
@@ -249,7 +249,8 @@ def test_runtime_inf_nan_are_allowed() -> None:
     z = torch.zeros_like(n)
     assert torch.all(compile_expression("log(pos.x)", PLANAR)(s, z) == float("-inf"))
     assert torch.all(torch.isnan(compile_expression("pos.x / pos.y", PLANAR)(s, z)))
-    assert torch.all(compile_expression("9 ** 9 ** 9", PLANAR)(s, n) == float("inf"))
+    big = torch.full_like(n, 1000.0)
+    assert torch.all(compile_expression("exp(pos.x)", PLANAR)(s, big) == float("inf"))
 
 
 def test_gradients_flow() -> None:
@@ -282,7 +283,7 @@ def test_large_batch_is_one_vectorised_call() -> None:
     t0 = time.perf_counter()
     out = r(s, n)
     assert out.shape == (200_000,)
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < HANG_GUARD_S  # a hang guard; bench/ measures speed
 
 
 def test_pickle_recompiles() -> None:

@@ -56,8 +56,18 @@ class SyncResource:
         json: Any = None,
         headers: Mapping[str, str] | None = None,
         timeout: T = NOT_GIVEN,
+        params: Mapping[str, Any] | None = None,
+        content: Any = None,
     ) -> M:
-        response = self._client.request(method, path, json=json, headers=headers, timeout=timeout)
+        response = self._client.request(
+            method,
+            path,
+            params=params,
+            json=json,
+            content=content,
+            headers=headers,
+            timeout=timeout,
+        )
         return self._client._parse(response, model)
 
     def _page(self, listing: Listing[M]) -> SyncPage[M]:
@@ -81,9 +91,17 @@ class AsyncResource:
         json: Any = None,
         headers: Mapping[str, str] | None = None,
         timeout: T = NOT_GIVEN,
+        params: Mapping[str, Any] | None = None,
+        content: Any = None,
     ) -> M:
         response = await self._client.request(
-            method, path, json=json, headers=headers, timeout=timeout
+            method,
+            path,
+            params=params,
+            json=json,
+            content=content,
+            headers=headers,
+            timeout=timeout,
         )
         return self._client._parse(response, model)
 

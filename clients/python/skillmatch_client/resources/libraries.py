@@ -1,10 +1,14 @@
-"""``/libraries``: browse the registry, move aliases, edit tags and descriptions."""
+"""``/libraries``: browse the registry, upload versions, move aliases, edit tags and
+descriptions."""
 
 from __future__ import annotations
 
 import builtins
+import functools
+import json
+import os
 from collections.abc import Sequence
-from typing import Any
+from typing import IO, Any
 
 from skillmatch_client._base import NOT_GIVEN, path
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
@@ -56,6 +60,29 @@ def _register_body(
     if alias is not None:
         body["alias"] = alias
     return body
+
+
+def _upload_params(
+    lineage: dict[str, Any] | None,
+    tags: Sequence[str] | None,
+    description: str | None,
+    alias: str | None,
+) -> dict[str, Any]:
+    """The query of an upload: the version's metadata (the body is the archive)."""
+    return {
+        "tags": builtins.list(tags) if tags else None,
+        "alias": alias,
+        "description": description,
+        "lineage": json.dumps(lineage) if lineage is not None else None,
+    }
+
+
+def _upload_headers(f: IO[bytes], compress: bool) -> dict[str, str]:
+    from skillmatch_client import _archive
+
+    # An explicit length: the body is streamed from the file, not sent chunked.
+    media = _archive.GZIP if compress else _archive.TAR
+    return {"Content-Type": media, "Content-Length": str(_archive.size_of(f))}
 
 
 def _alias_history_path(name: str, alias: str | None) -> str:
@@ -112,11 +139,42 @@ class Libraries(SyncResource):
         alias: str | None = None,
         timeout: T = NOT_GIVEN,
     ) -> LibraryVersion:
-        """Register a version from a library directory *on the server* (admin).
-        ``.created`` is False when identical content was already registered."""
+        """Register a version from a library directory *on the server* (admin): the server
+        reads it only below its SKILLMATCH_IMPORT_ROOT (403 without one). To send a library
+        from this machine, :meth:`upload` it. ``.created`` is False when identical content was
+        already registered."""
         body = _register_body(artifact_path, lineage, tags, description, alias)
         p = _lib(name, "versions")
         return self._call("POST", p, LibraryVersion, json=body, timeout=timeout)
+
+    def upload(
+        self,
+        name: str,
+        path: str | os.PathLike[str],
+        *,
+        lineage: dict[str, Any] | None = None,
+        tags: Sequence[str] | None = None,
+        description: str | None = None,
+        alias: str | None = None,
+        compress: bool = False,
+        timeout: T = NOT_GIVEN,
+    ) -> LibraryVersion:
+        """Upload the library directory ``path`` (on this machine) as the next version of
+        ``name``: packed as a tar archive (gzip with ``compress``) of its manifest and the
+        files it lists. The server checks it before storing anything (422 naming the file and
+        field); ``.created`` is False when identical content was already registered."""
+        from skillmatch_client import _archive
+
+        with _archive.pack_library(path, compress=compress) as f:
+            return self._call(
+                "POST",
+                _lib(name, "versions"),
+                LibraryVersion,
+                params=_upload_params(lineage, tags, description, alias),
+                content=_archive.FileBody(f),
+                headers=_upload_headers(f, compress),
+                timeout=timeout,
+            )
 
     def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
         """Check every checksum of the stored artifact (409 ``artifact_corrupted`` if not)."""
@@ -201,6 +259,37 @@ class AsyncLibraries(AsyncResource):
         body = _register_body(artifact_path, lineage, tags, description, alias)
         p = _lib(name, "versions")
         return await self._call("POST", p, LibraryVersion, json=body, timeout=timeout)
+
+    async def upload(
+        self,
+        name: str,
+        path: str | os.PathLike[str],
+        *,
+        lineage: dict[str, Any] | None = None,
+        tags: Sequence[str] | None = None,
+        description: str | None = None,
+        alias: str | None = None,
+        compress: bool = False,
+        timeout: T = NOT_GIVEN,
+    ) -> LibraryVersion:
+        """:meth:`Libraries.upload`, awaitable (the archive is packed in a worker thread)."""
+        import anyio
+
+        from skillmatch_client import _archive
+
+        f = await anyio.to_thread.run_sync(
+            functools.partial(_archive.pack_library, path, compress=compress)
+        )
+        with f:
+            return await self._call(
+                "POST",
+                _lib(name, "versions"),
+                LibraryVersion,
+                params=_upload_params(lineage, tags, description, alias),
+                content=_archive.AsyncFileBody(f),
+                headers=_upload_headers(f, compress),
+                timeout=timeout,
+            )
 
     async def verify(self, name: str, version: int, *, timeout: T = NOT_GIVEN) -> Verification:
         p = _lib(name, "versions", version, "verify")
