@@ -19,20 +19,24 @@ from service.db import migrate
 from service.errors import install_handlers
 from service.jobs.worker import start_in_process_worker
 from service.middleware import BodyLimitMiddleware, MetricsMiddleware
+from service.selection import start_warming
 from service.state import ServiceState
 from trainer import __version__
 
 log = logging.getLogger(__name__)
 
 
-def prepare(state: ServiceState) -> None:
-    """Start-up work that needs the DB: migration check, store clean-up, default library."""
+def prepare(state: ServiceState) -> str | None:
+    """Start-up work that needs the DB: migration check, store clean-up, default library.
+    Returns the default library's digest when it is registered."""
     if state.settings.auto_migrate:
         migrate.upgrade(state.engine)
     migrate.require_current(state.engine)
     state.store.cleanup()
     if state.settings.register_default:
-        register_default_library(state)
+        reg = register_default_library(state)
+        return reg.digest if reg is not None else None
+    return None
 
 
 def document_auth_as_enforced(app: FastAPI, settings: Settings) -> None:
@@ -70,10 +74,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             state.metrics,
         )
         try:
-            prepare(state)
+            default = prepare(state)
         except migrate.DatabaseNotMigrated as e:
             log.error("%s", e)
             raise
+        if default is not None and settings.warm_contexts:
+            start_warming(state, default)
         # The in-process job worker (service.jobs.worker), unless SKILLMATCH_WORKER=false /
         # ``serve --no-worker``; separate ``skillmatch worker`` processes may run beside it.
         stop: Callable[[], None] | None = None

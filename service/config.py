@@ -58,6 +58,9 @@ class Settings(BaseSettings):
     # Serving on a non-loopback address without tokens leaves every write open: refused at
     # start unless the operator says so explicitly.
     allow_anonymous: bool = False
+    # Build (or load) a version's recommended matching context right after it is registered
+    # and at start-up, in the background, so that its first /select does not wait for it.
+    warm_contexts: bool = True
     log_level: str = "INFO"
     # A running job whose worker has not heartbeated for this long is re-queued (or failed
     # when no attempts are left). Workers heartbeat six times per lease.

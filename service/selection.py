@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import threading
 import time
 import uuid
 from collections.abc import Mapping, Sequence
@@ -22,13 +23,13 @@ from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import CachedMatching, ServiceState
+from trainer.context_store import load_or_build
 from trainer.cost import CostEstimate, estimate_selection
 from trainer.default_metric import MetricChoice, resolve_metric
 from trainer.epic import DegenerateReward, SamplingConfig
 from trainer.imagined_metric import MissingModelData
 from trainer.library import REPLAY, SkillLibrary
 from trainer.matching import (
-    Matching,
     TaskSelection,
     check_offsets_available,
     check_skill_reward,
@@ -142,11 +143,33 @@ def check_cost(
 def matching_for(
     state: ServiceState, digest: str, library: SkillLibrary, sampling: SamplingConfig
 ) -> tuple[CachedMatching, bool]:
-    """The cached matching context for (library version, sampling config)."""
+    """The cached matching context for (library version, sampling config): in memory, else
+    loaded from the artifact store's contexts (trainer.context_store), else built and stored."""
     return state.matchings.get_or_create(
         (digest, sampling.key()),
-        lambda: CachedMatching.wrap(Matching.build(library, sampling), state.metrics),
+        lambda: CachedMatching.wrap(
+            load_or_build(state.context_root, library, sampling), state.metrics
+        ),
     )
+
+
+def start_warming(state: ServiceState, digest: str) -> None:
+    """``warm_context`` in a daemon thread: the registration answers at once."""
+    threading.Thread(
+        target=warm_context, args=(state, digest), name=f"warm-{digest[:8]}", daemon=True
+    ).start()
+
+
+def warm_context(state: ServiceState, digest: str) -> None:
+    """Load or build the recommended matching context of a newly registered version, so its
+    first /select does not wait for it (run in the background after registration)."""
+    try:
+        library = state.libraries.get(digest)
+        sampling = checked_sampling(library.manifest, {})
+        _, cached = matching_for(state, digest, library, sampling)
+        log.info("matching context of %s ready (%s)", digest[:12], "cached" if cached else "new")
+    except Exception as e:  # noqa: BLE001 - a warm-up failure is the next /select's to report
+        log.warning("could not prepare the matching context of %s: %s", digest[:12], e)
 
 
 def run_selection(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -18,6 +19,7 @@ from trainer.matching import Matching
 from trainer.methods import DEFAULT_METRIC, MODEL_METRICS
 
 TASK_CACHE_SIZE = 256
+CONTEXTS_DIR = "contexts"
 LANDSCAPE_CACHE_SIZE = 64
 
 
@@ -105,6 +107,11 @@ class ServiceState:
             ),
             metrics=metrics,
         )
+
+    @property
+    def context_root(self) -> Path:
+        """Where matching contexts are stored (trainer.context_store): beside the artifacts."""
+        return self.store.root / CONTEXTS_DIR
 
     def close(self) -> None:
         self.engine.dispose()

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 PG_ENV = "SKILLMATCH_TEST_PG_URL"
+# The local CLI keeps matching contexts under ~/.cache by default: not the tests' to fill.
+os.environ.setdefault("SKILLMATCH_CONTEXT_CACHE", tempfile.mkdtemp(prefix="skillmatch-contexts-"))
 
 
 @pytest.fixture(scope="session")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -137,16 +138,30 @@ def _load_task(library_env_schema: dict[str, int], raw: Any) -> Any:
         raise SystemExit(f"task error [{e.code}]{where}{span}: {e.message}") from None
 
 
+def context_cache_dir() -> Path | None:
+    """Where the local CLI keeps matching contexts between calls: $SKILLMATCH_CONTEXT_CACHE,
+    else $XDG_CACHE_HOME/skillmatch/contexts (~/.cache/...); "off" (or "") keeps none."""
+    env = os.environ.get("SKILLMATCH_CONTEXT_CACHE")
+    if env is not None:
+        return None if env.strip().lower() in ("", "off") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "skillmatch" / "contexts"
+
+
 def cmd_select(args: argparse.Namespace) -> int:
     from trainer.default_metric import resolve_metric
     from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.matching import sampling_config, select_for_task
     from trainer.methods import get_method
 
     lib = load_library(args.library)
     task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
     sampling = json.loads(args.sampling) if args.sampling else None
-    matching = Matching.build(lib, sampling_config(lib, sampling, seed=args.seed))
+    from trainer.context_store import load_or_build
+
+    matching = load_or_build(
+        context_cache_dir(), lib, sampling_config(lib, sampling, seed=args.seed)
+    )
     # --metric comes with the remote options (skillmatch_client.cli) and applies locally too;
     # without it, the library's recommended metric (as on the server).
     choice = resolve_metric(

@@ -159,6 +159,8 @@ def live_server(
         "SKILLMATCH_DEFAULT_LIBRARY_PATH": str(library_path),
         "SKILLMATCH_TOKENS": TOKEN,
         "SKILLMATCH_WORKER": "false",
+        # No background context builds competing with the tests (tests/service/test_contexts.py).
+        "SKILLMATCH_WARM_CONTEXTS": "false",
     }
     server = LiveServer(data_dir, database_url, {**base, **env}).start()
     try:

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path, Query, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
-from service import intake, registry
+from service import intake, registry, selection
 from service.api.deps import SessionDep, StateDep
 from service.api.routes import WRITE, errors, writes
 from service.errors import Invalid, ServiceError, find_non_finite
@@ -203,6 +203,8 @@ async def register_version(
         )
     if not created.created:
         response.status_code = status.HTTP_200_OK
+    elif state.settings.warm_contexts:
+        selection.start_warming(state, created.digest)
     return created
 
 
