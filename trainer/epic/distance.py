@@ -34,8 +34,12 @@ from trainer.epic.sampling import EpicSamples
 RewardFn = Callable[[Tensor, Tensor], Tensor]
 """r(s (B, d), s_next (B, d)) -> (B,)."""
 
-# Pairs per chunk: bounds memory at N * M = 1M pairs; 16k was the fastest size measured on CPU.
+# Pairs per chunk: bounds memory at N * M = 1M pairs; 16k was the fastest size measured on CPU
+# for the context builds (through the discriminator). A task reward's canonicalisation is
+# cheaper per pair and fastest at 64k (18 -> 14.5 ms on the shipped planar sampling; the
+# numbers are the same, row by row).
 DEFAULT_MAX_PAIRS = 1 << 14
+CANONICALIZE_MAX_PAIRS = 1 << 16
 _EPS64 = float(torch.finfo(torch.float64).eps)
 
 
@@ -58,21 +62,32 @@ def _mean_over_canonical(
 
 
 def canonicalize(
-    reward_fn: RewardFn, samples: EpicSamples, max_pairs: int = DEFAULT_MAX_PAIRS
+    reward_fn: RewardFn, samples: EpicSamples, max_pairs: int = CANONICALIZE_MAX_PAIRS
 ) -> Tensor:
     """C(r) on the Pearson pairs, (N,). Chunked over rows so at most ~max_pairs pairs are live.
 
     Gradients flow if reward_fn is differentiable; wrap in torch.no_grad() when they are not needed.
     """
     rows = max(1, max_pairs // samples.m)
+    # A reward of s' alone (a compiled spec that never reads ``prev``) takes the same values in
+    # both canonical terms when they share their canonical states: the anchor "first" centres
+    # both on s_i, and a shared set is the same for every state. Then one term is the other,
+    # computed once: the same numbers (bit for bit) for half the reward evaluations.
+    same_terms = getattr(reward_fn, "uses_prev", True) is False and (
+        samples.mode == "shared" or samples.anchor == "first"
+    )
     out = []
     for start in range(0, samples.n, rows):
         cancel.checkpoint()
         s = samples.s[start : start + rows]
         s_next = samples.s_next[start : start + rows]
         direct = _eval_reward(reward_fn, s, s_next)
-        from_next = _mean_over_canonical(reward_fn, s_next, samples, samples.next_anchor(s, s_next))
         from_s = _mean_over_canonical(reward_fn, s, samples)
+        from_next = (
+            from_s
+            if same_terms
+            else _mean_over_canonical(reward_fn, s_next, samples, samples.next_anchor(s, s_next))
+        )
         out.append(direct + samples.gamma * from_next - from_s)
     return torch.cat(out)
 
