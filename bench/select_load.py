@@ -113,9 +113,11 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
                 matching.append(float(body["elapsed_ms"]))
                 server_total.append(float(body.get("timings_ms", {}).get("total", "nan")))
 
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.process_time()
         await asyncio.gather(*(client(i) for i in range(args.clients)))
         wall = time.perf_counter() - t_start
+        # The load generator shares the machine's cores with the server: its own CPU.
+        client_cpu = time.process_time() - cpu_start
     return {
         "bench": "select_load",
         "url": url,
@@ -134,6 +136,8 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         "server_matching_p50_ms": round(statistics.median(matching), 2) if matching else None,
         "server_matching_p99_ms": round(pct(matching, 99), 2),
         "server_total_p50_ms": round(statistics.median(server_total), 2) if server_total else None,
+        "client_cpu_s": round(client_cpu, 2),
+        "client_cpu_share": round(client_cpu / (wall * (os.cpu_count() or 1)), 3),
         "cpu_count": os.cpu_count(),
         "loadavg_1m": round(os.getloadavg()[0], 2),
     }
