@@ -20,10 +20,11 @@ def start_server(
     *,
     ready_path: str = "/readyz",
     uvicorn_args: Sequence[str] = (),
+    workers: int = 1,
 ) -> devserver.Server:
     """``uvicorn service.app:create_app`` on a free port, logging to ``workdir/server.log``;
     returns once ``ready_path`` answers 200 (exits if the server dies or takes over 120 s)."""
-    server = devserver.start_server(env, workdir / "server.log", uvicorn_args)
+    server = devserver.start_server(env, workdir / "server.log", uvicorn_args, workers)
     try:
         server.wait_ready(ready_path, timeout=120)
     except devserver.ServerNotReady as e:

@@ -48,7 +48,11 @@ def make_task(rng: random.Random) -> dict[str, Any]:
     }
 
 
-def start_server(library_path: Path, workdir: Path, workers: int = 1) -> devserver.Server:
+def start_server(
+    library_path: Path, workdir: Path, workers: int = 1, shared_socket: bool = False
+) -> devserver.Server:
+    """The API with ``workers`` processes: ``skillmatch serve --workers`` (a socket per process),
+    or with ``shared_socket`` uvicorn's own ``--workers`` (one socket for all; to compare)."""
     env = devserver.environment(
         workdir,
         {
@@ -62,9 +66,10 @@ def start_server(library_path: Path, workdir: Path, workers: int = 1) -> devserv
         # migrate and register the default library once, so N processes do not race on it
         start_server(library_path, workdir, 1).stop(timeout=30)
         env["SKILLMATCH_AUTO_MIGRATE"] = "false"
-    return _support.start_server(
-        env, workdir, ready_path="/healthz", uvicorn_args=["--workers", str(workers)]
-    )
+    if shared_socket:
+        args = ["--workers", str(workers)]
+        return _support.start_server(env, workdir, ready_path="/healthz", uvicorn_args=args)
+    return _support.start_server(env, workdir, ready_path="/healthz", workers=workers)
 
 
 async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
@@ -125,6 +130,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         "method": args.method,
         "metric": args.metric,
         "server_workers": args.server_workers if args.url is None else None,
+        "shared_socket": args.shared_socket,
         "clients": args.clients,
         "duration_s": round(wall, 2),
         "tasks": "distinct" if args.distinct else args.tasks,
@@ -161,6 +167,11 @@ def main() -> None:
         default=2,
         help="uvicorn processes when the bench starts its own server",
     )
+    ap.add_argument(
+        "--shared-socket",
+        action="store_true",
+        help="uvicorn's own --workers (one listening socket shared by the processes)",
+    )
     args = ap.parse_args()
     server = None
     tmp = None
@@ -172,7 +183,7 @@ def main() -> None:
         if not (lib / "manifest.json").is_file():
             raise SystemExit(f"no library at {lib}: pass --library-path or --url")
         tmp = tempfile.TemporaryDirectory(prefix="select-load-")
-        server = start_server(lib, Path(tmp.name), args.server_workers)
+        server = start_server(lib, Path(tmp.name), args.server_workers, args.shared_socket)
         url = server.url
     try:
         print(json.dumps(asyncio.run(run(args, url))), flush=True)

@@ -79,13 +79,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return 2
     # Each process is one Python interpreter: /select is CPU-bound Python glue around small
     # torch ops, so one process tops out near one core (docs/benchmarks.md, /select under load).
+    level = "debug" if args.verbose else "info"
+    if args.workers > 1:  # a socket per process, so connections spread over them
+        from service.multiserve import serve
+
+        return serve(args.host, args.port, args.workers, level, args.access_log)
     uvicorn.run(
         "service.app:create_app",
         factory=True,
         host=args.host,
         port=args.port,
-        workers=args.workers,
-        log_level="debug" if args.verbose else "info",
+        log_level=level,
         access_log=args.access_log,
     )
     return 0

@@ -125,10 +125,16 @@ class Server(Process):
 
 
 def start_server(
-    env: Mapping[str, str], log_path: Path, uvicorn_args: Sequence[str] = ()
+    env: Mapping[str, str], log_path: Path, uvicorn_args: Sequence[str] = (), workers: int = 1
 ) -> Server:
-    """The API on a free loopback port; returns at once (``Server.wait_ready`` waits)."""
+    """The API on a free loopback port; returns at once (``Server.wait_ready`` waits). More
+    than one worker runs ``skillmatch serve --workers`` (a socket per process,
+    service.multiserve), which takes no ``uvicorn_args``."""
     port = free_port()
+    if workers > 1:
+        args = ["-m", "service.cli", "serve", "--host", HOST, "--port", str(port)]
+        p = spawn([*args, "--workers", str(workers)], env, log_path)
+        return Server(p.proc, p.log_path, f"http://{HOST}:{port}")
     args = ["-m", "uvicorn", "service.app:create_app", "--factory", "--host", HOST]
     args += ["--port", str(port), *uvicorn_args, "--log-level", "warning", "--no-access-log"]
     p = spawn(args, env, log_path)
