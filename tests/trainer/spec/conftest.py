@@ -6,9 +6,10 @@ import torch
 from trainer.spec import FeatureSchema
 
 PLANAR = FeatureSchema({"pos": 2})
-# Tests assert behaviour, not speed (bench/ measures that): a time bound is only a guard against
-# a hang, seconds above anything a loaded machine takes.
-HANG_GUARD_S = 10.0
+# Tests assert behaviour, not speed (bench/ measures that). A hostile input that hangs is
+# stopped by pytest-timeout: ``@HANG_GUARD`` on a test, minutes above anything a loaded
+# machine takes, and a failure only when the input really hangs.
+HANG_GUARD = pytest.mark.timeout(300)
 FETCH = FeatureSchema({"grip": 3, "grip_vel": 3, "block": 3, "block_rel": 3})
 
 

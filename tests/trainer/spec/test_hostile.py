@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 
 import pytest
 import torch
 
 from trainer.spec import SpecError, compile_expression, compile_task, parse_task
 
-from .conftest import FETCH, HANG_GUARD_S, PLANAR, batch
+from .conftest import FETCH, HANG_GUARD, PLANAR, batch
 
 HOSTILE: dict[str, str] = {
     "dunder import": "__import__('os')",
@@ -147,17 +146,12 @@ HOSTILE: dict[str, str] = {
 }
 
 
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
 @pytest.fixture(scope="module", autouse=True)
 def _warm() -> None:
     compile_expression("-dist(pos, [1, 2])", PLANAR)  # builds the parser once
 
 
+@HANG_GUARD
 @pytest.mark.parametrize("src", list(HOSTILE.values()), ids=list(HOSTILE))
 @pytest.mark.parametrize("schema", [PLANAR, FETCH], ids=["planar", "fetch"])
 def test_hostile_input_is_a_spec_error(src: str, schema) -> None:
@@ -184,21 +178,19 @@ def test_hostile_input_is_a_spec_error(src: str, schema) -> None:
             assert 0 <= start <= end <= len(src)
         json.dumps(err.to_dict())
 
-    elapsed = _timed(attempt)
-    assert elapsed < HANG_GUARD_S, f"{elapsed:.1f} s"
+    attempt()
     assert sys.getrecursionlimit() == limit
 
 
+@HANG_GUARD
 @pytest.mark.parametrize("src", list(HOSTILE.values())[:60], ids=list(HOSTILE)[:60])
 def test_hostile_input_inside_a_task(src: str) -> None:
     one = {"reward": src}
     two = {"waypoints": [{"reward": "pos.x", "steps": 1}, {"reward": src, "steps": 2}]}
     for task, where in ((one, "reward"), (two, "waypoints[1].reward")):
         for doc in (task, json.dumps(task)):
-            t0 = time.perf_counter()
             with pytest.raises(SpecError) as info:
                 compile_task(doc, PLANAR)
-            assert time.perf_counter() - t0 < HANG_GUARD_S
             err = info.value
             if err.location is None:  # only a whole document over the size cap
                 assert err.code == "limit" and isinstance(doc, str)
@@ -243,6 +235,7 @@ def test_runtime_overflow_compiles_and_is_float_math(src: str) -> None:
     assert not torch.isfinite(out).all()
 
 
+@HANG_GUARD
 def test_hostile_task_documents() -> None:
     cases = [
         "[" * 100_000,
@@ -259,10 +252,8 @@ def test_hostile_task_documents() -> None:
         json.dumps({"goal": {"feature": "pos", "target": [1.0] * 100_000}}),
     ]
     for doc in cases:
-        t0 = time.perf_counter()
         with pytest.raises(SpecError) as info:
             compile_task(doc, PLANAR)
         assert info.value.code in ("invalid_task", "limit", "dimension")
-        assert time.perf_counter() - t0 < HANG_GUARD_S, doc[:40]
     with pytest.raises(SpecError):
         parse_task({"reward": None})

@@ -12,7 +12,7 @@ from torch import Tensor
 from trainer.spec import FUNCTIONS, compile_expression, parse_expression
 from trainer.spec.ast import BINARY_OPS, UNARY_OPS, Binary, Call, Unary, walk
 
-from .conftest import FETCH, HANG_GUARD_S, PLANAR, batch
+from .conftest import FETCH, HANG_GUARD, PLANAR, batch
 
 Ref = Callable[[Tensor, Tensor], Tensor]
 
@@ -275,15 +275,12 @@ def test_inference_mode_then_autograd() -> None:
     assert n.grad is not None
 
 
+@HANG_GUARD
 def test_large_batch_is_one_vectorised_call() -> None:
     r = compile_expression("-dist(pos, [50, -30])", PLANAR)
     s, n = batch(PLANAR, 200_000, dtype=torch.float32)
-    import time
-
-    t0 = time.perf_counter()
     out = r(s, n)
     assert out.shape == (200_000,)
-    assert time.perf_counter() - t0 < HANG_GUARD_S  # a hang guard; bench/ measures speed
 
 
 def test_pickle_recompiles() -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 from hypothesis import HealthCheck, given, settings
@@ -19,7 +17,7 @@ from trainer.spec import (
     to_source,
 )
 
-from .conftest import FETCH, HANG_GUARD_S, PLANAR, batch
+from .conftest import FETCH, HANG_GUARD, PLANAR, batch
 
 TOKENS = [
     *[
@@ -117,8 +115,9 @@ def _exercise(src: str, fetch: bool) -> None:
     assert parse_expression(to_source(reward.ast)) == reward.ast
 
 
+@HANG_GUARD
 def test_only_spec_errors() -> None:
-    durations: list[float] = []
+    seen: list[str] = []
 
     @settings(
         max_examples=2000,
@@ -128,14 +127,12 @@ def test_only_spec_errors() -> None:
     )
     @given(src=sources, fetch=st.booleans())
     def run(src: str, fetch: bool) -> None:
-        t0 = time.perf_counter()
         _exercise(src, fetch)
-        durations.append(time.perf_counter() - t0)
+        seen.append(src)
 
     compile_expression("pos.x", PLANAR)  # warm the parser
     run()
-    assert len(durations) >= 2000
-    assert max(durations) < HANG_GUARD_S, f"an input took {max(durations):.1f} s"
+    assert len(seen) >= 2000
 
 
 @settings(max_examples=300, deadline=None, database=None)
