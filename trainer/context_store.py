@@ -93,17 +93,16 @@ def load_context(root: Path, library: SkillLibrary, sampling: SamplingConfig) ->
     except (OSError, ValueError) as e:
         log.warning("ignoring the stored context %s: %s", path.name, e)
         return None
-    kind = "DADSMatchingContext" if isinstance(library.discriminator, SkillDynamics) else None
-    want = _identity(library, sampling, kind or "CICMatchingContext")
-    if {k: meta.get(k) for k in want} != want or hashlib.sha256(data).hexdigest() != meta.get(
-        "sha256"
-    ):
+    disc = library.discriminator
+    kind = DADSMatchingContext if isinstance(disc, SkillDynamics) else CICMatchingContext
+    want = _identity(library, sampling, kind.__name__)
+    stale = {k: meta.get(k) for k in want} != want
+    if stale or hashlib.sha256(data).hexdigest() != meta.get("sha256"):
         log.warning("ignoring the stored context %s: stale or corrupted", path.name)
         return None
     try:
         tensors = st.load(data)
-        disc = library.discriminator
-        ctx = (
+        ctx: CICMatchingContext | DADSMatchingContext = (
             DADSMatchingContext.from_tensors(disc, tensors)
             if isinstance(disc, SkillDynamics)
             else CICMatchingContext.from_tensors(disc, tensors)

@@ -21,7 +21,7 @@ import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.library import SkillLibrary
-from trainer.methods import EPIC_IMAGINED, MODEL_METRICS, SHORTLIST_FRACTION
+from trainer.methods import EPIC_IMAGINED, MODEL_METRICS, SHORTLIST_FRACTION, get_method
 
 # Unit costs in seconds (measured; see the module doc).
 EVAL_NODE_S = 3e-9  # one reward evaluation, per AST node of its expression (at least 4)
@@ -43,28 +43,6 @@ class CostEstimate:
     def describe(self) -> str:
         shown = ", ".join(f"{k} {v:.1f} s" for k, v in self.parts.items() if v >= 0.05)
         return f"about {self.seconds:.1f} s" + (f" ({shown})" if shown else "")
-
-
-def candidates_of(method: str, budget: Mapping[str, Any]) -> tuple[int, float]:
-    """(loss evaluations of one search, cost factor per evaluation) for a merged budget."""
-    if method == "cem":
-        return int(budget["iterations"]) * int(budget["samples"]), 1.0
-    if method == "random":
-        return int(budget["n_candidates"]), 1.0
-    if method == "grid":
-        return int(budget["n_points"]), 1.0
-    if method == "gd":
-        return (int(budget["steps"]) + 1) * int(budget["restarts"]), GD_FACTOR
-    raise ValueError(f"no cost model for method {method!r}")
-
-
-def _search_batches(method: str, budget: Mapping[str, Any]) -> int:
-    """Sequential loss calls of one search (each an imagined rollout's step loop)."""
-    if method == "cem":
-        return int(budget["iterations"])
-    if method == "gd":
-        return int(budget["steps"]) + 1
-    return 1
 
 
 def canonicalisation_s(n_pearson: int, n_canonical: int, nodes: int) -> float:
@@ -125,8 +103,9 @@ def estimate_selection(
 ) -> CostEstimate:
     """The estimated cost of one selection. ``segments`` holds each segment's (expression
     nodes, steps or None); ``budget`` is the method's full budget (defaults merged)."""
-    k, factor = candidates_of(method, budget)
-    batches = _search_batches(method, budget)
+    spec = get_method(method)
+    k, batches = spec.evaluations(budget), spec.loss_calls(budget)
+    factor = GD_FACTOR if spec.gradient else 1.0
     parts: dict[str, float] = {}
 
     def add(name: str, seconds: float) -> None:
@@ -147,7 +126,7 @@ def estimate_selection(
             add("imagined rollouts", imagined_s(lib, imagined + 1, n, batches))
             continue
         add("epic candidates", epic_candidates_s(lib, n_pearson, n_canonical, k * factor))
-        if method == "gd":
+        if spec.gradient:
             add("gradient steps", batches * GD_STEP_S)
         if variant == "rollout" and i > 0:
             # A new context on the previous segment's visited states, and its env rollout.

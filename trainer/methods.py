@@ -98,6 +98,11 @@ class SelectionMethod:
     # The default budget under a model metric, where every candidate costs an imagined rollout
     # of the whole horizon (MODEL_METRICS); a request's own budget overrides it.
     model_budget: Mapping[str, Any] = field(default_factory=dict)
+    # What one search computes, for the cost model (trainer.cost), from its full budget: loss
+    # evaluations (candidates) and the sequential loss calls they come in.
+    evaluations: Callable[[Mapping[str, Any]], int] = lambda b: 1
+    loss_calls: Callable[[Mapping[str, Any]], int] = lambda b: 1
+    gradient: bool = False  # every evaluation also back-propagates through the loss
 
     def defaults_for(self, metric: str) -> dict[str, Any]:
         """The budget used when a request gives none, under ``metric``."""
@@ -188,6 +193,8 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
         "4 x 40, 5 elites)",
         cross_check=_cem_elites,
         model_budget={"iterations": 4, "samples": 40, "elites": 5},
+        evaluations=lambda b: int(b["iterations"]) * int(b["samples"]),
+        loss_calls=lambda b: int(b["iterations"]),
     ),
     SelectionMethod(
         "random",
@@ -195,6 +202,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
         (BudgetParam("n_candidates", int, ge=1, le=100_000),),
         "the best of n uniform candidates (5000; under a model metric 160)",
         model_budget={"n_candidates": 160},
+        evaluations=lambda b: int(b["n_candidates"]),
     ),
     SelectionMethod(
         "gd",
@@ -208,6 +216,9 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
         metrics=(EPIC, *ABLATION_METRICS),  # imagined returns are not differentiated
         cross_check=_gd_evals,
         eval_budget=(("steps", "gd_steps"),),
+        evaluations=lambda b: (int(b["steps"]) + 1) * int(b["restarts"]),
+        loss_calls=lambda b: int(b["steps"]) + 1,
+        gradient=True,
     ),
     SelectionMethod(
         "grid",
@@ -215,6 +226,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
         (BudgetParam("n_points", int, ge=2, le=10_000),),
         "the URLB sweep along the diagonal of the support",
         in_default_eval=False,
+        evaluations=lambda b: int(b["n_points"]),
     ),
 )
 

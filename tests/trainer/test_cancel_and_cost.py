@@ -88,6 +88,9 @@ def test_the_estimate_grows_with_the_work_asked_for(tiny_library: SkillLibrary) 
     assert imagined < _estimate(tiny_library, metric="imagined", budget={"samples": 400})
     gd = _estimate(tiny_library, method="gd", budget={"steps": 100})
     assert gd < _estimate(tiny_library, method="gd", budget={"steps": 1000})
+    few = _estimate(tiny_library, method="random", budget={"n_candidates": 100})
+    assert few < _estimate(tiny_library, method="random", budget={"n_candidates": 100_000})
+    assert _estimate(tiny_library, method="grid") > 0  # every registered method is costed
 
 
 def test_a_waypoint_chain_keeps_one_start_set_per_member(tiny_library: SkillLibrary) -> None:
