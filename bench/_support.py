@@ -32,6 +32,31 @@ def start_server(
     return server
 
 
+def process_tree_cpu_s(pid: int) -> float:
+    """User + system CPU seconds used so far by process ``pid`` and its live descendants (the
+    server processes of ``serve --workers``), from /proc (Linux)."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK")
+    stats: dict[int, tuple[int, float]] = {}  # pid -> (parent, cpu seconds)
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        stats[int(entry)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    total, frontier = 0.0, [pid]
+    while frontier:
+        p = frontier.pop()
+        if p in stats:
+            total += stats[p][1]
+        frontier.extend(c for c, (parent, _) in stats.items() if parent == p)
+    return total
+
+
 def epic_parser(
     doc: str, *, n: int, m: int, kind: str, skill_dim: int = 8, hidden: int = 64
 ) -> argparse.ArgumentParser:

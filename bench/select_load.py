@@ -1,16 +1,19 @@
 """Load test of POST /select: C concurrent clients for D seconds, one JSON line of figures.
 
-    python bench/select_load.py                      # starts a server on loopback itself
+    python bench/select_load.py                      # batching off, then on: both, and the ratio
+    python bench/select_load.py --batching on --metric epic
     python bench/select_load.py --url http://127.0.0.1:8000 --library planar-default:stable
 
-Without --url a fresh server (temporary SQLite DB + artifact store) is started with
-``uvicorn service.app:create_app --factory`` and the library given by --library-path (default:
-the shipped one) registered as ``planar-default``. Each client posts tasks drawn from a pool
-of --tasks distinct goal tasks; every task is sent once before the clock starts ("warm":
-matching context built, tasks canonicalised). --distinct makes every request a new task (no
-task cache: each pays the reward canonicalisation). Reports client-side req/s, p50, p99, and
-the server-side p50 of the matching itself (the responses' elapsed_ms) and of the whole
-request handling (timings_ms.total).
+Without --url a fresh server (temporary SQLite DB + artifact store, ``--server-workers``
+processes) is started for each run with the library given by --library-path (default: the
+shipped one) registered as ``planar-default``; ``--batching both`` (the default) runs it with
+dynamic batching off and then on (SKILLMATCH_SELECT_BATCHING), ``--rounds`` times alternately,
+and reports both and their throughput ratio. Every request is a new task (a goal drawn at
+random: no task cache, each pays its reward's canonicalisation), as users send them;
+``--repeated`` draws from a pool of --tasks goals instead, every one sent once before the clock
+starts. Reports client-side req/s, p50, p99, the server-side p50 of the matching itself (the
+responses' elapsed_ms) and of the whole request handling (timings_ms.total), the server's CPU
+per request (its processes' CPU time over the run, from /proc), and the load generator's own CPU.
 """
 
 from __future__ import annotations
@@ -49,7 +52,11 @@ def make_task(rng: random.Random) -> dict[str, Any]:
 
 
 def start_server(
-    library_path: Path, workdir: Path, workers: int = 1, shared_socket: bool = False
+    library_path: Path,
+    workdir: Path,
+    workers: int = 1,
+    shared_socket: bool = False,
+    batching: bool | None = None,
 ) -> devserver.Server:
     """The API with ``workers`` processes: ``skillmatch serve --workers`` (a socket per process),
     or with ``shared_socket`` uvicorn's own ``--workers`` (one socket for all; to compare)."""
@@ -62,6 +69,8 @@ def start_server(
         },
         unset=("SKILLMATCH_DATABASE_URL", "SKILLMATCH_ARTIFACT_DIR"),
     )
+    if batching is not None:
+        env["SKILLMATCH_SELECT_BATCHING"] = str(batching).lower()
     if workers > 1:
         # migrate and register the default library once, so N processes do not race on it
         start_server(library_path, workdir, 1).stop(timeout=30)
@@ -72,7 +81,7 @@ def start_server(
     return _support.start_server(env, workdir, ready_path="/healthz", workers=workers)
 
 
-async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
+async def run(args: argparse.Namespace, url: str, server_pid: int | None) -> dict[str, Any]:
     rng = random.Random(0)
     pool = [make_task(rng) for _ in range(args.tasks)]
     base: dict[str, Any] = {"library": args.library, "method": args.method}
@@ -100,7 +109,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
             nonlocal errors
             crng = random.Random(1000 + i)
             while time.perf_counter() < stop:
-                task = make_task(crng) if args.distinct else crng.choice(pool)
+                task = crng.choice(pool) if args.repeated else make_task(crng)
                 t0 = time.perf_counter()
                 try:
                     r = await c.post(
@@ -118,11 +127,18 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
                 matching.append(float(body["elapsed_ms"]))
                 server_total.append(float(body.get("timings_ms", {}).get("total", "nan")))
 
+        server_cpu0 = None if server_pid is None else _support.process_tree_cpu_s(server_pid)
         t_start, cpu_start = time.perf_counter(), time.process_time()
         await asyncio.gather(*(client(i) for i in range(args.clients)))
         wall = time.perf_counter() - t_start
         # The load generator shares the machine's cores with the server: its own CPU.
         client_cpu = time.process_time() - cpu_start
+        server_cpu = (
+            None
+            if server_pid is None or server_cpu0 is None
+            else _support.process_tree_cpu_s(server_pid) - server_cpu0
+        )
+    per_request = None if server_cpu is None or not latencies else server_cpu / len(latencies)
     return {
         "bench": "select_load",
         "url": url,
@@ -133,7 +149,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         "shared_socket": args.shared_socket,
         "clients": args.clients,
         "duration_s": round(wall, 2),
-        "tasks": "distinct" if args.distinct else args.tasks,
+        "tasks": args.tasks if args.repeated else "distinct",
         "requests": len(latencies),
         "errors": errors,
         "req_per_s": round(len(latencies) / wall, 1),
@@ -142,6 +158,8 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         "server_matching_p50_ms": round(statistics.median(matching), 2) if matching else None,
         "server_matching_p99_ms": round(pct(matching, 99), 2),
         "server_total_p50_ms": round(statistics.median(server_total), 2) if server_total else None,
+        "server_cpu_s": None if server_cpu is None else round(server_cpu, 2),
+        "server_cpu_per_request_ms": None if per_request is None else round(1e3 * per_request, 2),
         "client_cpu_s": round(client_cpu, 2),
         "client_cpu_share": round(client_cpu / (wall * (os.cpu_count() or 1)), 3),
         "cpu_count": os.cpu_count(),
@@ -160,7 +178,16 @@ def main() -> None:
     ap.add_argument("--method", default="cem", choices=["cem", "random", "gd", "grid"])
     ap.add_argument("--metric", default="default", help="a metric, or default (the library's)")
     ap.add_argument("--tasks", type=int, default=32, help="size of the task pool")
-    ap.add_argument("--distinct", action="store_true", help="a new task for every request")
+    ap.add_argument(
+        "--repeated", action="store_true", help="draw tasks from the pool (task cache hits)"
+    )
+    ap.add_argument(
+        "--batching",
+        choices=["on", "off", "both"],
+        default="both",
+        help="dynamic batching of the servers this bench starts (both: off, then on)",
+    )
+    ap.add_argument("--rounds", type=int, default=1, help="alternating off/on rounds (both)")
     ap.add_argument(
         "--server-workers",
         type=int,
@@ -173,25 +200,49 @@ def main() -> None:
         help="uvicorn's own --workers (one listening socket shared by the processes)",
     )
     args = ap.parse_args()
-    server = None
-    tmp = None
-    url = args.url
-    if url is None:
-        from trainer.assets import default_library_path
+    if args.url is not None:
+        print(json.dumps(asyncio.run(run(args, args.url, None))), flush=True)
+        return
+    from trainer.assets import default_library_path
 
-        lib = args.library_path or default_library_path("planar")
-        if not (lib / "manifest.json").is_file():
-            raise SystemExit(f"no library at {lib}: pass --library-path or --url")
-        tmp = tempfile.TemporaryDirectory(prefix="select-load-")
-        server = start_server(lib, Path(tmp.name), args.server_workers, args.shared_socket)
-        url = server.url
-    try:
-        print(json.dumps(asyncio.run(run(args, url))), flush=True)
-    finally:
-        if server is not None:
-            server.stop(timeout=20)
-        if tmp is not None:
-            tmp.cleanup()
+    lib = args.library_path or default_library_path("planar")
+    if not (lib / "manifest.json").is_file():
+        raise SystemExit(f"no library at {lib}: pass --library-path or --url")
+    modes = {"on": [True], "off": [False], "both": [False, True] * args.rounds}[args.batching]
+    runs: dict[str, list[dict[str, Any]]] = {"off": [], "on": []}
+    for batching in modes:
+        with tempfile.TemporaryDirectory(prefix="select-load-") as tmp:
+            server = start_server(lib, Path(tmp), args.server_workers, args.shared_socket, batching)
+            try:
+                out = asyncio.run(run(args, server.url, server.proc.pid))
+            finally:
+                server.stop(timeout=20)
+        out["batching"] = batching
+        runs["on" if batching else "off"].append(out)
+        if args.batching != "both":
+            print(json.dumps(out), flush=True)
+    if args.batching == "both":
+        print(json.dumps(summary(runs)), flush=True)
+
+
+def summary(runs: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """Both modes' runs, the medians of their figures and the on/off throughput ratio."""
+
+    def median_of(key: str, mode: str) -> float | None:
+        values = [r[key] for r in runs[mode] if r.get(key) is not None]
+        return round(statistics.median(values), 2) if values else None
+
+    keys = ("req_per_s", "p50_ms", "p99_ms", "server_matching_p50_ms", "server_cpu_per_request_ms")
+    medians = {mode: {k: median_of(k, mode) for k in keys} for mode in runs}
+    on, off = medians["on"]["req_per_s"], medians["off"]["req_per_s"]
+    return {
+        "bench": "select_load",
+        "batching": "both",
+        "median_on": medians["on"],
+        "median_off": medians["off"],
+        "ratio_req_per_s": round(on / off, 2) if on and off else None,
+        "runs": runs["off"] + runs["on"],
+    }
 
 
 if __name__ == "__main__":

@@ -47,8 +47,18 @@ class Settings(BaseSettings):
     library_cache_size: int = Field(default=8, ge=1)
     torch_threads: int = Field(default=1, ge=1)
     # Selections / landscapes computed at once (CPU-bound); others wait their turn.
-    # Default: the number of CPUs.
+    # Default: select_batch_max with batching on, else the number of CPUs.
     select_concurrency: int | None = Field(default=None, ge=1)
+    # Dynamic batching (trainer.batching): concurrent selections on one library version share
+    # their model rollouts, each batch waiting at most select_batch_window_ms for others and
+    # closing at select_batch_max items. With it on, a process runs select_batch_max selections
+    # at once by default (they must overlap to batch); off, one per CPU.
+    select_batching: bool = True
+    select_batch_window_ms: float = Field(default=2.0, ge=0.0, le=10_000.0)
+    select_batch_max: int = Field(default=16, ge=1, le=256)
+    # Batches of one kind computed at once (each on one thread); default: the number of CPUs
+    # (``serve --workers N`` gives each process its share).
+    select_batch_parallel: int | None = Field(default=None, ge=1, le=256)
     # Bounded cost per selection: refused (422) when its estimate (trainer.cost) is above
     # select_max_cost_s; stopped (504) when it runs past select_timeout_s from its arrival
     # (queueing included); 429 when select_queue requests already wait for a CPU slot.
@@ -85,7 +95,13 @@ class Settings(BaseSettings):
 
     @property
     def resolved_select_concurrency(self) -> int:
-        return self.select_concurrency or max(1, os.cpu_count() or 1)
+        if self.select_concurrency is not None:
+            return self.select_concurrency
+        return self.select_batch_max if self.select_batching else max(1, os.cpu_count() or 1)
+
+    @property
+    def resolved_select_batch_parallel(self) -> int:
+        return self.select_batch_parallel or max(1, os.cpu_count() or 1)
 
     @property
     def auth_enabled(self) -> bool:

@@ -60,6 +60,13 @@ class Metrics:
         self.cpu_refused = Counter(
             "skillmatch_cpu_requests_refused_total", "Refused with 429 (queue full)", registry=r
         )
+        self.batch_size = Histogram(
+            "skillmatch_select_batch_items",
+            "Items per batched model or network call across concurrent selections "
+            "(trainer.batching; 1: ran alone)",
+            buckets=(1, 2, 4, 8, 16, 32, 64),
+            registry=r,
+        )
         for reason in ("client", "deadline"):
             self.cpu_stopped.labels(reason)
         for cache in ("library", "context", "task", "landscape"):

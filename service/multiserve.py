@@ -4,9 +4,11 @@ uvicorn's own ``--workers`` shares one listening socket between its processes. W
 wakes first accepts, so with long-lived keep-alive connections one process can end up with
 most of them. On this 2-core machine, 16 clients gave one process 17 s of CPU and the other 5 s
 (docs/benchmarks.md). Here every process binds its own socket to the same address with
-``SO_REUSEPORT``, and the kernel spreads new connections over the sockets. Each process gets
-``cpu_count // N`` selection threads unless ``SKILLMATCH_SELECT_CONCURRENCY`` says otherwise, so
-N processes do not oversubscribe the cores.
+``SO_REUSEPORT``, and the kernel spreads new connections over the sockets. With batching off
+(SKILLMATCH_SELECT_BATCHING=false) each process gets ``cpu_count // N`` selection threads unless
+``SKILLMATCH_SELECT_CONCURRENCY`` says otherwise, so N processes do not oversubscribe the cores;
+with it on, ``select_batch_max`` each, whose rollouts batch, and ``cpu_count // N`` batches
+computed at once (service.config).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import os
 import signal
 import socket
 from types import FrameType
+
+from service.config import Settings
 
 log = logging.getLogger(__name__)
 
@@ -45,9 +49,10 @@ def serve(host: str, port: int, workers: int, log_level: str, access_log: bool) 
     if not hasattr(socket, "SO_REUSEPORT"):
         raise RuntimeError("SO_REUSEPORT is not available on this platform")
     _listen(host, port).close()  # fail here, once, if the address is taken
-    os.environ.setdefault(
-        "SKILLMATCH_SELECT_CONCURRENCY", str(max(1, (os.cpu_count() or 1) // workers))
-    )
+    share = str(max(1, (os.cpu_count() or 1) // workers))
+    os.environ.setdefault("SKILLMATCH_SELECT_BATCH_PARALLEL", share)
+    if not Settings().select_batching:  # batching needs overlapping selections (config.py)
+        os.environ.setdefault("SKILLMATCH_SELECT_CONCURRENCY", share)
     ctx = multiprocessing.get_context("spawn")
     procs = [
         ctx.Process(target=_serve_one, args=(host, port, log_level, access_log), daemon=False)

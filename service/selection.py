@@ -9,6 +9,7 @@ import threading
 import time
 import uuid
 from collections.abc import Mapping, Sequence
+from contextlib import nullcontext
 from typing import Any
 
 import torch
@@ -214,9 +215,10 @@ def run_selection(
     ]
     cache["task"] = all(matching.losses.get(k) is not None for k in task_keys)
     try:
-        result = select_for_task(
-            matching, compiled, req.method, req.seed, choice.metric, req.variant, **budget
-        )
+        with state.batching.session() if state.batching is not None else nullcontext():
+            result = select_for_task(
+                matching, compiled, req.method, req.seed, choice.metric, req.variant, **budget
+            )
     except MissingModelData as e:
         raise Conflict(str(e), code="model_missing") from None
     except DegenerateReward as e:  # no skill can be ranked by this reward

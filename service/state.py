@@ -15,6 +15,7 @@ from service.cache import LRUCache
 from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
+from trainer.batching import Hub
 from trainer.matching import Matching
 from trainer.methods import DEFAULT_METRIC, MODEL_METRICS
 
@@ -78,6 +79,8 @@ class ServiceState:
     # Gates CPU-bound requests (service.admission; set in the app's lifespan: it needs the
     # event loop).
     admission: Any = None
+    # Dynamic batching across concurrent selections (trainer.batching); None when turned off.
+    batching: Hub | None = None
 
     @classmethod
     def create(cls, settings: Settings) -> ServiceState:
@@ -106,6 +109,14 @@ class ServiceState:
                 lambda: metrics.miss("landscape"),
             ),
             metrics=metrics,
+            batching=Hub(
+                settings.select_batch_window_ms / 1e3,
+                settings.select_batch_max,
+                on_batch=metrics.batch_size.observe,
+                max_running=settings.resolved_select_batch_parallel,
+            )
+            if settings.select_batching
+            else None,
         )
 
     @property

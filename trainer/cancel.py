@@ -54,6 +54,40 @@ _current: contextvars.ContextVar[CancelToken | None] = contextvars.ContextVar(
 )
 
 
+def current() -> CancelToken | None:
+    """The token the running code obeys, if any."""
+    return _current.get()
+
+
+class AllOf(CancelToken):
+    """Says stop only once every one of its tokens does (work shared by several callers)."""
+
+    def __init__(self, tokens: list[CancelToken]) -> None:
+        super().__init__()
+        self.tokens = tokens
+
+    def check(self) -> None:
+        first: Cancelled | None = None
+        for token in self.tokens:
+            try:
+                token.check()
+            except Cancelled as e:
+                first = first or e
+                continue
+            return  # one caller still wants the result
+        if first is not None:
+            raise first
+
+
+def all_of(tokens: list[CancelToken | None]) -> CancelToken | None:
+    """A token for work shared by callers with these tokens: None (never stopped) if any
+    caller has none, the token itself for one caller, else ``AllOf``."""
+    if not tokens or any(t is None for t in tokens):
+        return None
+    known = [t for t in tokens if t is not None]
+    return known[0] if len(known) == 1 else AllOf(known)
+
+
 def checkpoint() -> None:
     """Raise ``Cancelled`` if the current computation's token says stop; else nothing."""
     token = _current.get()

@@ -10,13 +10,15 @@ Older libraries cannot serve these metrics: ``MissingModelData`` names what is m
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.batching import coalesce
 from trainer.envs import TaskReward
 from trainer.imagine import ImaginedReturns, imagine_skill_features, imagine_states, score_states
 from trainer.library import SkillLibrary
@@ -50,9 +52,26 @@ class Imagination:
         return 1 if dyn is None else dyn.members
 
     def trajectories(
+        self, start: torch.Tensor | None, skills: torch.Tensor, steps: list[int]
+    ) -> torch.Tensor:
+        """(E, K, S, sum(steps) + 1, state dim) for skills (K, segments, d) from ``start``
+        (None: the env's reset states). From the reset states, concurrent requests' rollouts
+        on the same library run as one batch where the service batches (trainer.batching):
+        the candidates of every request go through the model together."""
+        if start is not None:
+            return self._trajectories(start, skills, steps)
+        key = ("imagine", id(self.library), tuple(steps))
+        return coalesce(key, functools.partial(self._batched_from_reset, steps=steps), skills)
+
+    def _batched_from_reset(
+        self, batch: Sequence[torch.Tensor], steps: list[int]
+    ) -> list[torch.Tensor]:
+        states = self._trajectories(self.reset, torch.cat(list(batch)), steps)
+        return list(states.split([int(z.shape[0]) for z in batch], dim=1))
+
+    def _trajectories(
         self, start: torch.Tensor, skills: torch.Tensor, steps: list[int]
     ) -> torch.Tensor:
-        """(E, K, S, sum(steps) + 1, state dim) for skills (K, segments, d)."""
         lib = self.library
         if lib.dynamics is not None:
             return imagine_states(lib.dynamics, lib.actor, start, skills, steps)
@@ -69,8 +88,7 @@ class Imagination:
     ) -> ImaginedReturns:
         """The imagined return of each candidate z (K, d) over ``steps`` steps from ``start``
         (default: the env's reset states)."""
-        origin = self.reset if start is None else start
-        states = self.trajectories(origin, z[:, None], [steps])
+        states = self.trajectories(start, z[:, None], [steps])
         return score_states(self.features(states), [(reward, steps)])
 
     @torch.no_grad()
@@ -79,9 +97,8 @@ class Imagination:
     ) -> torch.Tensor:
         """Where the skill ends after ``steps`` steps in each member's imagination: (E, S, o),
         each member's start states of the next waypoint segment."""
-        origin = self.reset if start is None else start
         z = torch.tensor([skill], dtype=torch.float32)[:, None]
-        states = self.trajectories(origin, z, [steps])  # (E, 1, S, T + 1, o)
+        states = self.trajectories(start, z, [steps])  # (E, 1, S, T + 1, o)
         return states[:, 0, :, -1]
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, cast
 
@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from trainer import cancel
+from trainer.batching import coalesce
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import (
     _EPS64,
@@ -82,7 +83,9 @@ class TaskMatcher:
 
     def rho(self, z: Tensor) -> Tensor:
         """Clipped Pearson correlation per candidate, (K,) float64."""
-        h = embed(self.disc, z)
+        return self._rho(embed(self.disc, z))
+
+    def _rho(self, h: Tensor) -> Tensor:
         if self.c_norm == 0.0:  # constant external reward: rho = 0 by definition
             return (h * 0.0).sum(dim=-1)  # zeros that keep the graph, so GD sees a zero gradient
         if not math.isfinite(self.c_norm):  # a non-finite external reward: no correlation at all
@@ -94,10 +97,39 @@ class TaskMatcher:
         return rho.clamp(-1.0, 1.0)
 
     def loss(self, z: Tensor) -> Tensor:
-        """EPIC distance per candidate, (K,) float64."""
-        return rho_to_distance(self.rho(z))
+        """EPIC distance per candidate, (K,) float64. Without a gradient, the candidates of
+        concurrent requests on the same context are scored in one pass where the service
+        batches (trainer.batching), with the same numbers."""
+        if torch.is_grad_enabled() and z.requires_grad:  # GD: its own graph
+            return rho_to_distance(self.rho(z))
+        return coalesce(("cic-loss", id(self.disc), id(self.sigma)), _loss_batch, (self, z))
 
     __call__ = loss
+
+
+def _loss_batch(items: Sequence[tuple[TaskMatcher, Tensor]]) -> list[Tensor]:
+    """``loss`` of several matchers on one context (one discriminator and sigma), computed as
+    one pass over every candidate: the same operations as ``_rho`` element by element (the
+    products with each task's v stay per task), so the numbers do not depend on the batch."""
+    first = items[0][0]
+    sizes = [int(z.shape[0]) for _, z in items]
+    with torch.no_grad():
+        h = embed(first.disc, torch.cat([z for _, z in items]))
+        q = ((h @ first.sigma) * h).sum(dim=-1)
+        hv = torch.cat([hk @ m.v for (m, _), hk in zip(items, h.split(sizes), strict=True)])
+
+        def per_row(values: list[float]) -> Tensor:
+            return torch.tensor(values, dtype=torch.float64).repeat_interleave(torch.tensor(sizes))
+
+        tiny = torch.finfo(q.dtype).tiny
+        q_tol = per_row([m.q_tol for m, _ in items])
+        c_norm = per_row([m.c_norm for m, _ in items])
+        denom = torch.sqrt(torch.maximum(q, q_tol.clamp_min(tiny))) * c_norm
+        rho = torch.where(q > q_tol, hv / denom, torch.zeros_like(q)).clamp(-1.0, 1.0)
+        # a constant external reward has rho 0, a non-finite one NaN (distance +inf)
+        rho = torch.where(c_norm == 0.0, torch.zeros_like(rho), rho)
+        rho = torch.where(torch.isfinite(c_norm), rho, torch.full_like(rho, math.nan))
+        return list(rho_to_distance(rho).split(sizes))
 
 
 class AblationMatcher:

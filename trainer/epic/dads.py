@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -38,6 +38,7 @@ from torch.utils.checkpoint import checkpoint
 
 from trainer import cancel
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
+from trainer.batching import coalesce
 from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import RewardFn, batched_pearson_rho, pairs_reward, rho_to_distance
@@ -112,8 +113,15 @@ class DADSTaskMatcher:
         self.c_ext = c_ext.detach().to(torch.float64)
 
     def rho(self, z: Tensor) -> Tensor:
-        """Clipped Pearson correlation per candidate, (K,) float64 (0 for a constant vector)."""
-        return batched_pearson_rho(self.ctx.canonical_intrinsic(z), self.c_ext)
+        """Clipped Pearson correlation per candidate, (K,) float64 (0 for a constant vector).
+        Without a gradient, C(r_int) of concurrent requests' candidates on the same context
+        (it does not depend on the task) is computed in one pass where the service batches
+        (trainer.batching)."""
+        if torch.is_grad_enabled() and torch.as_tensor(z).requires_grad:
+            return batched_pearson_rho(self.ctx.canonical_intrinsic(z), self.c_ext)
+        z = torch.atleast_2d(torch.as_tensor(z))
+        intrinsic = coalesce(("dads-canonical", id(self.ctx)), self.ctx.canonical_many, z)
+        return batched_pearson_rho(intrinsic, self.c_ext)
 
     def loss(self, z: Tensor) -> Tensor:
         """EPIC distance per candidate (K, skill_dim) -> (K,) float64; differentiable in z."""
@@ -287,6 +295,12 @@ class DADSMatchingContext(CanonicalisingContext[DADSTaskMatcher]):
         Gradients flow to z when z requires grad (and grad mode is on).
         """
         return self._run(z, canonical=True)
+
+    def canonical_many(self, zs: Sequence[Tensor]) -> list[Tensor]:
+        """``canonical_intrinsic`` of several candidate batches, computed as one."""
+        with torch.no_grad():
+            out = self.canonical_intrinsic(torch.cat(list(zs)))
+        return list(out.split([int(z.shape[0]) for z in zs]))
 
     def intrinsic(self, z: Tensor) -> Tensor:
         """r_int(s_i, s'_i, z_k) on the Pearson pairs, (K, N) float64."""

@@ -51,14 +51,15 @@ def _eval_reward(reward_fn: RewardFn, s: Tensor, s_next: Tensor) -> Tensor:
 
 
 def _mean_over_canonical(
-    reward_fn: RewardFn, x: Tensor, samples: EpicSamples, anchor: Tensor | None = None
+    reward_fn: RewardFn, x: Tensor, canon: Tensor, uses_prev: bool = True
 ) -> Tensor:
-    """mean_j r(x_i, X_j(a_i)) for a chunk of first states x (n, d) -> (n,); a = anchor or x."""
-    canon = samples.canonical_for(x if anchor is None else anchor)
-    first = x.unsqueeze(1).expand_as(canon)
+    """mean_j r(x_i, X_j) for first states x (n, d) and their canonical states (n, M, d) -> (n,).
+    A reward that never reads its first state (``uses_prev`` False) is handed the canonical
+    states there too, which spares copying x out to (n * M, d)."""
     n, m, d = canon.shape
-    r = _eval_reward(reward_fn, first.reshape(n * m, d), canon.reshape(n * m, d))
-    return r.reshape(n, m).mean(dim=1)
+    second = canon.reshape(n * m, d)
+    first = x.unsqueeze(1).expand_as(canon).reshape(n * m, d) if uses_prev else second
+    return _eval_reward(reward_fn, first, second).reshape(n, m).mean(dim=1)
 
 
 def canonicalize(
@@ -73,20 +74,26 @@ def canonicalize(
     # both canonical terms when they share their canonical states: the anchor "first" centres
     # both on s_i, and a shared set is the same for every state. Then one term is the other,
     # computed once: the same numbers (bit for bit) for half the reward evaluations.
-    same_terms = getattr(reward_fn, "uses_prev", True) is False and (
-        samples.mode == "shared" or samples.anchor == "first"
-    )
+    uses_prev = getattr(reward_fn, "uses_prev", True) is not False
+    same_terms = not uses_prev and (samples.mode == "shared" or samples.anchor == "first")
     out = []
     for start in range(0, samples.n, rows):
         cancel.checkpoint()
-        s = samples.s[start : start + rows]
-        s_next = samples.s_next[start : start + rows]
+        stop = start + rows
+        s, s_next = samples.s[start:stop], samples.s_next[start:stop]
         direct = _eval_reward(reward_fn, s, s_next)
-        from_s = _mean_over_canonical(reward_fn, s, samples)
+        from_s = _mean_over_canonical(reward_fn, s, samples.canonical_rows(start, stop), uses_prev)
         from_next = (
             from_s
             if same_terms
-            else _mean_over_canonical(reward_fn, s_next, samples, samples.next_anchor(s, s_next))
+            else _mean_over_canonical(
+                reward_fn,
+                s_next,
+                samples.canonical_rows(start, stop)
+                if samples.anchor == "first"  # the s' term's canonical states are s_i's too
+                else samples.canonical_for(s_next),
+                uses_prev,
+            )
         )
         out.append(direct + samples.gamma * from_next - from_s)
     return torch.cat(out)

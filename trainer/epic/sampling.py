@@ -8,6 +8,7 @@ potential shaping is in trainer.epic.distance.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Mapping
@@ -28,6 +29,13 @@ SKILL_REWARDS: tuple[str, ...] = ("logit", "vmf")
 
 # Bump when the sampling algorithm changes, so cached contexts keyed by SamplingConfig.key() expire.
 SAMPLING_VERSION = 2
+
+# The canonical states of every Pearson row, X_j(s_i) (N, M, d), are kept once computed while
+# they take at most this many elements (32 MB in float32; the shipped planar sampling has 2M):
+# every task reward's canonicalisation reads them, and recomputing them (an add and a clip over
+# N x M x d) cost half of it (17.3 -> 7.6 ms, then 4.0 ms feature-major, on the shipped planar
+# sampling, one thread).
+CANONICAL_CACHE_ELEMENTS = 1 << 23
 
 
 def _as_int(name: str, value: Any) -> int:
@@ -166,6 +174,22 @@ class EpicSamples:
     def next_anchor(self, s: Tensor, s_next: Tensor) -> Tensor:
         """States around which the canonical samples of the s' term are drawn."""
         return s if self.anchor == "first" else s_next
+
+    @functools.cached_property
+    def _row_canonical(self) -> Tensor | None:
+        if self.mode == "shared" or self.n * self.m * self.dim > CANONICAL_CACHE_ELEMENTS:
+            return None
+        # Feature-major storage, (d, N, M), seen as (N, M, d): a reward reads feature columns,
+        # and contiguous columns halved the shipped goal's canonicalisation (same numbers).
+        return self.canonical_for(self.s).permute(2, 0, 1).contiguous().permute(1, 2, 0)
+
+    def canonical_rows(self, start: int, stop: int) -> Tensor:
+        """``canonical_for(s[start:stop])``, the canonical states around Pearson rows
+        start..stop, from the kept (N, M, d) tensor where it is small enough (the same numbers)."""
+        kept = self._row_canonical
+        if kept is None:
+            return self.canonical_for(self.s[start:stop])
+        return kept[start:stop]
 
     def canonical_for(self, x: Tensor) -> Tensor:
         """Canonical next-states (n, M, d) for the first states x (n, d)."""

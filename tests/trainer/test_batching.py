@@ -1,0 +1,229 @@
+"""Dynamic batching (trainer.batching): concurrent calls share one batch, each keeps its own
+result, error and cancellation; a selection gives the same answer batched or not."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+import torch
+
+from trainer import cancel
+from trainer.batching import Hub, coalesce
+
+HANG_GUARD = pytest.mark.timeout(60)
+
+
+def doubled(items: Sequence[int]) -> list[int]:
+    return [2 * x for x in items]
+
+
+def run_together(hub: Hub, n: int, body) -> list[object]:
+    """``body(i)`` in n threads, each in a hub session, started together; their results (or
+    the exception each raised)."""
+    out: list[object] = [None] * n
+    ready = threading.Barrier(n)
+
+    def work(i: int) -> None:
+        with hub.session():
+            ready.wait()
+            try:
+                out[i] = body(i)
+            except Exception as e:  # noqa: BLE001 - the test looks at it
+                out[i] = e
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return out
+
+
+def test_without_a_hub_a_call_runs_alone() -> None:
+    calls: list[list[int]] = []
+
+    def record(items: Sequence[int]) -> list[int]:
+        calls.append(list(items))
+        return doubled(items)
+
+    assert coalesce("k", record, 3) == 6
+    assert calls == [[3]]
+
+
+@HANG_GUARD
+def test_concurrent_calls_share_a_batch_and_keep_their_own_results() -> None:
+    batches: list[list[int]] = []
+
+    def record(items: Sequence[int]) -> list[int]:
+        batches.append(list(items))
+        return doubled(items)
+
+    # a long window: the batch closes because every active request has joined, not by time
+    hub = Hub(window_s=30.0, max_batch=64)
+    out = run_together(hub, 8, lambda i: coalesce("k", record, i))
+    assert out == [2 * i for i in range(8)]
+    assert sorted(x for b in batches for x in b) == list(range(8))
+    assert len(batches) < 8 and hub.stats.largest > 1
+    assert hub.stats.calls == 8 and hub.stats.batches == len(batches)
+
+
+@HANG_GUARD
+def test_max_batch_closes_a_batch() -> None:
+    hub = Hub(window_s=30.0, max_batch=3)
+    sizes: list[int] = []
+
+    def record(items: Sequence[int]) -> list[int]:
+        sizes.append(len(items))
+        return doubled(items)
+
+    out = run_together(hub, 7, lambda i: coalesce("k", record, i))
+    assert out == [2 * i for i in range(7)]
+    assert max(sizes) <= 3 and sum(sizes) == 7
+
+
+@HANG_GUARD
+def test_different_keys_never_share_a_batch() -> None:
+    seen: list[set[str]] = []
+
+    def tagged(tag: str):
+        def run(items: Sequence[tuple[str, int]]) -> list[int]:
+            seen.append({t for t, _ in items})
+            return [x for _, x in items]
+
+        return run
+
+    hub = Hub(window_s=0.05, max_batch=64)
+    keys = ["a", "b"]
+    out = run_together(
+        hub, 6, lambda i: coalesce(keys[i % 2], tagged(keys[i % 2]), (keys[i % 2], i))
+    )
+    assert out == list(range(6))
+    assert all(len(tags) == 1 for tags in seen)
+
+
+@HANG_GUARD
+def test_a_lone_request_does_not_wait_for_the_window() -> None:
+    # A 1-hour window: were a lone request to wait for it, the hang guard would fail the test.
+    hub = Hub(window_s=3600.0, max_batch=64)
+    with hub.session():
+        assert coalesce("k", doubled, 21) == 42
+
+
+@HANG_GUARD
+def test_an_items_error_reaches_only_its_own_caller() -> None:
+    def picky(items: Sequence[int]) -> list[int]:
+        if 3 in items:
+            raise ValueError("three is refused")
+        return doubled(items)
+
+    hub = Hub(window_s=30.0, max_batch=64)
+    out = run_together(hub, 6, lambda i: coalesce("k", picky, i))
+    assert isinstance(out[3], ValueError) and "three" in str(out[3])
+    assert [out[i] for i in range(6) if i != 3] == [0, 2, 4, 8, 10]
+
+
+@HANG_GUARD
+def test_a_waiting_caller_obeys_its_own_cancel_token() -> None:
+    hub = Hub(window_s=0.0, max_batch=64)
+    release, started = threading.Event(), threading.Event()
+
+    def slow(items: Sequence[int]) -> list[int]:
+        started.set()
+        release.wait(30)
+        return doubled(items)
+
+    results: dict[str, object] = {}
+
+    def leader() -> None:
+        with hub.session():
+            results["leader"] = coalesce("k", slow, 1)
+
+    t = threading.Thread(target=leader)
+    t.start()
+    assert started.wait(30)
+    # This caller joins the next batch, which waits for the running one; its token trips.
+    token = cancel.CancelToken()
+    token.cancel("client disconnected")
+    with hub.session(), pytest.raises(cancel.Cancelled), cancel.cancellable(token):
+        coalesce("k", slow, 2)
+    release.set()
+    t.join()
+    assert results["leader"] == 2
+
+
+@HANG_GUARD
+def test_a_batch_stops_only_when_all_its_callers_are_cancelled() -> None:
+    """One caller's deadline must not stop the work of the others in its batch; a batch whose
+    callers have all gone stops (a lone caller keeps its own cancellation)."""
+    gate = threading.Barrier(2)
+
+    def checked(items: Sequence[int]) -> list[int]:
+        cancel.checkpoint()
+        return doubled(items)
+
+    def first_cancelled(i: int) -> int:
+        token = cancel.CancelToken()
+        with cancel.cancellable(token):
+            gate.wait()
+            if i == 0:
+                token.cancel("gone")
+            return coalesce("k", checked, i + 1)
+
+    out = run_together(Hub(window_s=30.0, max_batch=64), 2, first_cancelled)
+    # Both joined one batch (the hub waits for every active request): the live caller's work
+    # went on whoever led it; the cancelled one got the answer as leader, or stopped waiting.
+    assert out[1] == 4
+    assert out[0] == 2 or isinstance(out[0], cancel.Cancelled)
+
+    def all_cancelled(i: int) -> int:
+        token = cancel.CancelToken()
+        with cancel.cancellable(token):
+            gate.wait()
+            token.cancel("gone")
+            gate.wait()
+            return coalesce("k", checked, i + 1)
+
+    out = run_together(Hub(window_s=30.0, max_batch=64), 2, all_cancelled)
+    assert all(isinstance(x, cancel.Cancelled) for x in out)
+    token = cancel.CancelToken()
+    with Hub().session(), pytest.raises(cancel.Cancelled), cancel.cancellable(token):
+        token.cancel("gone")
+        coalesce("k", checked, 1)
+
+
+@HANG_GUARD
+def test_concurrent_imagined_selections_batch_and_pick_what_they_pick_alone(
+    library_path: Path,
+) -> None:
+    from trainer.library import load_library
+    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.spec import compile_task
+
+    lib = load_library(library_path)
+    matching = Matching.build(lib, sampling_config(lib))
+    goals = [[60.0, 20.0], [-80.0, 40.0], [10.0, -90.0], [-30.0, -30.0]]
+    tasks = [
+        compile_task({"goal": {"feature": "pos", "target": g}}, lib.env.matching_schema)
+        for g in goals
+    ]
+    budget = {"iterations": 2, "samples": 12, "elites": 3}
+    alone = [select_for_task(matching, t, "cem", 0, "imagined", **budget) for t in tasks]
+    hub = Hub(window_s=30.0, max_batch=64, max_running=1)
+    together = run_together(
+        hub,
+        len(tasks),
+        lambda i: select_for_task(matching, tasks[i], "cem", 0, "imagined", **budget),
+    )
+    assert hub.stats.largest > 1  # the rollouts of different requests ran as one
+    for a, b in zip(alone, together, strict=True):
+        assert not isinstance(b, Exception), b
+        # The same search, seed and candidates: batching changes the rollouts' floating-point
+        # rounding only (matrix products of another size), not the candidates' ranking here.
+        ra, rb = a.views[0]["imagined_return"], b.views[0]["imagined_return"]
+        assert ra is not None and rb is not None
+        assert rb == pytest.approx(ra, rel=1e-3, abs=1e-2)
+        za, zb = torch.tensor(a.segments[0].skill), torch.tensor(b.segments[0].skill)
+        assert torch.allclose(za, zb, atol=1e-6)
