@@ -24,6 +24,7 @@ lint: install
 	$(BIN)/mypy service trainer $(wildcard clients/python/skillmatch_client)
 
 test: install lint
+	bash scripts/ensure_chromium.sh
 	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
 	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 $(PYTEST_ARGS)
 

@@ -57,6 +57,7 @@ def start_server(
     workers: int = 1,
     shared_socket: bool = False,
     batching: bool | None = None,
+    extra_env: dict[str, str] | None = None,
 ) -> devserver.Server:
     """The API with ``workers`` processes: ``skillmatch serve --workers`` (a socket per process),
     or with ``shared_socket`` uvicorn's own ``--workers`` (one socket for all; to compare)."""
@@ -71,6 +72,7 @@ def start_server(
     )
     if batching is not None:
         env["SKILLMATCH_SELECT_BATCHING"] = str(batching).lower()
+    env.update(extra_env or {})
     if workers > 1:
         # migrate and register the default library once, so N processes do not race on it
         start_server(library_path, workdir, 1).stop(timeout=30)
@@ -188,6 +190,13 @@ def main() -> None:
         help="dynamic batching of the servers this bench starts (both: off, then on)",
     )
     ap.add_argument("--rounds", type=int, default=1, help="alternating off/on rounds (both)")
+    ap.add_argument(
+        "--server-env",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting for the servers this bench starts (repeatable)",
+    )
     ap.add_argument(
         "--server-workers",
         type=int,

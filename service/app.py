@@ -11,15 +11,16 @@ from typing import Any
 import torch
 from fastapi import FastAPI
 
+from service import ui
 from service.admission import Admission
-from service.api.routes import health, jobs, libraries, selections, ui
+from service.api.routes import health, jobs, libraries, selections
 from service.bootstrap import register_default_library
 from service.config import Settings
+from service.contexts import start_warming
 from service.db import migrate
 from service.errors import install_handlers
 from service.jobs.worker import start_in_process_worker
 from service.middleware import BodyLimitMiddleware, MetricsMiddleware
-from service.selection import start_warming
 from service.state import ServiceState
 from trainer import __version__
 
@@ -104,11 +105,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="Skill selection by intrinsic reward matching (IRM) over a library registry.",
         lifespan=lifespan,
+        # Served offline by service.ui (no CDN): /docs and /redoc.
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.service = state
     install_handlers(app)
-    for r in (selections.router, libraries.router, health.router, ui.router, jobs.router):
+    for r in (selections.router, libraries.router, health.router, jobs.router):
         app.include_router(r)
+    ui.install(app)  # the web pages, their assets and the offline API docs
     document_auth_as_enforced(app, settings)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=state.metrics)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
-import threading
 import time
 import uuid
 from collections.abc import Mapping, Sequence
@@ -17,35 +16,26 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service import plots, registry
+from service.contexts import checked_sampling, matching_for
 from service.db.base import to_read
 from service.db.models import LibraryVersion, Selection
 from service.errors import Conflict, Invalid, NotFound
 from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
-from service.state import CachedMatching, ServiceState
-from trainer.context_store import load_or_build
+from service.state import ServiceState
 from trainer.cost import CostEstimate, estimate_selection
 from trainer.default_metric import MetricChoice, resolve_metric
 from trainer.epic import DegenerateReward, SamplingConfig
 from trainer.imagined_metric import MissingModelData
-from trainer.library import REPLAY, SkillLibrary
-from trainer.matching import (
-    TaskSelection,
-    check_offsets_available,
-    check_skill_reward,
-    merge_sampling,
-    segment_loss_fn,
-    select_for_task,
-)
+from trainer.library import SkillLibrary
+from trainer.matching import TaskSelection, segment_loss_fn, select_for_task
 from trainer.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
 from trainer.spec import CompiledTask, SpecError, compile_task
 from trainer.spec.ast import node_count
 from trainer.spec.compiler import CompiledSegment
 
 log = logging.getLogger(__name__)
-
-MAX_CONTEXT_PAIRS = 1 << 22  # n_pearson * n_canonical: bounds the cost of one context build
 
 
 def check_budget(method: str, budget: Budget | None) -> dict[str, Any]:
@@ -67,25 +57,6 @@ def compile_checked(task: dict[str, Any], schema: Mapping[str, int]) -> Compiled
 
 def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
     return compile_checked(task, library.env.matching_schema)
-
-
-def checked_sampling(manifest: Mapping[str, Any], overrides: Mapping[str, Any]) -> SamplingConfig:
-    """A library version's recommended sampling with request overrides, validated and
-    size-capped (422). The manifest also says whether the version stores the pretraining
-    transitions ``offsets: "transitions"`` draws on, and whether it is a CIC library, the only
-    kind ``skill_reward: "vmf"`` applies to."""
-    try:
-        cfg = SamplingConfig.from_dict(merge_sampling(manifest.get("matching", {}), overrides))
-        check_offsets_available(cfg, REPLAY in manifest.get("files", {}))
-        check_skill_reward(cfg, is_cic=manifest.get("algo", "cic") == "cic")
-    except (ValueError, TypeError) as e:
-        raise Invalid(f"invalid sampling: {e}", code="invalid_sampling") from None
-    if cfg.n_pearson * cfg.n_canonical > MAX_CONTEXT_PAIRS:
-        raise Invalid(
-            f"sampling.n_pearson * sampling.n_canonical must be at most {MAX_CONTEXT_PAIRS}",
-            code="invalid_sampling",
-        )
-    return cfg
 
 
 def check_steps(compiled: CompiledTask, library: SkillLibrary) -> None:
@@ -139,38 +110,6 @@ def check_cost(
             },
         )
     return estimate
-
-
-def matching_for(
-    state: ServiceState, digest: str, library: SkillLibrary, sampling: SamplingConfig
-) -> tuple[CachedMatching, bool]:
-    """The cached matching context for (library version, sampling config): in memory, else
-    loaded from the artifact store's contexts (trainer.context_store), else built and stored."""
-    return state.matchings.get_or_create(
-        (digest, sampling.key()),
-        lambda: CachedMatching.wrap(
-            load_or_build(state.context_root, library, sampling), state.metrics
-        ),
-    )
-
-
-def start_warming(state: ServiceState, digest: str) -> None:
-    """``warm_context`` in a daemon thread: the registration answers at once."""
-    threading.Thread(
-        target=warm_context, args=(state, digest), name=f"warm-{digest[:8]}", daemon=True
-    ).start()
-
-
-def warm_context(state: ServiceState, digest: str) -> None:
-    """Load or build the recommended matching context of a newly registered version, so its
-    first /select does not wait for it (run in the background after registration)."""
-    try:
-        library = state.libraries.get(digest)
-        sampling = checked_sampling(library.manifest, {})
-        _, cached = matching_for(state, digest, library, sampling)
-        log.info("matching context of %s ready (%s)", digest[:12], "cached" if cached else "new")
-    except Exception as e:  # noqa: BLE001 - a warm-up failure is the next /select's to report
-        log.warning("could not prepare the matching context of %s: %s", digest[:12], e)
 
 
 def run_selection(

@@ -112,7 +112,7 @@ class ServiceState:
             batching=Hub(
                 settings.select_batch_window_ms / 1e3,
                 settings.select_batch_max,
-                on_batch=metrics.batch_size.observe,
+                on_batch=lambda kind, size: metrics.batch_size.labels(kind).observe(size),
                 max_running=settings.resolved_select_batch_parallel,
             )
             if settings.select_batching

@@ -66,8 +66,9 @@ class BatchStats:
 class _Coalescer:
     """One key's batches: at most one open batch at a time, joined until it closes."""
 
-    def __init__(self, hub: Hub) -> None:
+    def __init__(self, hub: Hub, kind: str) -> None:
         self.hub = hub
+        self.kind = kind
         self.open: _Batch | None = None
         self.running = 0  # this key's batches being computed now
 
@@ -145,7 +146,7 @@ class _Coalescer:
                     except Exception as err:  # noqa: BLE001 - handed to the item's own caller
                         batch.errors[i] = err
         finally:
-            self.hub.record(n)
+            self.hub.record(self.kind, n)
             batch.done.set()
 
 
@@ -184,7 +185,7 @@ class Hub:
         self,
         window_s: float = 0.002,
         max_batch: int = 16,
-        on_batch: Callable[[int], None] | None = None,
+        on_batch: Callable[[str, int], None] | None = None,
         max_running: int = 1,
     ) -> None:
         if window_s < 0 or max_batch < 1 or max_running < 1:
@@ -195,7 +196,8 @@ class Hub:
         self.lock = threading.Lock()
         self.active = 0
         self.stats = BatchStats()
-        self.on_batch = on_batch  # told each batch's size (the service's metrics)
+        self.by_kind: dict[str, BatchStats] = {}
+        self.on_batch = on_batch  # told each batch's kind and size (the service's metrics)
         self._coalescers: dict[Hashable, _Coalescer] = {}
 
     @contextmanager
@@ -218,7 +220,8 @@ class Hub:
         with self.lock:
             found = self._coalescers.get(key)
             if found is None:
-                found = self._coalescers[key] = _Coalescer(self)
+                kind = str(key[0]) if isinstance(key, tuple) and key else str(key)
+                found = self._coalescers[key] = _Coalescer(self, kind)
             return found
 
     def forget(self, key: Hashable) -> None:
@@ -226,13 +229,14 @@ class Hub:
         with self.lock:
             self._coalescers.pop(key, None)
 
-    def record(self, size: int) -> None:
+    def record(self, kind: str, size: int) -> None:
         with self.lock:
-            self.stats.calls += size
-            self.stats.batches += 1
-            self.stats.largest = max(self.stats.largest, size)
+            for stats in (self.stats, self.by_kind.setdefault(kind, BatchStats())):
+                stats.calls += size
+                stats.batches += 1
+                stats.largest = max(stats.largest, size)
         if self.on_batch is not None:
-            self.on_batch(size)
+            self.on_batch(kind, size)
 
 
 _current: contextvars.ContextVar[Hub | None] = contextvars.ContextVar(

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.batched_search import search
 from trainer.epic import (
     MAX_KERNEL_PAIRS,
     CICKernelContext,
@@ -335,7 +336,9 @@ def select_for_task(
     where = segment_locations(task)
     if not task.is_sequence:
         loss = _located(where[0], lambda: matching.loss_fn(rewards[0], metric, steps[0]))
-        results = [select(method, loss, d, low, high, seed, **budget)]
+        # CEM on EPIC joins concurrent requests' searches on this context (one pass each
+        # iteration) where the service batches; alone it is ``select`` itself.
+        results = [search(method, loss, d, low, high, seed, **budget)]
     elif metric in MODEL_METRICS:
         # Either variant chains the segments through the model: segment k starts where the
         # imagined rollout of the skills picked for 0..k-1 ends. No env samples.

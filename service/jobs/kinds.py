@@ -31,6 +31,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service import registry
+from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
 from service.jobs.params import (
     PIN,
@@ -115,6 +116,11 @@ def register_result(
     )
     ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
     shutil.rmtree(ctx.workdir, ignore_errors=True)
+    if reg.created and ctx.state.settings.warm_contexts:
+        # Stored beside the artifacts: the first /select on the new version, in any server
+        # process, loads it instead of building it.
+        warm_context(ctx.state, reg.digest)
+        ctx.log("matching context stored")
     return reg
 
 

@@ -9,6 +9,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from service import registry
+from service.contexts import checked_sampling
 from service.db.models import LibraryVersion
 from service.errors import Conflict, Invalid
 from service.jobs import queue
@@ -21,7 +22,7 @@ from service.jobs.params import (
 )
 from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
-from service.selection import checked_sampling, compile_checked
+from service.selection import compile_checked
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.fit_model import CannotFitModel, check_fittable
 from trainer.library import manifest_has_model

@@ -34,10 +34,9 @@ def batch_histogram(server: LiveServer) -> tuple[float, float]:
     """(items, batches) counted by skillmatch_select_batch_items so far."""
     with server.client() as c:
         text = c.get("/metrics").text
-    total = re.search(r"^skillmatch_select_batch_items_sum ([0-9.e+]+)$", text, re.M)
-    count = re.search(r"^skillmatch_select_batch_items_count ([0-9.e+]+)$", text, re.M)
-    assert total is not None and count is not None, text[-2000:]
-    return float(total.group(1)), float(count.group(1))
+    total = re.findall(r"^skillmatch_select_batch_items_sum\{[^}]*\} ([0-9.e+]+)$", text, re.M)
+    count = re.findall(r"^skillmatch_select_batch_items_count\{[^}]*\} ([0-9.e+]+)$", text, re.M)
+    return sum(map(float, total)), sum(map(float, count))
 
 
 def select(server: LiveServer, body: dict) -> tuple[int, dict]:

@@ -54,7 +54,9 @@ def test_contexts_are_ready_before_the_first_select(
         variant = library_variant(library_path, tmp_path / "v", note="a new digest")
         r = upload(c, "warm-lib", library_tar(variant))
         assert r.status_code == 201, r.text
-        _stored(warm, r.json()["digest"])
+        # The registration answers once the new version's context is stored: no waiting.
+        folder = warm.artifact_dir / "contexts" / r.json()["digest"]
+        assert sorted(folder.glob("*.safetensors")), "no stored context when the upload answered"
         sel = c.post("/select", json={"library": "warm-lib", "task": GOAL}).json()
         assert sel["cache"]["context"] is True
 

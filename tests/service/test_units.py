@@ -11,12 +11,13 @@ import pytest
 from service.api.deps import token_ok
 from service.cache import LRUCache
 from service.config import Settings
+from service.contexts import checked_sampling
 from service.errors import Invalid
 from service.jsonsafe import json_safe
 from service.pagination import decode_cursor, encode_cursor
 from service.registry import Ref, check_alias, parse_ref
 from service.schemas import Budget
-from service.selection import check_budget, checked_sampling
+from service.selection import check_budget
 from trainer.library import REPLAY
 
 

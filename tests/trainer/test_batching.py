@@ -227,3 +227,110 @@ def test_concurrent_imagined_selections_batch_and_pick_what_they_pick_alone(
         assert rb == pytest.approx(ra, rel=1e-3, abs=1e-2)
         za, zb = torch.tensor(a.segments[0].skill), torch.tensor(b.segments[0].skill)
         assert torch.allclose(za, zb, atol=1e-6)
+
+
+@HANG_GUARD
+def test_dads_scoring_batches_across_tasks_with_the_alone_numbers() -> None:
+    from tests.trainer.test_dads import HIGH, LOW, candidates, cfg, make_dyn, r_ext
+    from trainer.epic import make_samples
+    from trainer.epic.dads import DADSMatchingContext
+
+    ctx = DADSMatchingContext.build(make_dyn(), make_samples(LOW, HIGH, cfg(), dtype=torch.float64))
+
+    def shifted(s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        return r_ext(s, s_next) + s_next[:, 0]
+
+    matchers = [ctx.task_for_reward(r) for r in (r_ext, shifted, r_ext)]
+    zs = [candidates(k, seed=k) for k in (3, 5, 2)]
+    with torch.no_grad():
+        alone = [m.loss(z) for m, z in zip(matchers, zs, strict=True)]
+    hub = Hub(window_s=30.0, max_batch=64)
+    with torch.no_grad():
+        together = run_together(hub, 3, lambda i: matchers[i].loss(zs[i]))
+    assert hub.stats.largest == 3  # one pass for the three tasks' candidates
+    for a, b in zip(alone, together, strict=True):
+        assert isinstance(b, torch.Tensor), b
+        torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
+
+
+@HANG_GUARD
+def test_cic_scoring_batches_across_tasks(library_path: Path) -> None:
+    from trainer.library import load_library
+    from trainer.matching import Matching, sampling_config
+    from trainer.spec import compile_task
+
+    lib = load_library(library_path)
+    matching = Matching.build(lib, sampling_config(lib, {"n_pearson": 128, "n_canonical": 32}))
+    goals = [[60.0, 20.0], [-80.0, 40.0], [10.0, -90.0]]
+    losses = [
+        matching.loss_fn(
+            compile_task({"goal": {"feature": "pos", "target": g}}, lib.env.matching_schema)
+            .segments[0]
+            .reward,
+            "epic",
+        )
+        for g in goals
+    ]
+    zs = [
+        torch.rand(k, lib.skill_dim, generator=torch.Generator().manual_seed(k)) for k in (50, 7, 1)
+    ]
+    alone = [f(z) for f, z in zip(losses, zs, strict=True)]
+    hub = Hub(window_s=30.0, max_batch=64)
+    together = run_together(hub, 3, lambda i: losses[i](zs[i]))
+    assert hub.stats.largest == 3
+    for a, b in zip(alone, together, strict=True):
+        assert isinstance(b, torch.Tensor), b
+        # the float32 skill embedding of a larger batch may round differently
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+
+
+def test_batched_cem_searches_each_problem_as_alone() -> None:
+    from trainer.batched_search import select_cem_batch
+    from trainer.select import select_cem
+
+    targets = [
+        torch.tensor([0.2, 0.7, 0.5]),
+        torch.tensor([0.9, 0.1, 0.3]),
+        torch.tensor([0.5] * 3),
+    ]
+
+    def bowl(t: torch.Tensor):
+        return lambda z: ((z - t) ** 2).sum(dim=-1).double()
+
+    problems = [(bowl(t), seed) for t, seed in zip(targets, (0, 7, 3), strict=True)]
+
+    def score_many(pairs):
+        return [loss(z) for loss, z in pairs]
+
+    budget = {"iterations": 4, "samples": 64, "elites": 8}
+    together = select_cem_batch(problems, score_many, 3, 0.0, 1.0, **budget)
+    for (loss, seed), got in zip(problems, together, strict=True):
+        alone = select_cem(loss, 3, 0.0, 1.0, seed, **budget)
+        assert got.candidates_scored == alone.candidates_scored
+        assert got.skill == pytest.approx(alone.skill, abs=1e-5)
+        assert got.loss == pytest.approx(alone.loss, abs=1e-9)
+        assert got.history == pytest.approx(alone.history, abs=1e-9)
+
+
+@HANG_GUARD
+def test_concurrent_epic_selections_search_as_one(library_path: Path) -> None:
+    from trainer.library import load_library
+    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.spec import compile_task
+
+    lib = load_library(library_path)
+    matching = Matching.build(lib, sampling_config(lib, {"n_pearson": 256, "n_canonical": 64}))
+    goals = [[60.0, 20.0], [-80.0, 40.0], [10.0, -90.0], [-30.0, -30.0]]
+    tasks = [
+        compile_task({"goal": {"feature": "pos", "target": g}}, lib.env.matching_schema)
+        for g in goals
+    ]
+    alone = [select_for_task(matching, t, "cem", i, "epic") for i, t in enumerate(tasks)]
+    hub = Hub(window_s=30.0, max_batch=64)
+    together = run_together(hub, 4, lambda i: select_for_task(matching, tasks[i], "cem", i, "epic"))
+    assert hub.stats.largest == 4  # the four searches ran as one
+    for a, b in zip(alone, together, strict=True):
+        assert not isinstance(b, Exception), b
+        assert b.segments[0].candidates_scored == a.segments[0].candidates_scored
+        assert b.segments[0].loss == pytest.approx(a.segments[0].loss, abs=1e-5)
+        assert b.segments[0].skill == pytest.approx(a.segments[0].skill, abs=1e-3)

@@ -42,6 +42,9 @@ class Feature:
     dim: int
     low: tuple[float, ...]
     high: tuple[float, ...]
+    # The physical unit of its components ("m", "rad"); "" for the abstract units of a toy env.
+    # Plots label their axes with it.
+    unit: str = ""
 
     @property
     def stop(self) -> int:

@@ -64,8 +64,8 @@ FETCH_REACH = EnvSpec(
     gym_id="skillmatch/FetchReach-v0",
     features=(
         # The workspace box EPIC samples in: reachable by the arm, above the table.
-        Feature("grip", 0, 3, (0.9, 0.3, 0.42), (1.7, 1.2, 1.1)),
-        Feature("fingers", 3, 2, (0.0, 0.0), (0.06, 0.06)),
+        Feature("grip", 0, 3, (0.9, 0.3, 0.42), (1.7, 1.2, 1.1), unit="m"),
+        Feature("fingers", 3, 2, (0.0, 0.0), (0.06, 0.06), unit="m"),
         Feature("grip_vel", 5, 3, (-0.05, -0.05, -0.05), (0.05, 0.05, 0.05)),
         Feature("finger_vel", 8, 2, (-0.01, -0.01), (0.01, 0.01)),
     ),
@@ -103,11 +103,11 @@ FETCH_PUSH = EnvSpec(
     name="fetch_push",
     gym_id="skillmatch/FetchPushPrimitives-v0",
     features=(
-        Feature("block_xy", 0, 2, (PUSH_X[0], PUSH_Y[0]), (PUSH_X[1], PUSH_Y[1])),
-        Feature("block_z", 2, 1, (0.35,), (0.5,)),
-        Feature("grip", 3, 3, (1.0, 0.3, 0.4), (1.6, 1.1, 0.6)),
-        Feature("block_rel", 6, 3, (-0.3, -0.3, -0.2), (0.3, 0.3, 0.2)),
-        Feature("block_rot", 9, 3, (-math.pi,) * 3, (math.pi,) * 3),
+        Feature("block_xy", 0, 2, (PUSH_X[0], PUSH_Y[0]), (PUSH_X[1], PUSH_Y[1]), unit="m"),
+        Feature("block_z", 2, 1, (0.35,), (0.5,), unit="m"),
+        Feature("grip", 3, 3, (1.0, 0.3, 0.4), (1.6, 1.1, 0.6), unit="m"),
+        Feature("block_rel", 6, 3, (-0.3, -0.3, -0.2), (0.3, 0.3, 0.2), unit="m"),
+        Feature("block_rot", 9, 3, (-math.pi,) * 3, (math.pi,) * 3, unit="rad"),
         Feature("block_vel", 12, 3, (-0.05,) * 3, (0.05,) * 3),
     ),
     disc_features=("block_xy",),

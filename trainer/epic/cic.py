@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from trainer import cancel
+from trainer.batched_search import Scorer, owner
 from trainer.batching import coalesce
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import (
@@ -32,6 +33,7 @@ from trainer.epic.distance import (
 )
 from trainer.epic.sampling import EpicSamples
 from trainer.methods import ABLATION_METRICS
+from trainer.select import LossFn
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +107,15 @@ class TaskMatcher:
         return coalesce(("cic-loss", id(self.disc), id(self.sigma)), _loss_batch, (self, z))
 
     __call__ = loss
+
+    def scorer(self) -> Scorer:
+        """How batched searches score this matcher's candidates with other tasks' on the same
+        context (trainer.batched_search)."""
+        return Scorer(("cic-loss", id(self.disc), id(self.sigma)), _score_many)
+
+
+def _score_many(pairs: Sequence[tuple[LossFn, Tensor]]) -> list[Tensor]:
+    return _loss_batch([(cast(TaskMatcher, owner(loss)), z) for loss, z in pairs])
 
 
 def _loss_batch(items: Sequence[tuple[TaskMatcher, Tensor]]) -> list[Tensor]:
@@ -229,22 +240,27 @@ class CICMatchingContext(CanonicalisingContext[TaskMatcher]):
             g_pairs = disc.combine(enc_s, disc.encode_next(samples.s_next))
             shared_next = disc.encode_next(samples.canonical) if samples.mode == "shared" else None
 
-            def mean_g(first_enc: Tensor, first_states: Tensor) -> Tensor:
-                # mean_j g(x_i, X_j(x_i)) for a chunk: (n, e)
+            def encode_canonical(anchors: Tensor) -> Tensor:
+                # encode_next of the canonical states X_j(x) around a chunk's anchors: (n|1, M, e)
                 if shared_next is not None:
-                    next_enc = shared_next.unsqueeze(0)
-                else:
-                    next_enc = disc.encode_next(samples.canonical_for(first_states))
+                    return shared_next.unsqueeze(0)
+                return disc.encode_next(samples.canonical_for(anchors))
+
+            def mean_g(first_enc: Tensor, next_enc: Tensor) -> Tensor:
+                # mean_j g(x_i, X_j) for a chunk: (n, e)
                 return disc.combine(first_enc.unsqueeze(1), next_enc).mean(dim=1)
 
             parts = []
             for a in range(0, samples.n, rows):
                 cancel.checkpoint()
                 b = a + rows
-                from_next = mean_g(
-                    enc_sn_first[a:b], samples.next_anchor(samples.s[a:b], samples.s_next[a:b])
+                around_s = encode_canonical(samples.s[a:b])
+                # Anchor "first" draws both terms' canonical states around s_i: encode them once.
+                around_next = (
+                    around_s if samples.anchor == "first" else encode_canonical(samples.s_next[a:b])
                 )
-                from_s = mean_g(enc_s[a:b], samples.s[a:b])
+                from_next = mean_g(enc_sn_first[a:b], around_next)
+                from_s = mean_g(enc_s[a:b], around_s)
                 parts.append(g_pairs[a:b] + gamma * from_next - from_s)
             phi = torch.cat(parts).to(torch.float64)
         phi_c = phi - phi.mean(dim=0, keepdim=True)

@@ -31,6 +31,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
+from typing import cast
 
 import torch
 from torch import Tensor
@@ -38,11 +39,13 @@ from torch.utils.checkpoint import checkpoint
 
 from trainer import cancel
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
+from trainer.batched_search import Scorer, owner
 from trainer.batching import coalesce
 from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import RewardFn, batched_pearson_rho, pairs_reward, rho_to_distance
 from trainer.epic.sampling import EpicSamples
+from trainer.select import LossFn
 
 logger = logging.getLogger(__name__)
 
@@ -128,6 +131,20 @@ class DADSTaskMatcher:
         return rho_to_distance(self.rho(z))
 
     __call__ = loss
+
+    def scorer(self) -> Scorer:
+        """How batched searches score this matcher's candidates with other tasks' on the same
+        context (trainer.batched_search): C(r_int) of all of them in one pass."""
+        return Scorer(("dads-canonical", id(self.ctx)), _score_many)
+
+
+def _score_many(pairs: Sequence[tuple[LossFn, Tensor]]) -> list[Tensor]:
+    matchers = [cast(DADSTaskMatcher, owner(loss)) for loss, _ in pairs]
+    intrinsic = matchers[0].ctx.canonical_many([z for _, z in pairs])
+    return [
+        rho_to_distance(batched_pearson_rho(c, m.c_ext))
+        for m, c in zip(matchers, intrinsic, strict=True)
+    ]
 
 
 class DADSAblationMatcher(AblationMatcher):

@@ -99,6 +99,22 @@ def reward_target_warnings(root: Node, bounds: Bounds, where: str, env: str) -> 
     return out
 
 
+def literal_targets(root: Node) -> list[tuple[str, list[float]]]:
+    """The (feature, target) pairs of the ``dist``, ``dist1`` and ``within`` calls of a reward
+    whose one side is a whole feature (``pos``) and the other a literal (``[50, -30]``; a scalar
+    broadcasts): the points a plot of the task can mark. Other targets are not analysed."""
+    out: list[tuple[str, list[float]]] = []
+    for node in walk(root):
+        if not isinstance(node, Call) or node.func not in _TARGET_CALLS:
+            continue
+        for feat, other in ((node.args[0], node.args[1]), (node.args[1], node.args[0])):
+            target = _literal(other)
+            if isinstance(feat, Feature) and not feat.prev and target is not None:
+                out.append((feat.name, target))
+                break
+    return out
+
+
 def target_warnings(task: CompiledTask, bounds: Bounds, env: str) -> list[str]:
     """One warning per target of ``task`` outside its feature's box (``bounds``, ``env``'s)."""
     out: list[str] = []

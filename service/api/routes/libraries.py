@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path, Query, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
-from service import intake, registry, selection
+from service import contexts, intake, registry
 from service.api.deps import SessionDep, StateDep
 from service.api.routes import WRITE, errors, writes
 from service.errors import Invalid, ServiceError, find_non_finite
@@ -203,8 +203,8 @@ async def register_version(
         )
     if not created.created:
         response.status_code = status.HTTP_200_OK
-    elif state.settings.warm_contexts:
-        selection.start_warming(state, created.digest)
+    elif state.settings.warm_contexts:  # the version is ready to serve when this answers
+        await anyio.to_thread.run_sync(contexts.warm_context, state, created.digest)
     return created
 
 
