@@ -36,10 +36,12 @@ RewardFn = Callable[[Tensor, Tensor], Tensor]
 
 # Pairs per chunk: bounds memory at N * M = 1M pairs; 16k was the fastest size measured on CPU
 # for the context builds (through the discriminator). A task reward's canonicalisation is
-# cheaper per pair and fastest at 64k (18 -> 14.5 ms on the shipped planar sampling; the
-# numbers are the same, row by row).
+# cheaper per pair, and reads canonical states its context keeps (trainer.epic.sampling):
+# fastest at 256k pairs (3.7 -> 2.1 ms for a goal on the shipped planar sampling, one thread,
+# against 64k; the numbers are the same, row by row), and four chunks instead of sixteen are
+# also fewer torch calls, each a GIL hand-off under concurrent requests.
 DEFAULT_MAX_PAIRS = 1 << 14
-CANONICALIZE_MAX_PAIRS = 1 << 16
+CANONICALIZE_MAX_PAIRS = 1 << 18
 _EPS64 = float(torch.finfo(torch.float64).eps)
 
 
