@@ -100,6 +100,8 @@ class _Coalescer:
             while not batch.done.wait(WAIT_POLL_S):
                 cancel.checkpoint()  # this caller's own deadline or disconnect
         error = batch.errors[index]
+        if isinstance(error, cancel.Cancelled):  # shared by every caller: one copy each
+            raise cancel.Cancelled(error.reason, error.elapsed_s) from None
         if error is not None:
             raise error
         return batch.results[index]
