@@ -23,10 +23,16 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy service trainer $(wildcard clients/python/skillmatch_client)
 
+# Two pytest-xdist workers, each taking whole test files (module-scoped servers start once):
+# much of the suite waits on servers and subprocesses, so two workers about halve its time on
+# two cores. PYTEST_WORKERS=0 runs it in one process.
+PYTEST_WORKERS ?= 2
+
 test: install lint
 	bash scripts/ensure_chromium.sh
 	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
-	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 $(PYTEST_ARGS)
+	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 -n $(PYTEST_WORKERS) --dist loadfile \
+	  $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) .skillmatch .pytest_cache .mypy_cache .ruff_cache

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -11,6 +13,13 @@ import pytest
 PG_ENV = "SKILLMATCH_TEST_PG_URL"
 # The local CLI keeps matching contexts under ~/.cache by default: not the tests' to fill.
 os.environ.setdefault("SKILLMATCH_CONTEXT_CACHE", tempfile.mkdtemp(prefix="skillmatch-contexts-"))
+# One intra-op thread in the test process and in every CLI, server and worker it starts (the
+# servers already ask for one): a test process and its server share two cores, and torch ops
+# split over threads that wait on each other slow down severalfold when a core is taken
+# (test_cli_evaluate_...: 5 s with one thread, 11-52 s with two next to another process).
+# Set before anything imports torch (this conftest is loaded first).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")
@@ -34,3 +43,41 @@ def library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def pg_url() -> str | None:
     """Admin URL of the PostgreSQL server (CI: scripts/ensure_postgres.sh), or None."""
     return os.environ.get(PG_ENV) or None
+
+
+def built_once(
+    tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], Path]
+) -> Path:
+    """``build(out)`` (a fresh directory ``out``; it returns the path it wrote) once per test
+    run, for session fixtures that train: the pytest-xdist workers of one run share the result
+    (the first to get the lock builds it, the others wait and reuse it), a plain run builds it
+    in its own temporary directory. Tests treat the result as read-only, as they already must
+    with a session fixture."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the run's directory, above each worker's own
+    done = root / f"{name}.built"
+    with (root / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if done.is_file():
+            return Path(done.read_text())
+        out = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
+        path = build(out)
+        done.write_text(str(path))
+        return path
+
+
+@pytest.fixture(scope="session")
+def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real (tiny-budget) CIC library written through the normal artifact path (format 2:
+    transitions and a dynamics model), trained once per run for every package (a few
+    seconds): tests.trainer.conftest.TINY at seed 0."""
+    from tests.trainer.conftest import TINY
+    from trainer.pretrain_cic import CICConfig
+    from trainer.train_library import train_library
+
+    return built_once(
+        tmp_path_factory,
+        "tiny-cic",
+        lambda out: train_library(CICConfig(seed=0, **TINY), out / "tiny")[0],
+    )

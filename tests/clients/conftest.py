@@ -16,7 +16,10 @@ from tests.service.support import TOKEN, LiveServer, live_server, migrated
 def server(library_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     root = tmp_path_factory.mktemp("sdk-server")
     url = migrated(f"sqlite:///{root / 'skillmatch.db'}")
-    with live_server(root / "data", url, library_path, SKILLMATCH_WORKER="true") as s:
+    # A 6 s lease: the worker heartbeats (and so sees a cancel) every second, not every 5 s.
+    with live_server(
+        root / "data", url, library_path, SKILLMATCH_WORKER="true", SKILLMATCH_LEASE_SECONDS="6"
+    ) as s:
         yield s
 
 

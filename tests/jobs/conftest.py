@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
@@ -15,13 +14,4 @@ def databases(tmp_path_factory: pytest.TempPathFactory, pg_url: str | None) -> I
     dbs.drop_all()
 
 
-@pytest.fixture(scope="session")
-def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real CIC library trained with a tiny budget (a few seconds)."""
-    from tests.jobs.support import TINY_HP
-    from trainer.pretrain_cic import CICConfig
-    from trainer.train_library import train_library
-
-    out = tmp_path_factory.mktemp("job-libs") / "tiny"
-    path, _ = train_library(CICConfig(seed=0, steps=6_400, **TINY_HP), out)
-    return path
+# tiny_library_path: tests/conftest.py's tiny CIC library (format 2, with transitions and a model).

@@ -47,6 +47,25 @@ def cluster(
                 w.kill()
 
 
+# The smallest real pretraining (well under a second): the twenty jobs are about claiming,
+# leases and registering each once, not about what they learn.
+FLEET_HP = {
+    "n_envs": 8,
+    "batch_size": 32,
+    "learning_starts": 64,
+    "buffer_size": 512,
+    "hidden": 16,
+    "log_every": 5,
+    "dynamics_steps": 20,
+}
+
+
+def fleet_body(seed: int) -> dict:
+    body = pretrain_body(256, "fleet", seed=seed)
+    body["params"]["hyperparameters"] = FLEET_HP
+    return body
+
+
 def running_with_progress(c: httpx.Client, job_id: str) -> dict | None:
     job = c.get(f"/jobs/{job_id}").json()
     p = job["progress"]
@@ -62,7 +81,9 @@ def test_kill_9_mid_run_then_another_worker_finishes_it(cluster) -> None:  # noq
     server, url, workers = cluster
     data = server.data_dir
     with server.client() as c:
-        job_id = c.post("/jobs", json=pretrain_body(24_000, "crashy")).json()["id"]
+        # Long enough to be caught mid-run (progress every 20 updates from step ~1,700), short
+        # enough that the second attempt, a full run, takes a few seconds.
+        job_id = c.post("/jobs", json=pretrain_body(8_000, "crashy")).json()["id"]
         workers.append(first := start_worker(data, url, "first"))
         seen = wait_for(lambda: running_with_progress(c, job_id), 90, 0.05, "progress of attempt 1")
         assert seen["attempt"] == 1 and seen["worker"] == "first"
@@ -90,11 +111,11 @@ def test_two_workers_twenty_jobs_each_once(cluster) -> None:  # noqa: ANN001
     server, url, workers = cluster
     data = server.data_dir
     with server.client() as c:
-        ids = [
-            c.post("/jobs", json=pretrain_body(2_048, "fleet", seed=i)).json()["id"]
-            for i in range(20)
-        ]
-        workers += [start_worker(data, url, "a"), start_worker(data, url, "b")]
+        ids = [c.post("/jobs", json=fleet_body(seed=i)).json()["id"] for i in range(20)]
+        # Without the matching context each registration builds (seconds a job, more than its
+        # training): the other tests here keep it.
+        quick = {"SKILLMATCH_WARM_CONTEXTS": "false"}
+        workers += [start_worker(data, url, "a", **quick), start_worker(data, url, "b", **quick)]
         jobs = [wait_terminal(c, j, 240) for j in ids]
         assert [j["status"] for j in jobs] == ["succeeded"] * 20, jobs
         assert all(j["attempt"] == 1 for j in jobs)  # nobody's lease was taken over

@@ -407,19 +407,31 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
 # --- other algorithms and envs through the same API ------------------------------------------
 
 
-def test_dads_and_fetch_libraries_select_through_the_same_api(
-    client: httpx.Client, tmp_path_factory: pytest.TempPathFactory
-) -> None:
-    from trainer.assets import default_library_path
+@pytest.fixture(scope="module")
+def planar_dads_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny planar DADS library with a dynamics ensemble, trained once for both backends (its
+    model is fitted briefly: it still recommends the imagined metric, as a longer fit does)."""
     from trainer.train_library import make_config, train_library
 
-    out = tmp_path_factory.mktemp("dads")
-    dads, _ = train_library(
-        make_config(
-            "dads", "planar", steps=2048, learning_starts=512, n_envs=16, batch_size=64, hidden=32
-        ),
-        out / "planar-dads",
+    cfg = make_config(
+        "dads",
+        "planar",
+        steps=2048,
+        learning_starts=512,
+        n_envs=16,
+        batch_size=64,
+        hidden=32,
+        dynamics_steps=100,
     )
+    return train_library(cfg, tmp_path_factory.mktemp("dads") / "planar-dads")[0]
+
+
+def test_dads_and_fetch_libraries_select_through_the_same_api(
+    client: httpx.Client, planar_dads_path: Path
+) -> None:
+    from trainer.assets import default_library_path
+
+    dads = planar_dads_path
     for name, path, task in (
         (unique("dads"), dads, TASK),
         (
@@ -442,19 +454,27 @@ def test_dads_and_fetch_libraries_select_through_the_same_api(
 # --- the imagined metric ---------------------------------------------------------------------
 
 
-def test_imagined_metric_needs_a_model_and_chains_waypoints(
-    client: httpx.Client, tmp_path_factory: pytest.TempPathFactory
-) -> None:
+@pytest.fixture(scope="module")
+def imagined_paths(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A tiny CIC library with a model and its format-1 copy, made once for both backends."""
     from tests.trainer.conftest import TINY, format1_copy
-    from trainer.default_metric import resolve_metric
-    from trainer.library import read_manifest
     from trainer.train_library import make_config, train_library
 
     cfg = make_config("cic", "planar", **{**TINY, "steps": 2048})
     tmp = tmp_path_factory.mktemp("imagined")
     path, _ = train_library(cfg, tmp / "lib")
+    return path, format1_copy(path, tmp / "old")
+
+
+def test_imagined_metric_needs_a_model_and_chains_waypoints(
+    client: httpx.Client, imagined_paths: tuple[Path, Path]
+) -> None:
+    from trainer.default_metric import resolve_metric
+    from trainer.library import read_manifest
+
+    path, old_path = imagined_paths
     old_name, name = unique("format1"), unique("imagined")
-    assert register(client, old_name, format1_copy(path, tmp / "old")).status_code == 201
+    assert register(client, old_name, old_path).status_code == 201
     assert register(client, name, path).status_code == 201
 
     # A library of format 1 serves EPIC only: the model metrics are a 409 naming the fix.

@@ -10,7 +10,6 @@ import pytest
 from trainer.epic import SamplingConfig
 from trainer.evaluate import EvalBudget
 from trainer.library import SkillLibrary, load_library
-from trainer.pretrain_cic import CICConfig
 from trainer.train_library import train_library
 
 TINY = dict(
@@ -49,12 +48,8 @@ def make_sampling_config(
     return SamplingConfig(kind=kind, anchor=anchor, **fields)  # type: ignore[arg-type]
 
 
-@pytest.fixture(scope="session")
-def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real (tiny-budget) CIC library written through the normal artifact path."""
-    out = tmp_path_factory.mktemp("libs") / "tiny"
-    path, _ = train_library(CICConfig(seed=0, **TINY), out)
-    return path
+# tiny_library_path (a real tiny-budget CIC library of this TINY config, written through the
+# normal artifact path) is tests/conftest.py's: trained once a run for every package.
 
 
 @pytest.fixture()
@@ -87,9 +82,10 @@ def old_library_path(tiny_library_path: Path, tmp_path_factory: pytest.TempPathF
 def tiny_dads_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real (tiny-budget) DADS library of format 2 without an ensemble: it imagines with its
     skill dynamics alone."""
+    from tests.conftest import built_once
     from trainer.pretrain_dads import DADSConfig
 
-    out = tmp_path_factory.mktemp("libs") / "tiny-dads"
     cfg = DADSConfig(seed=0, **{**TINY, "steps": 12_800, "dynamics_steps": 0})
-    path, _ = train_library(cfg, out)
-    return path
+    return built_once(
+        tmp_path_factory, "tiny-dads", lambda out: train_library(cfg, out / "tiny-dads")[0]
+    )
