@@ -29,7 +29,35 @@ def start_server(
         server.wait_ready(ready_path, timeout=120)
     except devserver.ServerNotReady as e:
         raise SystemExit(f"{e.reason}: {e.log[-2000:]}") from None
+    if workers > 1:  # every process serving, so connections spread over all of them
+        wait_listeners(int(server.url.rsplit(":", 1)[1]), workers)
     return server
+
+
+def wait_listeners(port: int, count: int, timeout: float = 120.0) -> None:
+    """Wait until ``count`` sockets listen on ``port`` (Linux /proc/net/tcp*): with
+    ``serve --workers N`` every process binds its own SO_REUSEPORT socket and listens only once
+    it serves, and connections opened before the last one listens all go to the others."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        found = 0
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            try:
+                with open(table) as f:
+                    rows = f.read().splitlines()[1:]
+            except OSError:
+                continue
+            for row in rows:
+                fields = row.split()
+                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                    found += 1
+        if found >= count:
+            return
+        if time.monotonic() > deadline:
+            raise SystemExit(f"only {found} of {count} server processes listen on port {port}")
+        time.sleep(0.2)
 
 
 def process_tree_cpu_s(pid: int) -> float:
