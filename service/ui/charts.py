@@ -97,6 +97,20 @@ def _workspace(ax: Any, x: Axis, y: Axis, data: torch.Tensor | None = None) -> N
     ax.grid(True, linewidth=0.3, alpha=0.5)
 
 
+def _mark_start(ax: Any, state: torch.Tensor, x: Axis, y: Axis) -> None:
+    """The start state as a black cross, labelled for the legend."""
+    ax.plot(
+        [float(state[x.index])],
+        [float(state[y.index])],
+        marker="X",
+        markersize=11,
+        color="black",
+        markeredgecolor="white",
+        linestyle="none",
+        label="start",
+    )
+
+
 def view_title(k: int, x: Axis, y: Axis) -> str:
     """``top view (grip.x, grip.y)``: the projection a panel of a 3-D workspace shows."""
     name = ("top view", "side view")[k] if k < 2 else "view"
@@ -137,16 +151,7 @@ def atlas_png(atlas: Atlas, spec: EnvSpec, title: str) -> bytes:
                     pts[:, x.index], pts[:, y.index], s=3, color=color(k), alpha=0.6, label=label
                 )
         if atlas.start is not None:
-            ax.plot(
-                [float(atlas.start[x.index])],
-                [float(atlas.start[y.index])],
-                marker="X",
-                markersize=11,
-                color="black",
-                markeredgecolor="white",
-                linestyle="none",
-                label="start",
-            )
+            _mark_start(ax, atlas.start, x, y)
         if len(views) > 1:
             ax.set_title(view_title(views.index((x, y)), x, y), fontsize=9)
     handles, labels = axes[0].get_legend_handles_labels()
@@ -179,17 +184,7 @@ def path_png(
             seg = path.states[a : b + 1]
             name = f"segment {k + 1}" if many else "path"
             ax.plot(seg[:, x.index], seg[:, y.index], color=color(k), linewidth=2, label=name)
-        s0 = path.states[0]
-        ax.plot(
-            [float(s0[x.index])],
-            [float(s0[y.index])],
-            marker="X",
-            markersize=11,
-            color="black",
-            markeredgecolor="white",
-            linestyle="none",
-            label="start",
-        )
+        _mark_start(ax, path.states[0], x, y)
         for seg_k, feature, point in targets:
             sl = slices.get(feature)
             if sl is None:
