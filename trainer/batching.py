@@ -58,16 +58,13 @@ class BatchStats:
     batches: int = 0
     largest: int = 0
 
-    @property
-    def mean_size(self) -> float:
-        return self.calls / self.batches if self.batches else 0.0
-
 
 class _Coalescer:
     """One key's batches: at most one open batch at a time, joined until it closes."""
 
-    def __init__(self, hub: Hub, kind: str) -> None:
+    def __init__(self, hub: Hub, key: Hashable, kind: str) -> None:
         self.hub = hub
+        self.key = key
         self.kind = kind
         self.open: _Batch | None = None
         self.running = 0  # this key's batches being computed now
@@ -96,6 +93,8 @@ class _Coalescer:
                     self.running -= 1
                     if self.open is not None:
                         self.open.wake.notify()  # the next batch's leader may go
+                    elif not self.running:  # idle: keys (budgets, steps) must not pile up
+                        hub.drop(self)
         else:
             while not batch.done.wait(WAIT_POLL_S):
                 cancel.checkpoint()  # this caller's own deadline or disconnect
@@ -223,13 +222,13 @@ class Hub:
             found = self._coalescers.get(key)
             if found is None:
                 kind = str(key[0]) if isinstance(key, tuple) and key else str(key)
-                found = self._coalescers[key] = _Coalescer(self, kind)
+                found = self._coalescers[key] = _Coalescer(self, key, kind)
             return found
 
-    def forget(self, key: Hashable) -> None:
-        """Drop a key's coalescer (its library left the cache)."""
-        with self.lock:
-            self._coalescers.pop(key, None)
+    def drop(self, coalescer: _Coalescer) -> None:
+        """Forget an idle coalescer (call with the lock held); its key starts afresh."""
+        if self._coalescers.get(coalescer.key) is coalescer:
+            del self._coalescers[coalescer.key]
 
     def record(self, kind: str, size: int) -> None:
         with self.lock:

@@ -334,3 +334,12 @@ def test_concurrent_epic_selections_search_as_one(library_path: Path) -> None:
         assert b.segments[0].candidates_scored == a.segments[0].candidates_scored
         assert b.segments[0].loss == pytest.approx(a.segments[0].loss, abs=1e-5)
         assert b.segments[0].skill == pytest.approx(a.segments[0].skill, abs=1e-3)
+
+
+@HANG_GUARD
+def test_idle_keys_are_forgotten() -> None:
+    """A key per budget or step count must not pile up in a long-running server."""
+    hub = Hub(window_s=30.0, max_batch=64)
+    out = run_together(hub, 6, lambda i: coalesce(("k", i % 3), doubled, i))
+    assert out == [2 * i for i in range(6)]
+    assert hub._coalescers == {}

@@ -83,35 +83,26 @@ class TaskMatcher:
         self.c_norm = c_norm
         self.q_tol = q_tol
 
-    def rho(self, z: Tensor) -> Tensor:
-        """Clipped Pearson correlation per candidate, (K,) float64."""
-        return self._rho(embed(self.disc, z))
-
-    def _rho(self, h: Tensor) -> Tensor:
-        if self.c_norm == 0.0:  # constant external reward: rho = 0 by definition
-            return (h * 0.0).sum(dim=-1)  # zeros that keep the graph, so GD sees a zero gradient
-        if not math.isfinite(self.c_norm):  # a non-finite external reward: no correlation at all
-            return (h * math.nan).sum(dim=-1)  # NaN: distance +inf for every candidate
-        q = ((h @ self.sigma) * h).sum(dim=-1)  # |centred C(r_int)|^2 * T^2
-        ok = q > self.q_tol
-        denom = torch.sqrt(q.clamp_min(max(self.q_tol, torch.finfo(q.dtype).tiny))) * self.c_norm
-        rho = torch.where(ok, (h @ self.v) / denom, torch.zeros_like(q))
-        return rho.clamp(-1.0, 1.0)
+    @property
+    def batch_key(self) -> tuple[str, int, int]:
+        """What matchers that score in one pass share: the discriminator and the context."""
+        return ("cic-loss", id(self.disc), id(self.sigma))
 
     def loss(self, z: Tensor) -> Tensor:
-        """EPIC distance per candidate, (K,) float64. Without a gradient, the candidates of
-        concurrent requests on the same context are scored in one pass where the service
-        batches (trainer.batching), with the same numbers."""
+        """EPIC distance per candidate, (K,) float64; differentiable in z. Without a gradient,
+        the candidates of concurrent requests on the same context are scored in one pass where
+        the service batches (trainer.batching)."""
         if torch.is_grad_enabled() and z.requires_grad:  # GD: its own graph
-            return rho_to_distance(self.rho(z))
-        return coalesce(("cic-loss", id(self.disc), id(self.sigma)), _loss_batch, (self, z))
+            return _loss_batch([(self, z)])[0]
+        with torch.no_grad():
+            return coalesce(self.batch_key, _loss_batch, (self, z))
 
     __call__ = loss
 
     def scorer(self) -> Scorer:
         """How batched searches score this matcher's candidates with other tasks' on the same
         context (trainer.batched_search)."""
-        return Scorer(("cic-loss", id(self.disc), id(self.sigma)), _score_many)
+        return Scorer(self.batch_key, _score_many)
 
 
 def _score_many(pairs: Sequence[tuple[LossFn, Tensor]]) -> list[Tensor]:
@@ -119,28 +110,30 @@ def _score_many(pairs: Sequence[tuple[LossFn, Tensor]]) -> list[Tensor]:
 
 
 def _loss_batch(items: Sequence[tuple[TaskMatcher, Tensor]]) -> list[Tensor]:
-    """``loss`` of several matchers on one context (one discriminator and sigma), computed as
-    one pass over every candidate: the same operations as ``_rho`` element by element (the
-    products with each task's v stay per task), so the numbers do not depend on the batch."""
+    """The EPIC distances of several matchers' candidates on one context (one discriminator
+    and sigma), every candidate embedded and sigma-normed in one pass; one matcher's alone.
+
+    rho(z) = h(z).v / (sqrt(h(z)^T Sigma h(z)) |c|): the temperature cancels. rho is 0 for a
+    constant external reward and NaN (distance +inf) for a non-finite one, and 0 where the
+    intrinsic reward is numerically constant (q below the matcher's tolerance). Products with
+    each task's v stay per task and the rest is element by element, so a candidate's value
+    depends on the batch only through the float32 embedding of a larger batch."""
     first = items[0][0]
     sizes = [int(z.shape[0]) for _, z in items]
-    with torch.no_grad():
-        h = embed(first.disc, torch.cat([z for _, z in items]))
-        q = ((h @ first.sigma) * h).sum(dim=-1)
-        hv = torch.cat([hk @ m.v for (m, _), hk in zip(items, h.split(sizes), strict=True)])
+    h = embed(first.disc, torch.cat([z for _, z in items]))
+    q = ((h @ first.sigma) * h).sum(dim=-1)  # |centred C(r_int)|^2 * T^2
+    hv = torch.cat([hk @ m.v for (m, _), hk in zip(items, h.split(sizes), strict=True)])
 
-        def per_row(values: list[float]) -> Tensor:
-            return torch.tensor(values, dtype=torch.float64).repeat_interleave(torch.tensor(sizes))
+    def per_row(values: list[float]) -> Tensor:
+        return torch.tensor(values, dtype=torch.float64).repeat_interleave(torch.tensor(sizes))
 
-        tiny = torch.finfo(q.dtype).tiny
-        q_tol = per_row([m.q_tol for m, _ in items])
-        c_norm = per_row([m.c_norm for m, _ in items])
-        denom = torch.sqrt(torch.maximum(q, q_tol.clamp_min(tiny))) * c_norm
-        rho = torch.where(q > q_tol, hv / denom, torch.zeros_like(q)).clamp(-1.0, 1.0)
-        # a constant external reward has rho 0, a non-finite one NaN (distance +inf)
-        rho = torch.where(c_norm == 0.0, torch.zeros_like(rho), rho)
-        rho = torch.where(torch.isfinite(c_norm), rho, torch.full_like(rho, math.nan))
-        return list(rho_to_distance(rho).split(sizes))
+    q_tol = per_row([m.q_tol for m, _ in items])
+    c_norm = per_row([m.c_norm for m, _ in items])
+    denom = torch.sqrt(torch.maximum(q, q_tol.clamp_min(torch.finfo(q.dtype).tiny))) * c_norm
+    rho = torch.where(q > q_tol, hv / denom, torch.zeros_like(q)).clamp(-1.0, 1.0)
+    rho = torch.where(c_norm == 0.0, torch.zeros_like(rho), rho)
+    rho = torch.where(torch.isfinite(c_norm), rho, torch.full_like(rho, math.nan))
+    return list(rho_to_distance(rho).split(sizes))
 
 
 class AblationMatcher:
