@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
@@ -23,6 +23,17 @@ class Settings(BaseSettings):
     data_dir: Path = Path(".skillmatch")
     database_url: str | None = None
     artifact_dir: Path | None = None
+    # Where library versions live: unset, the local directory artifact_dir (the embedded
+    # default); ``s3://bucket/prefix``, S3-compatible object storage (endpoint and credentials
+    # from the usual AWS_* variables), with artifact_dir as this process's read-through cache.
+    artifact_url: str | None = None
+    # How a worker runs a job's body: "inprocess" (its own thread), or "ray" (a Ray task on the
+    # cluster at RAY_ADDRESS, with the job's declared resources).
+    executor: Literal["inprocess", "ray"] = "inprocess"
+    ray_address: str | None = Field(
+        default=None,
+        validation_alias=AliasChoices("ray_address", "SKILLMATCH_RAY_ADDRESS", "RAY_ADDRESS"),
+    )
     # Bearer tokens for write endpoints (comma-separated in the env). Empty: auth is off.
     tokens: Annotated[list[str], NoDecode] = Field(default_factory=list)
     # /select stores a record but is a query: open unless this is set (then it needs a token).
