@@ -1,4 +1,4 @@
-"""The job bodies: pretrain, finetune, evaluate, fit_dynamics.
+"""The job bodies: finetune, evaluate, fit_dynamics (pretrain: ``service.jobs.pretrain_job``).
 
 Delivery is at-least-once, so every body is safe to run again:
 
@@ -33,13 +33,7 @@ from sqlalchemy.orm import Session
 from service import registry
 from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
-from service.jobs.params import (
-    PIN,
-    EvaluateParams,
-    FinetuneParams,
-    FitDynamicsParams,
-    PretrainParams,
-)
+from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams
 from service.jobs.runner import JobContext, JobFailed
 from service.jsonsafe import json_safe
 from service.registry import RegisteredVersion
@@ -51,7 +45,6 @@ from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_li
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.methods import DEFAULT_METHOD, get_method
 from trainer.spec import CompiledTask, compile_task
-from trainer.train_library import train_library
 
 log = logging.getLogger(__name__)
 
@@ -69,15 +62,19 @@ def parse_params(ctx: JobContext, model: type[P]) -> P:
         raise JobFailed("invalid_params", f"the job's params are not valid: {e}") from None
 
 
-def version_of_job(session: Session, job_id: str) -> tuple[str, LibraryVersion] | None:
-    """The library version registered by job ``job_id`` (lineage.job_id), if any."""
-    row = session.execute(
+def version_of_job(
+    session: Session, job_id: str, member: int | None = None
+) -> tuple[str, LibraryVersion] | None:
+    """The library version registered by job ``job_id`` (lineage.job_id), if any; of a sweep,
+    the one of its run ``member`` (lineage.sweep.index)."""
+    query = (
         select(Library.name, LibraryVersion)
         .join(Library, Library.id == LibraryVersion.library_id)
         .where(LibraryVersion.lineage["job_id"].as_string() == job_id)
-        .order_by(LibraryVersion.id)
-        .limit(1)
-    ).first()
+    )
+    if member is not None:
+        query = query.where(LibraryVersion.lineage["sweep"]["index"].as_integer() == member)
+    row = session.execute(query.order_by(LibraryVersion.id).limit(1)).first()
     return (row[0], row[1]) if row is not None else None
 
 
@@ -100,10 +97,17 @@ def fresh_output(ctx: JobContext, name: str) -> Path:
 
 
 def register_result(
-    ctx: JobContext, name: str, artifact: Path, **lineage: Any
+    ctx: JobContext,
+    name: str,
+    artifact: Path,
+    *,
+    member: int | None = None,
+    scratch: Path | None = None,
+    **lineage: Any,
 ) -> RegisteredVersion:
-    """The job's artifact registered once (``register_fenced``), its lineage naming the job and
-    ``lineage``'s entries; the work directory is removed afterwards."""
+    """The job's artifact (of a sweep: its run ``member``'s) registered once
+    (``register_fenced``), its lineage naming the job and ``lineage``'s entries; ``scratch``
+    (default: the job's whole work directory) is removed afterwards."""
     ctx.check_stop()
     head = {
         "job_id": ctx.job_id,
@@ -112,10 +116,10 @@ def register_result(
         "params": ctx.params,
     }
     reg = register_fenced(
-        ctx, name, artifact, {**head, **lineage}, ctx.params.get("description", "")
+        ctx, name, artifact, {**head, **lineage}, ctx.params.get("description", ""), member
     )
     ctx.log(f"registered {reg.library}@{reg.version} ({reg.digest[:12]})")
-    shutil.rmtree(ctx.workdir, ignore_errors=True)
+    shutil.rmtree(scratch or ctx.workdir, ignore_errors=True)
     if reg.created and ctx.state.settings.warm_contexts:
         # Stored beside the artifacts: the first /select on the new version, in any server
         # process, loads it instead of building it.
@@ -125,12 +129,18 @@ def register_result(
 
 
 def register_fenced(
-    ctx: JobContext, name: str, artifact: Path, lineage: dict[str, Any], description: str
+    ctx: JobContext,
+    name: str,
+    artifact: Path,
+    lineage: dict[str, Any],
+    description: str,
+    member: int | None = None,
 ) -> RegisteredVersion:
-    """Register ``artifact`` as the next version of ``name``, exactly once per job."""
+    """Register ``artifact`` as the next version of ``name``, exactly once per job (per run
+    ``member`` of a sweep)."""
     with ctx.state.sessions() as session:
         ctx.fence(session)  # holds the job row (PG) / the write lock (SQLite) to the commit
-        found = version_of_job(session, ctx.job_id)
+        found = version_of_job(session, ctx.job_id, member)
         if found is not None:
             session.commit()
             lib_name, row = found
@@ -151,7 +161,7 @@ def _registered(name: str, version: int, digest: str, created: bool) -> dict[str
     }
 
 
-def _version_result(
+def version_result(
     name: str, version: int, digest: str, created: bool, manifest: dict[str, Any]
 ) -> dict[str, Any]:
     training = manifest.get("training", {})
@@ -164,54 +174,6 @@ def _version_result(
         "wall_s": training.get("wall_s"),
         "final_metrics": training.get("final_metrics"),
     }
-
-
-def run_pretrain(ctx: JobContext) -> dict[str, Any]:
-    # The library name was resolved at submit time. The params are re-validated only where they
-    # are used, for training: a retry that registers or resumes must not fail on them.
-    name = ctx.params["library"]
-    with ctx.state.sessions() as session:
-        found = version_of_job(session, ctx.job_id)
-        if found is not None:
-            lib_name, row = found
-            ctx.log(
-                f"{lib_name}@{row.version} was already registered by this job; not training again"
-            )
-            return _version_result(lib_name, row.version, row.digest, False, row.manifest)
-    artifact = finished_artifact(ctx.workdir, "library")
-    if artifact is not None:
-        ctx.log(
-            f"resuming from the trained library an earlier attempt left ({artifact.parent.name})"
-        )
-    else:
-        params = parse_params(ctx, PretrainParams)
-        params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
-        cfg = params.config(threads=ctx.state.settings.torch_threads)
-
-        def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
-            ctx.progress(step, total)
-            ctx.metric(step, metrics)
-            return not ctx.should_stop()
-
-        ctx.progress(0, cfg.steps)
-        ctx.log(
-            f"pretraining {cfg.algo.upper()} on {cfg.env} (skill_dim {cfg.skill_dim}, "
-            f"{cfg.steps} env steps, seed {cfg.seed})"
-        )
-        try:
-            artifact, res = train_library(
-                cfg,
-                fresh_output(ctx, "library"),
-                progress,
-                extra={"training_job": {"id": ctx.job_id, "attempt": ctx.attempt}},
-            )
-        except InterruptedError:
-            ctx.check_stop()
-            raise
-        ctx.log(f"trained: {res.env_steps} env steps, {res.updates} updates in {res.wall_s:.1f} s")
-    manifest, _ = read_manifest(artifact)
-    reg = register_result(ctx, name, artifact, training=manifest.get("training", {}))
-    return _version_result(reg.library, reg.version, reg.digest, reg.created, manifest)
 
 
 def _library(ctx: JobContext) -> SkillLibrary:

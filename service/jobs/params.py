@@ -7,9 +7,10 @@ a dynamics fit at most ``MAX_DYNAMICS_STEPS`` gradient steps per ensemble member
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
-from pydantic import ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from service.schemas import MAX_INT, LibraryName, Method, Metric, RequestModel, SamplingOverrides
 from trainer.envs import DEFAULT_ENV, ENV_SPECS
@@ -117,6 +118,33 @@ class PretrainHyperparameters(RequestModel):
     )
 
 
+MAX_SWEEP = 16  # versions one pretrain job may register (seeds × grid combinations)
+MAX_GRID_KEYS = 2
+MAX_GRID_VALUES = 8
+GridValue = float | int | str
+
+
+class Resources(RequestModel):
+    """What one pretraining run asks of the cluster (``SKILLMATCH_EXECUTOR=ray``: the Ray
+    task's ``num_cpus`` / ``num_gpus``). In-process workers record them and run anyway."""
+
+    num_cpus: float = Field(default=1.0, ge=0.0, le=1024.0)
+    num_gpus: float = Field(default=0.0, ge=0.0, le=64.0)
+
+
+@dataclass(frozen=True)
+class SweepMember:
+    """One run of a pretrain job: its place in the sweep, its seed, its grid overrides."""
+
+    index: int
+    seed: int
+    overrides: dict[str, GridValue]
+
+    def label(self) -> str:
+        grid = ", ".join(f"{k}={v}" for k, v in self.overrides.items())
+        return f"seed {self.seed}" + (f", {grid}" if grid else "")
+
+
 class PretrainParams(RequestModel):
     model_config = ConfigDict(
         extra="forbid",
@@ -155,6 +183,20 @@ class PretrainParams(RequestModel):
         "(default '<env>-<algo>').",
     )
     description: str = Field(default="", max_length=10_000)
+    seeds: list[Seed] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_SWEEP,
+        description="A sweep: one run and one version per seed (instead of seed). With "
+        "SKILLMATCH_EXECUTOR=ray the runs go in parallel.",
+    )
+    grid: dict[str, list[GridValue]] | None = Field(
+        default=None,
+        description=f"A sweep over at most {MAX_GRID_KEYS} hyperparameters: every combination "
+        f"(times seeds) is a run and a version; at most {MAX_SWEEP} runs in all.",
+        examples=[{"temperature": [0.5, 1.0]}],
+    )
+    resources: Resources = Field(default_factory=Resources)
 
     @field_validator("env")
     @classmethod
@@ -178,12 +220,51 @@ class PretrainParams(RequestModel):
                     "logit_reward",
                     "disc_inputs",
                 )
-                if getattr(hp, k) is not None
+                if getattr(hp, k) is not None or k in (self.grid or {})
             )
             if cic_only:
                 raise ValueError(f"hyperparameters {cic_only} apply to CIC only, not {self.algo}")
-        # Check the config the worker will build, env defaults included, not guessed defaults.
-        cfg = self.config()
+        self._check_sweep()
+        # Check the configs the worker will build, env defaults included, not guessed defaults.
+        for member in self.members():
+            self._check_config(self.config(member=member))
+        return self
+
+    def _check_sweep(self) -> None:
+        if self.seeds is not None:
+            # (a stored job's params carry the default seed 0 beside its seeds)
+            if "seed" in self.model_fields_set and self.seed != 0:
+                raise ValueError("give seed or seeds, not both")
+            if len(set(self.seeds)) != len(self.seeds):
+                raise ValueError("seeds must be distinct")
+        if self.grid is None:
+            return
+        if not 1 <= len(self.grid) <= MAX_GRID_KEYS:
+            raise ValueError(f"grid takes 1 to {MAX_GRID_KEYS} hyperparameters")
+        known = PretrainHyperparameters.model_fields
+        for key, values in self.grid.items():
+            if key not in known or key == "log_every":
+                raise ValueError(f"grid: {key!r} is not a hyperparameter one can sweep")
+            if getattr(self.hyperparameters, key) is not None:
+                raise ValueError(f"grid: {key!r} is also set in hyperparameters")
+            if not 1 <= len(values) <= MAX_GRID_VALUES or len(set(map(repr, values))) != len(
+                values
+            ):
+                raise ValueError(f"grid: {key!r} takes 1 to {MAX_GRID_VALUES} distinct values")
+            for v in values:  # each value within the hyperparameter's own bounds
+                try:
+                    PretrainHyperparameters.model_validate({key: v})
+                except ValidationError as e:
+                    msg = e.errors()[0]["msg"]
+                    raise ValueError(f"grid: {key!r} value {v!r}: {msg}") from None
+        n = len(self.seeds or [0])
+        for values in self.grid.values():
+            n *= len(values)
+        if n > MAX_SWEEP:
+            raise ValueError(f"the sweep has {n} runs; at most {MAX_SWEEP}")
+
+    @staticmethod
+    def _check_config(cfg: PretrainConfig) -> None:
         if isinstance(cfg, CICConfig) and cfg.apt_weight > 0 and cfg.knn_k >= cfg.batch_size:
             raise ValueError(
                 f"hyperparameters.knn_k ({cfg.knn_k}) must be below batch_size ({cfg.batch_size})"
@@ -195,18 +276,32 @@ class PretrainParams(RequestModel):
             )
         if cfg.steps < cfg.n_envs:
             raise ValueError("steps must be at least n_envs (one step of every env)")
-        return self
 
-    def config(self, threads: int = 1) -> PretrainConfig:
-        """The trainer config of this job: the env's defaults, then the job's overrides."""
+    @property
+    def is_sweep(self) -> bool:
+        return self.seeds is not None or self.grid is not None
+
+    def members(self) -> list[SweepMember]:
+        """The runs of this job: one, or the sweep's seeds × grid combinations, in order."""
+        combos: list[dict[str, GridValue]] = [{}]
+        for key, values in (self.grid or {}).items():
+            combos = [{**c, key: v} for c in combos for v in values]
+        seeds = self.seeds if self.seeds is not None else [self.seed]
+        runs = [(seed, c) for seed in seeds for c in combos]
+        return [SweepMember(i, seed, c) for i, (seed, c) in enumerate(runs)]
+
+    def config(self, threads: int = 1, member: SweepMember | None = None) -> PretrainConfig:
+        """The trainer config of one run: the env's defaults, then the job's overrides, then
+        the member's grid values."""
+        hp = self.hyperparameters.model_dump(exclude_none=True)
         return make_config(
             self.algo,
             self.env,
             skill_dim=self.skill_dim,
             steps=self.steps,
-            seed=self.seed,
+            seed=self.seed if member is None else member.seed,
             threads=threads,
-            **self.hyperparameters.model_dump(exclude_none=True),
+            **{**hp, **(member.overrides if member is not None else {})},
         )
 
     @property

@@ -76,7 +76,7 @@ JOB_KINDS: dict[str, JobKindSpec] = {
         JobKindSpec(
             "pretrain",
             PretrainParams,
-            "service.jobs.kinds:run_pretrain",
+            "service.jobs.pretrain_job:run_pretrain",
             "Pretrain a CIC library and register it",
         ),
         JobKindSpec(

@@ -14,7 +14,7 @@ from sqlalchemy import func, select, update
 
 from service.config import Settings
 from service.db.models import LibraryVersion
-from service.jobs import kinds, queue, reads
+from service.jobs import kinds, pretrain_job, queue, reads
 from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, Job, JobEvent
 from service.jobs.queue import LeaseLost
 from service.jobs.runner import LEASE_LOST, JobContext, JobStopped, run_job
@@ -239,7 +239,7 @@ def test_pretrain_registers_once_across_a_crash_after_registration(state: Servic
     job_id = add(state)
     c = queue.claim(state.sessions, "w1")
     assert c is not None
-    first = kinds.run_pretrain(JobContext(c, state))  # registers ...
+    first = pretrain_job.run_pretrain(JobContext(c, state))  # registers ...
     assert first["created"] and _versions(state, job_id) == 1
     expire(state, job_id)  # ... and "dies" before it records success
     worker = Worker(state, "w2")
