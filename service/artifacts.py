@@ -16,6 +16,15 @@ Loaded libraries are cached by digest; every access re-checks the files' identit
 mtime, ctime, inode) and checks them again when it changed, so an artifact corrupted while the
 server runs is reported for that version only. A version that fails to load is remembered
 the same way and answered with a 409 at once. ``verify`` caches its result likewise.
+
+With a remote (``service.object_store.ObjectStore``, ``SKILLMATCH_ARTIFACT_URL``) the directory
+is this process's read-through cache of the object storage, which is the source of truth:
+``put`` and ``commit`` store locally as above, then publish before they return (so a version row,
+written after them, never names an unpublished version; a retry publishes what a killed writer
+did not). ``path``, ``verify`` and ``LibraryLoader.get`` fetch a version missing from the cache
+into a staging directory, verify it (every sha256, and the manifest's against the digest) and
+only then rename it into the cache: a bad download is a 409 for that version, remembered for
+``FETCH_RETRY_S``, and reported to the bucket so that the next publish replaces it.
 """
 
 from __future__ import annotations
@@ -25,16 +34,18 @@ import logging
 import os
 import re
 import shutil
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from service.cache import LRUCache
-from service.errors import ArtifactCorrupted, Invalid
+from service.errors import ArtifactCorrupted, Invalid, ServiceError
+from service.object_store import ObjectStore
 from trainer.artifact_check import check_library
 from trainer.library import MANIFEST, LibraryError, SkillLibrary, verify_library
 
@@ -46,6 +57,7 @@ NEW_PREFIX = ".new-"  # a staging dir before its lock is held (only a crash leav
 LOCK = ".lock"
 STALE_TMP_S = 3600.0
 VERIFY_CACHE_SIZE = 256
+FETCH_RETRY_S = 30.0  # a version that could not be fetched is not asked for again before this
 
 # What identifies the bytes of an artifact directory without reading them: its inode and, per
 # entry, (name, size, mtime_ns, ctime_ns, inode). None: the directory is gone.
@@ -122,17 +134,38 @@ class Staging:
 
 
 class ArtifactStore:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, remote: ObjectStore | None = None) -> None:
         self.root = root
+        self.remote = remote
         root.mkdir(parents=True, exist_ok=True)
         self._verified: LRUCache[str, tuple[Identity, dict[str, Any] | ArtifactCorrupted]] = (
             LRUCache(VERIFY_CACHE_SIZE)
         )
+        # digest -> (monotonic time, why) of the last failed fetch, so that a bad version is not
+        # downloaded again on every request; and one fetch per digest at a time
+        self._unfetched: LRUCache[str, tuple[float, ArtifactCorrupted]] = LRUCache(
+            VERIFY_CACHE_SIZE
+        )
+        self._fetch_locks: dict[str, threading.Lock] = {}
+        self._locks_lock = threading.Lock()
 
     def path(self, digest: str) -> Path:
+        """Where the version ``digest`` lives on this host; with a remote, fetched first when
+        the cache lacks it (a failed fetch leaves it missing: ``verify`` and the loader say why)."""
+        local = self._local(digest)
+        if self.remote is not None and not local.exists():
+            self._fetch(digest)
+        return local
+
+    def _local(self, digest: str) -> Path:
         if not DIGEST_RE.match(digest):
             raise ValueError(f"not a sha256 digest: {digest!r}")
         return self.root / digest
+
+    def fetch_error(self, digest: str) -> ArtifactCorrupted | None:
+        """Why the last fetch of ``digest`` from the remote failed (recently), if it did."""
+        failed = self._unfetched.get(digest)
+        return failed[1] if failed is not None else None
 
     # --- writing -----------------------------------------------------------------------------
 
@@ -172,17 +205,19 @@ class ArtifactStore:
 
         Raises ``Invalid`` when ``src`` is not a valid artifact (bad manifest or checksums) or
         ``check`` (run on the stored bytes: the copy, or the copy already there) refuses it.
-        ``before_rename`` is a test hook called with the finished staging directory.
+        ``before_rename`` is a test hook called with the finished staging directory. With a
+        remote, the version is published before this returns, also when the local copy was
+        there already (its writer may have been killed before publishing it).
         """
         try:
             manifest, digest = verify_library(src)
         except LibraryError as e:
             raise Invalid(e.reason, code="invalid_artifact") from None
-        dest = self.path(digest)
+        dest = self._local(digest)
         if dest.exists() and self._intact(digest):
             if check is not None:
                 check(dest)
-            return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+            return self._publish(StoredArtifact(digest, dest, manifest, _size(dest, manifest)))
         with self.staging() as st:
             for name in [MANIFEST, *manifest["files"]]:
                 _copy_file(src / name, st.path / name)
@@ -204,8 +239,26 @@ class ArtifactStore:
         before_rename: Callable[[Path], None] | None = None,
     ) -> StoredArtifact:
         """Rename the verified staging dir ``st`` into place as ``digest``; when an intact copy
-        is there already it is kept (and ``st`` removed); a corrupted one is moved aside."""
-        dest = self.path(digest)
+        is there already it is kept (and ``st`` removed); a corrupted one is moved aside. With a
+        remote, the version is published before this returns."""
+        stored = self._commit_local(st, manifest, digest, before_rename=before_rename)
+        return self._publish(stored)
+
+    def _publish(self, stored: StoredArtifact) -> StoredArtifact:
+        if self.remote is not None:
+            self.remote.publish(stored.digest, stored.path, stored.manifest)
+            self._unfetched.discard(stored.digest)
+        return stored
+
+    def _commit_local(
+        self,
+        st: Staging,
+        manifest: dict[str, Any],
+        digest: str,
+        *,
+        before_rename: Callable[[Path], None] | None = None,
+    ) -> StoredArtifact:
+        dest = self._local(digest)
         if dest.exists():
             if self._intact(digest):
                 return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
@@ -233,13 +286,55 @@ class ArtifactStore:
             return False
         return True
 
+    # --- the remote --------------------------------------------------------------------------
+
+    def _fetch(self, digest: str) -> None:
+        assert self.remote is not None
+        with self._locks_lock:
+            lock = self._fetch_locks.setdefault(digest, threading.Lock())
+        with lock:
+            failed = self._unfetched.get(digest)
+            if self._local(digest).exists() or (
+                failed is not None and time.monotonic() - failed[0] < FETCH_RETRY_S
+            ):
+                return
+            try:
+                self._download(digest)
+            except ArtifactCorrupted as e:
+                log.warning("cannot fetch artifact %s: %s", digest[:12], e.message)
+                self._unfetched.put(digest, (time.monotonic(), e))
+                return
+            self._unfetched.discard(digest)
+
+    def _download(self, digest: str) -> None:
+        assert self.remote is not None
+        with self.staging() as st:
+            if not self.remote.download(digest, st.path):
+                raise corrupted(digest, f"it is missing from {self.remote.url}")
+            _fsync_dir(st.path)
+            problem = None
+            try:
+                manifest, actual = verify_library(st.path)
+                if actual != digest:
+                    problem = "its manifest.json in object storage was replaced"
+            except LibraryError as e:
+                problem = f"its copy in object storage is corrupted or incomplete: {e.reason}"
+            if problem is not None:
+                self.remote.mark_corrupted(digest, problem)
+                raise corrupted(digest, problem)
+            self._commit_local(st, manifest, digest)
+        log.info("fetched artifact %s from %s", digest[:12], self.remote.url)
+
     # --- reading -----------------------------------------------------------------------------
 
     def verify(self, digest: str) -> dict[str, Any]:
         """Every checksum of a stored version (409 ``artifact_corrupted`` if any is wrong);
-        cached by the files' identity, so only a changed artifact is hashed again."""
+        cached by the files' identity, so only a changed artifact is hashed again. With a
+        remote, a version the cache lacks is fetched first."""
         path = self.path(digest)
         ident = identity(path)
+        if ident is None and (failed := self.fetch_error(digest)) is not None:
+            raise failed
         cached = self._verified.get(digest)
         if cached is None or cached[0] != ident:
             cached = (ident, self._verify(digest, path))
@@ -264,7 +359,8 @@ class ArtifactStore:
     def cleanup(self, max_age_s: float = STALE_TMP_S) -> int:
         """Remove the staging directories of writers that are gone: at once when their lock is
         free, after ``max_age_s`` when they have none (older versions, or a crash between
-        ``mkdir`` and taking the lock). Safe while other processes write to the store."""
+        ``mkdir`` and taking the lock). Safe while other processes write to the store. With a
+        remote, also the temporary keys of its publishes not written to for ``max_age_s``."""
         removed = 0
         now = time.time()
         for p in list(self.root.iterdir()):
@@ -278,6 +374,9 @@ class ArtifactStore:
                 continue  # its writer finished meanwhile
         if removed:
             log.info("removed %d abandoned artifact staging directories", removed)
+        if self.remote is not None:
+            with suppress(ServiceError):  # logged; the next clean-up tries again
+                removed += self.remote.cleanup(max_age_s)
         return removed
 
     @staticmethod
@@ -337,6 +436,8 @@ class LibraryLoader:
     def get(self, digest: str) -> SkillLibrary:
         path = self.store.path(digest)
         ident = identity(path)
+        if ident is None and (failed := self.store.fetch_error(digest)) is not None:
+            raise failed
         cached = self._cache.get(digest)
         if cached is not None and cached.identity != ident:
             self._cache.discard(digest)  # changed on disk: check it again

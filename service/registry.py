@@ -335,8 +335,10 @@ class RegisteredVersion:
 
 def default_store() -> ArtifactStore:
     from service.config import Settings
+    from service.object_store import remote_store
 
-    return ArtifactStore(Settings().resolved_artifact_dir)
+    settings = Settings()
+    return ArtifactStore(settings.resolved_artifact_dir, remote_store(settings.artifact_url))
 
 
 def register_version(
@@ -358,7 +360,7 @@ def register_version(
     content-addressed store (atomic), then commits the version row (``record_version``).
     Requests never reach this with a path of theirs: see ``service.intake``. ``store``
     defaults to the store configured by the environment (SKILLMATCH_ARTIFACT_DIR /
-    SKILLMATCH_DATA_DIR). Commits the session.
+    SKILLMATCH_DATA_DIR, SKILLMATCH_ARTIFACT_URL). Commits the session.
     """
     check_name(name)
     if alias is not None:

@@ -15,6 +15,7 @@ from service.cache import LRUCache
 from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
+from service.object_store import remote_store
 from trainer.batching import Hub
 from trainer.matching import Matching
 from trainer.methods import DEFAULT_METRIC, MODEL_METRICS
@@ -86,7 +87,8 @@ class ServiceState:
     def create(cls, settings: Settings) -> ServiceState:
         metrics = Metrics()
         engine = make_engine(settings.resolved_database_url)
-        store = ArtifactStore(settings.resolved_artifact_dir)
+        # With SKILLMATCH_ARTIFACT_URL the directory is a read-through cache of object storage.
+        store = ArtifactStore(settings.resolved_artifact_dir, remote_store(settings.artifact_url))
         return cls(
             settings=settings,
             engine=engine,

@@ -5,10 +5,12 @@ from __future__ import annotations
 import fcntl
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.s3_support import S3Server, moto_server
 
 PG_ENV = "SKILLMATCH_TEST_PG_URL"
 # The local CLI keeps matching contexts under ~/.cache by default: not the tests' to fill.
@@ -81,3 +83,12 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "tiny-cic",
         lambda out: train_library(CICConfig(seed=0, **TINY), out / "tiny")[0],
     )
+
+
+@pytest.fixture(scope="session")
+def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
+    """A real S3-compatible server (moto's, its own process on loopback) with one bucket; the
+    AWS_* variables point at it from here on, in this process and in the ones it starts. Tests
+    keep apart by prefix (``S3Server.new_url``)."""
+    with moto_server(tmp_path_factory.mktemp("s3")) as server:
+        yield server

@@ -34,6 +34,11 @@ def backend_params() -> list[Any]:
     ]
 
 
+def store_params() -> list[Any]:
+    """The artifact stores: the local directory, and S3-compatible object storage."""
+    return [pytest.param("local", id="local"), pytest.param("s3", id="s3")]
+
+
 @contextmanager
 def engine_for(url: str) -> Iterator[Engine]:
     """An engine without a connection pool, disposed of at the end."""
@@ -112,7 +117,13 @@ class LiveServer:
 
     @property
     def artifact_dir(self) -> Path:
+        """The artifact store, or with ``artifact_url`` the server's cache of it."""
         return self.data_dir / "artifacts"
+
+    @property
+    def artifact_url(self) -> str | None:
+        """``s3://bucket/prefix`` when the artifacts live in object storage."""
+        return self.env.get("SKILLMATCH_ARTIFACT_URL")
 
     def start(self, timeout: float = 90.0, expect_ready: bool = True) -> LiveServer:
         """Start it (again: on a new port); unless ``expect_ready`` is False, wait for
@@ -229,3 +240,45 @@ def upload(
     return client.post(
         f"/libraries/{name}/versions", content=body, params=params, headers={"content-type": media}
     )
+
+
+# --- where a server's artifacts are: its directory, or object storage ---------------------------
+
+
+def _remote(server: LiveServer) -> Any:
+    from service.object_store import ObjectStore
+
+    assert server.artifact_url is not None
+    return ObjectStore.from_url(server.artifact_url)  # AWS_* from the s3 fixture
+
+
+def published(server: LiveServer, digest: str) -> bool:
+    """Whether version ``digest`` is in the server's store (with object storage: the bucket)."""
+    if server.artifact_url is None:
+        return (server.artifact_dir / digest / "manifest.json").is_file()
+    return bool(_remote(server).is_published(digest))
+
+
+def evict(server: LiveServer, digest: str) -> None:
+    """Remove version ``digest`` from the server's directory: with object storage, its cache,
+    so that its next read downloads it, as a host that never had it would."""
+    shutil.rmtree(server.artifact_dir / digest)
+
+
+def corrupt_artifact(server: LiveServer, digest: str) -> None:
+    """Flip a byte in one file of version ``digest`` where it is stored; with object storage
+    in the bucket, and the server's cached copy goes, so that it must download the bad bytes."""
+    manifest = json.loads((server.artifact_dir / digest / "manifest.json").read_text())
+    name = sorted(manifest["files"])[0]
+    if server.artifact_url is None:
+        victim = server.artifact_dir / digest / name
+        data = bytearray(victim.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        victim.write_bytes(bytes(data))
+        return
+    remote = _remote(server)
+    key = remote.key(digest, name)
+    data = bytearray(remote.client.get_object(Bucket=remote.bucket, Key=key)["Body"].read())
+    data[len(data) // 2] ^= 0xFF
+    remote.client.put_object(Bucket=remote.bucket, Key=key, Body=bytes(data))
+    evict(server, digest)

@@ -1,4 +1,5 @@
-"""The HTTP API against a live uvicorn server, on SQLite and on PostgreSQL."""
+"""The HTTP API against a live uvicorn server, on SQLite and on PostgreSQL. The registry's tests
+(``registry_client``) also run with the artifacts in S3-compatible object storage."""
 
 from __future__ import annotations
 
@@ -10,7 +11,16 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.support import LiveServer, assert_error, library_tar, library_variant, upload
+from tests.service.support import (
+    LiveServer,
+    assert_error,
+    corrupt_artifact,
+    evict,
+    library_tar,
+    library_variant,
+    published,
+    upload,
+)
 
 TASK = {"reward": "-dist(pos, [50, -30])"}
 WAYPOINTS = {
@@ -51,12 +61,16 @@ def test_health_ready_metrics(client: httpx.Client) -> None:
     assert m.status_code == 200 and "skillmatch_http_requests_total" in m.text
 
 
-def test_default_library_registered(client: httpx.Client) -> None:
+def test_default_library_registered(
+    registry_client: httpx.Client, registry_server: LiveServer
+) -> None:
+    client = registry_client
     lib = client.get("/libraries/planar-default").json()
     assert lib["latest_version"] == 1 and lib["aliases"] == {"stable": 1}
     v = client.get("/libraries/planar-default/versions/1").json()
     assert v["ref"] == "planar-default@1" and v["env"] == "planar" and v["aliases"] == ["stable"]
     assert len(v["digest"]) == 64 and v["manifest"]["format_version"] == 2
+    assert published(registry_server, v["digest"])
     assert client.get("/libraries/planar-default/versions/1/verify").json()["ok"] is True
     page = client.get("/").text
     assert "planar-default" in page and "<table>" in page
@@ -244,8 +258,9 @@ def test_write_endpoints_need_the_token(server: LiveServer, library_path: Path) 
 
 
 def test_register_versions_idempotently(
-    client: httpx.Client, library_path: Path, tmp_path: Path
+    registry_client: httpx.Client, registry_server: LiveServer, library_path: Path, tmp_path: Path
 ) -> None:
+    client = registry_client
     name = unique("reg")
     v1 = register(client, name, library_path, tags=["first"], lineage={"job": "j1"})
     assert v1.status_code == 201, v1.text
@@ -258,6 +273,8 @@ def test_register_versions_idempotently(
     v2 = register(client, name, other, alias="beta")
     assert v2.status_code == 201 and v2.json()["version"] == 2 and v2.json()["aliases"] == ["beta"]
     assert v2.json()["digest"] != v1.json()["digest"]
+    assert published(registry_server, v1.json()["digest"])
+    assert published(registry_server, v2.json()["digest"])
     # the artifact lives in the store under its digest; the source can go away
     lib = client.get(f"/libraries/{name}").json()
     assert (
@@ -275,11 +292,13 @@ def test_register_versions_idempotently(
 
 
 def test_concurrent_registration_of_the_same_content(
-    client: httpx.Client, library_path: Path
+    registry_client: httpx.Client, library_path: Path, tmp_path: Path
 ) -> None:
+    client = registry_client
     name = unique("race")
+    src = library_variant(library_path, tmp_path / "race", note="raced")  # new to the store
     with ThreadPoolExecutor(6) as pool:
-        rs = list(pool.map(lambda _: register(client, name, library_path), range(6)))
+        rs = list(pool.map(lambda _: register(client, name, src), range(6)))
     assert all(r.status_code in (200, 201) for r in rs), [r.text for r in rs]
     assert {r.json()["version"] for r in rs} == {1}
     assert sum(r.json()["created"] for r in rs) == 1
@@ -377,19 +396,16 @@ def test_list_libraries_paginates(client: httpx.Client, library_path: Path) -> N
 
 
 def test_corrupted_artifact_is_reported_for_that_version_only(
-    client: httpx.Client, server: LiveServer, library_path: Path, tmp_path: Path
+    registry_client: httpx.Client, registry_server: LiveServer, library_path: Path, tmp_path: Path
 ) -> None:
+    client = registry_client
     name = unique("corrupt")
     src = library_variant(library_path, tmp_path / "c", note="to be corrupted")
     digest = register(client, name, src).json()["digest"]
     ok = select(client, name, method="grid")
     assert ok.status_code == 200
-    stored = server.artifact_dir / digest
-    manifest = json.loads((stored / "manifest.json").read_text())
-    victim = stored / sorted(manifest["files"])[0]
-    data = bytearray(victim.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    victim.write_bytes(bytes(data))
+    # in the directory, or in the bucket (then read by a server whose cache lacks it)
+    corrupt_artifact(registry_server, digest)
     err = assert_error(select(client, name), 409, "artifact_corrupted")
     assert err["detail"]["digest"] == digest
     assert_error(client.get(f"/libraries/{name}/versions/1/verify"), 409, "artifact_corrupted")
@@ -402,6 +418,34 @@ def test_corrupted_artifact_is_reported_for_that_version_only(
     # registering the good bytes again heals the stored copy
     assert register(client, name, src).json()["version"] == 1
     assert select(client, name, method="grid").status_code == 200
+    assert client.get(f"/libraries/{name}/versions/1/verify").json()["ok"] is True
+
+
+def test_a_version_missing_from_the_directory(
+    registry_client: httpx.Client, registry_server: LiveServer, library_path: Path, tmp_path: Path
+) -> None:
+    """With object storage the directory is a cache: a server without the version (a second
+    host) downloads it, checked, and serves it. Without, the directory is the store: a 409."""
+    client = registry_client
+    name = unique("cache")
+    src = library_variant(library_path, tmp_path / "c", note="evicted")
+    digest = register(client, name, src).json()["digest"]
+    evict(registry_server, digest)
+    sel = select(client, name, method="grid")
+    verify = client.get(f"/libraries/{name}/versions/1/verify")
+    if registry_server.artifact_url is None:
+        assert_error(sel, 409, "artifact_corrupted")
+        assert_error(verify, 409, "artifact_corrupted")
+        return
+    assert sel.status_code == 200, sel.text
+    assert verify.json() == {
+        "ok": True,
+        "digest": digest,
+        "files": len(json.loads((src / "manifest.json").read_text())["files"]) + 1,
+    }
+    assert (registry_server.artifact_dir / digest / "manifest.json").read_bytes() == (
+        src / "manifest.json"
+    ).read_bytes()
 
 
 # --- other algorithms and envs through the same API ------------------------------------------

@@ -1,7 +1,8 @@
 """Libraries arrive by upload (issue 16, case 2): a tar (or tar.gz) body streamed under a cap and
 extracted safely, registered atomically; a server path only below the operator's import root,
 without symlinks. A refusal stores nothing, leaves no staging directory, and no response shows
-a server path or a hash of a file outside the archive."""
+a server path or a hash of a file outside the archive. The registrations that succeed also run
+with the artifacts in S3-compatible object storage (``registry_client``)."""
 
 from __future__ import annotations
 
@@ -17,12 +18,15 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.s3_support import S3Server
 from tests.service.support import (
     Databases,
     LiveServer,
     assert_error,
     fresh_live_server,
     library_tar,
+    library_variant,
+    published,
     upload,
 )
 
@@ -35,6 +39,14 @@ def import_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("import-root")
 
 
+def intake_env(import_root: Path) -> dict[str, str]:
+    return {
+        "SKILLMATCH_IMPORT_ROOT": str(import_root),
+        "SKILLMATCH_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
+        "SKILLMATCH_MAX_ARTIFACT_BYTES": str(ARTIFACT_CAP),
+    }
+
+
 @pytest.fixture(scope="module")
 def server(
     databases: Databases,
@@ -42,15 +54,33 @@ def server(
     import_root: Path,
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[LiveServer]:
-    env = {
-        "SKILLMATCH_IMPORT_ROOT": str(import_root),
-        "SKILLMATCH_MAX_UPLOAD_BYTES": str(UPLOAD_CAP),
-        "SKILLMATCH_MAX_ARTIFACT_BYTES": str(ARTIFACT_CAP),
-    }
+    env = intake_env(import_root)
     with fresh_live_server(
         "intake", "sqlite", databases, library_path, tmp_path_factory, **env
     ) as s:
         yield s
+
+
+@pytest.fixture(scope="module")
+def s3_intake_server(
+    databases: Databases,
+    library_path: Path,
+    import_root: Path,
+    s3: S3Server,
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[LiveServer]:
+    env = {**intake_env(import_root), "SKILLMATCH_ARTIFACT_URL": s3.new_url("intake")}
+    with fresh_live_server(
+        "intake-s3", "sqlite", databases, library_path, tmp_path_factory, **env
+    ) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def registry_server(store_backend: str, request: pytest.FixtureRequest) -> LiveServer:
+    """This module's ``server``, or the same with its artifacts in object storage."""
+    name = "server" if store_backend == "local" else "s3_intake_server"
+    return request.getfixturevalue(name)  # type: ignore[no-any-return]
 
 
 def unique(prefix: str) -> str:
@@ -96,18 +126,21 @@ def special(name: str, kind: bytes, target: str = "") -> tuple[tarfile.TarInfo, 
 # --- uploads that register ------------------------------------------------------------------
 
 
-def test_upload_registers_with_its_metadata(client: httpx.Client, library_path: Path) -> None:
+def test_upload_registers_with_its_metadata(
+    registry_client: httpx.Client, registry_server: LiveServer, library_path: Path, tmp_path: Path
+) -> None:
+    client = registry_client
     name = unique("up")
+    lib = library_variant(library_path, tmp_path / "up", note="uploaded")  # new to the store
     meta = {"tags": ["a", "b"], "alias": "prod", "lineage": {"run": 7}, "description": "first"}
-    r = upload(client, name, library_tar(library_path), **meta)
+    r = upload(client, name, library_tar(lib), **meta)
     assert r.status_code == 201, r.text
     v = r.json()
+    assert published(registry_server, v["digest"])
     assert (v["version"], v["created"], v["tags"], v["aliases"]) == (1, True, ["a", "b"], ["prod"])
     assert v["lineage"] == {"run": 7} and v["description"] == "first"
     # gzip, and the files below one directory: the same content, so the same version
-    again = upload(
-        client, name, library_tar(library_path, gzip=True, prefix="lib"), "application/gzip"
-    )
+    again = upload(client, name, library_tar(lib, gzip=True, prefix="lib"), "application/gzip")
     assert again.status_code == 200 and again.json()["version"] == 1
     assert again.json()["created"] is False
     sel = client.post(
@@ -278,14 +311,19 @@ def register_path(client: httpx.Client, name: str, path: str | Path) -> httpx.Re
 
 
 def test_import_root_registers_below_it(
-    client: httpx.Client, import_root: Path, library_path: Path
+    registry_client: httpx.Client,
+    registry_server: LiveServer,
+    import_root: Path,
+    library_path: Path,
 ) -> None:
-    lib = copy_library(library_path, import_root / unique("lib"))
+    client = registry_client
+    lib = library_variant(library_path, import_root / unique("lib"), note="imported")
     name = unique("imp")
     r = register_path(client, name, lib)
     assert r.status_code == 201, r.text
+    assert published(registry_server, r.json()["digest"])
     assert register_path(client, name, lib.name).json()["created"] is False  # relative to the root
-    up = upload(client, name, library_tar(library_path))
+    up = upload(client, name, library_tar(lib))
     assert up.status_code == 200 and up.json()["digest"] == r.json()["digest"]
 
 
