@@ -1,4 +1,4 @@
-# One image for both roles: `serve` (default) and `worker`.
+# One image for every role: `serve` (default), `worker`, and Ray nodes (`--entrypoint ray`).
 #   docker build -t skillmatch .
 #   docker run --rm -v skillmatch-data:/data skillmatch migrate
 #   docker run --rm -p 8000:8000 -v skillmatch-data:/data skillmatch
@@ -22,7 +22,7 @@ COPY trainer ./trainer
 COPY service ./service
 COPY migrations ./migrations
 COPY alembic.ini ./
-RUN pip install . \
+RUN pip install '.[scale]' \
     && useradd --create-home --uid 10001 skillmatch \
     && mkdir -p /data && chown skillmatch /data
 

@@ -92,6 +92,7 @@ def run_pretrain(ctx: JobContext) -> dict[str, Any]:
             **version_result(reg.library, reg.version, reg.digest, reg.created, manifest),
             **({"member": _member_entry(m)} if sweep else {}),
             "node": done.node,
+            "run_s": round(done.wall_s, 1),  # training, dynamics fit and writing, where it ran
         }
         ctx.log(f"{m.label()}: trained in {done.wall_s:.1f} s on {done.node.get('host')}")
 

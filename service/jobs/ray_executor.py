@@ -14,6 +14,7 @@ that have no version yet.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import socket
@@ -44,21 +45,28 @@ def train_on_node(
     import ray
     import torch
 
-    torch.set_num_threads(max(1, cfg.threads))
+    torch.set_num_threads(cfg.threads)
     node = {
         "executor": "ray",
         "node_id": ray.get_runtime_context().get_node_id(),
         "host": socket.gethostname(),
         "pid": os.getpid(),
+        "started_unix": round(time.time(), 3),  # where a sweep's time goes (bench/ray_sweep.py)
     }
-    progress_q.put(("start", index, node))
+
+    def report(item: tuple[Any, ...]) -> None:
+        # Fire and forget (the queue is unbounded): a task blocked in ray.get would lend its
+        # CPU to another task, and the cluster would run more runs than it has CPUs.
+        progress_q.actor.put_nowait.remote(item)
+
+    report(("start", index, node))
     last = [0.0]
 
     def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
         now = time.monotonic()
         if now - last[0] >= PROGRESS_EVERY_S or step >= total:
             last[0] = now
-            progress_q.put(("progress", index, step, metrics))
+            report(("progress", index, step, metrics))
         return True
 
     t0 = time.perf_counter()
@@ -97,12 +105,16 @@ class RayExecutor:
 
         with _connect_lock:
             if not ray.is_initialized():
-                ray.init(
-                    address=self.address or "auto",
-                    namespace="skillmatch",
-                    log_to_driver=False,
-                    logging_level=logging.WARNING,
-                )
+                try:
+                    ray.init(
+                        address=self.address or "auto",
+                        namespace="skillmatch",
+                        log_to_driver=False,
+                        logging_level=logging.WARNING,
+                    )
+                except Exception as e:  # re-queued: the cluster may be back for the retry
+                    where = self.address or "auto"
+                    raise RunLost(f"cannot reach the Ray cluster at {where}: {e}") from None
                 log.info("connected to the Ray cluster at %s", self.address or "auto")
         return ray
 
@@ -120,7 +132,13 @@ class RayExecutor:
                 num_gpus=resources.num_gpus,
                 max_retries=0,
                 name=f"pretrain-{ctx.job_id[:8]}-{r.member.index}",
-            ).remote(r.cfg, r.extra, r.member.index, progress_q): r
+            ).remote(
+                # the task's torch threads are the CPUs it asked for
+                dataclasses.replace(r.cfg, threads=max(1, int(resources.num_cpus))),
+                r.extra,
+                r.member.index,
+                progress_q,
+            ): r
             for r in runs
         }
         pending = list(refs)

@@ -62,14 +62,19 @@ def jobs(
     )
 
 
-def registered_version(result: dict[str, Any] | None) -> tuple[str, int] | None:
-    """The (library, version) a job's result names as registered by it."""
+def registered_versions(result: dict[str, Any] | None) -> list[tuple[str, int]]:
+    """The (library, version) pairs a job's result names as registered by it: one, or a
+    sweep's members'."""
     if not isinstance(result, dict):
-        return None
-    lib, version = result.get("library"), result.get("version")
-    if isinstance(lib, str) and isinstance(version, int):
-        return lib, version
-    return None
+        return []
+    members = result.get("members")
+    entries: list[Any] = members if isinstance(members, list) else [result]
+    out = []
+    for e in entries:
+        lib, version = (e.get("library"), e.get("version")) if isinstance(e, dict) else (0, 0)
+        if isinstance(lib, str) and isinstance(version, int):
+            out.append((lib, version))
+    return out
 
 
 def used_version(session: Session, params: dict[str, Any]) -> tuple[str, int] | None:
@@ -92,7 +97,7 @@ def job(request: Request, session: SessionDep, job_id: JobId) -> HTMLResponse:
         logs=queries.log_events(session, job_id),
         last_event=last_id,
         n_metrics=n_metrics,
-        registered=registered_version(read.result),
+        registered=registered_versions(read.result),
         used=used_version(session, read.params),
         terminal=read.status in TERMINAL,
     )

@@ -83,3 +83,12 @@ def test_learning_curves() -> None:
     }
     assert charts.curves_png(series, "pretraining").startswith(PNG)
     assert charts.curves_png({}, "nothing yet").startswith(PNG)  # a placeholder
+
+
+def test_a_job_page_names_every_version_a_sweep_registered() -> None:
+    from service.ui.jobs import registered_versions
+
+    assert registered_versions({"library": "a", "version": 2}) == [("a", 2)]
+    sweep = {"members": [{"library": "a", "version": 3}, {"library": "a", "version": 4}, {}]}
+    assert registered_versions(sweep) == [("a", 3), ("a", 4)]
+    assert registered_versions({"library": "a"}) == [] and registered_versions(None) == []

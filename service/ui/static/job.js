@@ -34,13 +34,19 @@
       err.textContent = job.error.code + ": " + job.error.message;
     }
     const res = job.result;
-    if (res && typeof res.library === "string" && Number.isInteger(res.version)) {
+    // one registered version, or a sweep's (its members')
+    const entries = res && Array.isArray(res.members) ? res.members : res ? [res] : [];
+    const versions = entries.filter((e) => e && typeof e.library === "string" && Number.isInteger(e.version));
+    if (versions.length) {
       const cell = document.getElementById("job-registered");
       cell.replaceChildren();
-      const a = document.createElement("a");
-      a.href = "/ui/libraries/" + encodeURIComponent(res.library) + "/versions/" + res.version;
-      a.textContent = res.library + "@" + res.version;
-      cell.appendChild(a);
+      versions.forEach((e, i) => {
+        if (i) cell.appendChild(document.createTextNode(", "));
+        const a = document.createElement("a");
+        a.href = "/ui/libraries/" + encodeURIComponent(e.library) + "/versions/" + e.version;
+        a.textContent = e.library + "@" + e.version;
+        cell.appendChild(a);
+      });
     }
     if (res) text("job-result", JSON.stringify(res, null, 2));
     if (TERMINAL.includes(job.status)) {
