@@ -18,6 +18,27 @@ import httpx
 
 from service.devserver import HOST, free_port
 
+# The head of a child process's script: its first upload to object storage prints "uploaded
+# one" and then stalls, so that the test can SIGKILL the writer mid-upload.
+STALL_AFTER_FIRST_UPLOAD = """
+import time
+from service.object_store import ObjectStore
+
+real_upload = ObjectStore._upload
+uploads = [0]
+
+
+def upload_then_stall(self, key, path):
+    real_upload(self, key, path)
+    uploads[0] += 1
+    if uploads[0] == 1:
+        print("uploaded one", flush=True)
+        time.sleep(600)
+
+
+ObjectStore._upload = upload_then_stall
+"""
+
 BUCKET = "skillmatch-test"
 REGION = "us-east-1"
 

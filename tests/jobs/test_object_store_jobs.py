@@ -23,34 +23,22 @@ from service.state import ServiceState
 from tests.jobs.test_queue import add, row
 from tests.jobs.test_sweeps import _lineages
 from tests.jobs.test_workers import FLEET_HP
-from tests.s3_support import S3Server
+from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
 from tests.service.support import migrated
 
 ROOT = Path(__file__).resolve().parents[2]
 
-WORKER = """
-import sys, time
+WORKER = (
+    STALL_AFTER_FIRST_UPLOAD
+    + """
 from service.config import Settings
 from service.jobs.worker import Worker
-from service.object_store import ObjectStore
 from service.state import ServiceState
 
-real = ObjectStore._upload
-done = [0]
-
-
-def upload_then_stall(self, key, path):  # test-only: stall after the first object
-    real(self, key, path)
-    done[0] += 1
-    if done[0] == 1:
-        print("uploaded one", flush=True)
-        time.sleep(600)
-
-
-ObjectStore._upload = upload_then_stall
 state = ServiceState.create(Settings(register_default=False, warm_contexts=False))
 Worker(state, "doomed").run_once()
 """
+)
 
 
 @pytest.mark.slow

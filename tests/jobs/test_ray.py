@@ -15,7 +15,14 @@ import pytest
 
 from service.devserver import Process
 from service.raycluster import LocalRayCluster, start_local_cluster
-from tests.jobs.support import all_events, start_worker, versions_of, wait_for, wait_terminal
+from tests.jobs.support import (
+    all_events,
+    pretrain_body,
+    start_worker,
+    versions_of,
+    wait_for,
+    wait_terminal,
+)
 from tests.jobs.test_workers import FLEET_HP
 from tests.service.support import Databases, LiveServer, live_server, migrated
 
@@ -56,18 +63,10 @@ def deployment(
 
 
 def sweep_body(library: str, steps: int, seeds: list[int], hp: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "kind": "pretrain",
-        "params": {
-            "env": "planar",
-            "skill_dim": 4,
-            "steps": steps,
-            "seeds": seeds,
-            "library": library,
-            "hyperparameters": hp,
-            "resources": {"num_cpus": 1},
-        },
-    }
+    body = pretrain_body(steps, library)
+    del body["params"]["seed"]
+    body["params"].update(seeds=seeds, hyperparameters=hp, resources={"num_cpus": 1})
+    return body
 
 
 def started_runs(c: httpx.Client, job_id: str, attempt: int | None = None) -> dict[int, Any]:

@@ -22,7 +22,7 @@ from service.db.engine import make_engine, make_sessionmaker
 from service.db.models import LibraryVersion
 from service.errors import ArtifactCorrupted
 from service.object_store import ArtifactStoreUnavailable, ObjectStore, remote_store
-from tests.s3_support import S3Server
+from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
 from tests.service.support import ROOT, library_variant, migrated
 from trainer.library import MANIFEST, read_manifest
 from trainer.matching import Matching, sampling_config, select_for_task
@@ -202,32 +202,21 @@ def test_an_unreachable_store_is_a_503(library_path: Path, tmp_path: Path) -> No
 
 # --- a writer killed mid-upload --------------------------------------------------------------
 
-CHILD = """
-import os, sys, time
+CHILD = (
+    STALL_AFTER_FIRST_UPLOAD
+    + """
+import sys
 from pathlib import Path
 
 from service import registry
 from service.db.engine import make_engine, make_sessionmaker
-from service.object_store import ObjectStore
 
-real = ObjectStore._upload
-done = [0]
-
-
-def upload_then_stall(self, key, path):  # test-only: stall after the first object
-    real(self, key, path)
-    done[0] += 1
-    if done[0] == 1:
-        print("uploaded one", flush=True)
-        time.sleep(600)
-
-
-ObjectStore._upload = upload_then_stall
 db_url, name, src = sys.argv[1:]
 with make_sessionmaker(make_engine(db_url))() as session:
     registry.register_version(session, name, Path(src))  # the store of SKILLMATCH_* settings
 print("registered", flush=True)
 """
+)
 
 
 def versions(db_url: str, digest: str) -> int:
