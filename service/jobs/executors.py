@@ -50,6 +50,24 @@ class RunDone:
 OnDone = Callable[[RunDone], None]
 
 
+class Reporter(Protocol):
+    """Where a job's computation reports: the job itself (``JobContext``), or a Ray queue."""
+
+    def progress(self, step: int, total: int | None) -> None: ...
+
+    def metric(self, step: int, values: dict[str, Any]) -> None: ...
+
+    def log(self, message: str, level: str = "info", **data: Any) -> None: ...
+
+    def should_stop(self) -> bool: ...
+
+
+# A job's computation, free of the service's state so that it can run on another machine:
+# (its library's directory, its payload, where it reports, where it writes its artifact if it
+# makes one) -> its summary (JSON). It raises InterruptedError when told to stop.
+Work = Callable[[Path, dict[str, Any], Reporter, Path], dict[str, Any]]
+
+
 class Executor(Protocol):
     name: str
 
@@ -57,6 +75,19 @@ class Executor(Protocol):
         """Train every run, calling ``on_done`` on this thread as each one finishes; raise
         ``JobStopped`` (``ctx.check_stop``) when the job must stop, and any other exception
         when a run was lost (the queue re-queues the job; finished runs are registered)."""
+        ...
+
+    def call(
+        self,
+        ctx: JobContext,
+        work: Work,
+        library: Path,
+        payload: dict[str, Any],
+        resources: Resources,
+        out: Path,
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Run ``work`` on the job's library; its summary and where it ran. Its artifact, if
+        it wrote one, is at ``out`` on this host afterwards."""
         ...
 
 
@@ -110,6 +141,17 @@ class InProcessExecutor:
                 ctx.check_stop()
                 raise
             on_done(RunDone(run, artifact, this_node(self.name), time.perf_counter() - t0))
+
+    def call(
+        self,
+        ctx: JobContext,
+        work: Work,
+        library: Path,
+        payload: dict[str, Any],
+        resources: Resources,
+        out: Path,
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        return work(library, payload, ctx, out), this_node(self.name)
 
 
 def executor_for(settings: Settings) -> Executor:

@@ -20,7 +20,6 @@ Delivery is at-least-once, so every body is safe to run again:
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import shutil
 from pathlib import Path
@@ -33,23 +32,16 @@ from sqlalchemy.orm import Session
 from service import registry
 from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
-from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams
+from service.jobs.executors import Work, executor_for
+from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams, Resources
 from service.jobs.runner import JobContext, JobFailed
-from service.jsonsafe import json_safe
+from service.jobs.work import evaluate_work, finetune_work, fit_dynamics_work
 from service.registry import RegisteredVersion
-from trainer.default_metric import resolve_metric
-from trainer.evaluate import EvalBudget, evaluate_task
-from trainer.finetune import FinetuneConfig, finetune, write_finetuned
-from trainer.fit_model import CannotFitModel, fit_library_model
-from trainer.library import LibraryError, SkillLibrary, read_manifest, verify_library
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import DEFAULT_METHOD, get_method
-from trainer.spec import CompiledTask, compile_task
+from trainer.library import LibraryError, read_manifest, verify_library
 
 log = logging.getLogger(__name__)
 
 JOB_LOG_EVERY = 50  # CIC updates between progress points (cancel and metrics granularity)
-CURVE_POINTS = 20  # default finetune eval points
 
 P = TypeVar("P", bound=BaseModel)
 
@@ -176,86 +168,51 @@ def version_result(
     }
 
 
-def _library(ctx: JobContext) -> SkillLibrary:
-    return ctx.state.libraries.get(ctx.params[PIN]["digest"])
+def _payload(ctx: JobContext) -> dict[str, Any]:
+    """What a job's ``Work`` gets: its params (without the pin), its identity, its threads."""
+    return {
+        "params": {k: v for k, v in ctx.params.items() if k != PIN},
+        "job": {"id": ctx.job_id, "attempt": ctx.attempt},
+        "threads": ctx.state.settings.torch_threads,
+    }
 
 
-def _task(task: dict[str, Any], lib: SkillLibrary) -> CompiledTask:
-    compiled = compile_task(task, lib.env.matching_schema)
-    if compiled.is_sequence:
-        raise JobFailed("invalid_task", "a single-reward task is needed")
-    return compiled
+def _run_work(
+    ctx: JobContext, work: Work, resources: Resources, out: Path
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``work`` on the job's pinned library, through the configured executor."""
+    library = ctx.state.store.path(ctx.params[PIN]["digest"])
+    ctx.state.store.verify(ctx.params[PIN]["digest"])  # gone or corrupted: artifact_corrupted
+    try:
+        return executor_for(ctx.state.settings).call(
+            ctx, work, library, _payload(ctx), resources, out
+        )
+    except InterruptedError:
+        ctx.check_stop()
+        raise
 
 
 def run_finetune(ctx: JobContext) -> dict[str, Any]:
     params = parse_params(ctx, FinetuneParams)
-    lib = _library(ctx)
-    compiled = _task(params.task, lib)
-    reward = compiled.segments[0].reward
-    seed = params.seed
-    if params.skill is not None:
-        skill = [float(x) for x in params.skill]
-        selection: dict[str, Any] = {"method": "explicit", "skill": skill}
-    else:
-        method = params.method or DEFAULT_METHOD
-        choice = resolve_metric(lib.manifest, params.metric, get_method(method).metrics)
-        matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
-        sel = select_for_task(matching, compiled, method, seed=seed, metric=choice.metric)
-        skill = [float(x) for x in sel.segments[0].skill]
-        selection = json_safe({**sel.to_dict(), **choice.to_dict()})
-    ctx.log(
-        f"skill z = {[round(x, 4) for x in skill]} ({selection['method']}"
-        + (
-            f", EPIC loss {selection['epic_loss']:.4f})"
-            if selection.get("epic_loss") is not None
-            else ")"
-        ),
-        skill=skill,
-    )
-    ctx.check_stop()
-
     artifact = finished_artifact(ctx.workdir, "policy")
+    node: dict[str, Any] | None = None
     if artifact is not None:
         ctx.log(
             f"resuming from the finetuned policy an earlier attempt left ({artifact.parent.name})"
         )
+        made = read_manifest(artifact)[0]
+        summary = {"skill": made["skill"], "selection": made.get("selection")}
     else:
-        hp = params.hyperparameters.model_dump(mode="json", exclude_none=True)
-        steps = params.steps
-        hp.setdefault("eval_every", max(1, steps // CURVE_POINTS))
-        cfg = FinetuneConfig(steps=steps, seed=seed, threads=ctx.state.settings.torch_threads, **hp)
-
-        def progress(step: int, total: int, point: dict[str, float]) -> bool:
-            ctx.progress(step, total)
-            ctx.metric(step, point)
-            if step == 0:
-                ctx.log(f"zero-shot return {point['eval_return']:.2f}")
-            return not ctx.should_stop()
-
-        ctx.progress(0, steps)
-        res = finetune(lib, reward, skill, cfg, progress, should_stop=ctx.should_stop)
-        ctx.check_stop()
-        if not res.completed:
-            raise InterruptedError("finetuning stopped early")
-        ctx.log(
-            f"finetuned: return {res.zero_shot_return:.2f} -> {res.final_return:.2f} "
-            f"after {res.env_steps} env steps ({res.wall_s:.1f} s)"
-        )
-        artifact = write_finetuned(
-            fresh_output(ctx, "policy"),
-            res,
-            lib,
-            task=params.task,
-            extra={"job": {"id": ctx.job_id, "attempt": ctx.attempt}, "selection": selection},
-        )
+        artifact = fresh_output(ctx, "policy")
+        summary, node = _run_work(ctx, finetune_work, params.resources, artifact)
     stored = ctx.state.store.put(artifact)
     m = stored.manifest
     shutil.rmtree(ctx.workdir, ignore_errors=True)
     curve = [{"step": int(pt["step"]), "eval_return": pt["eval_return"]} for pt in m["curve"]]
     return {
         "library": ctx.params[PIN],
-        "skill": skill,
-        "selection": selection,
+        "skill": summary["skill"],
+        "selection": summary["selection"],
         "zero_shot_return": m["zero_shot_return"],
         "final_return": m["final_return"],
         "improvement": m["final_return"] - m["zero_shot_return"],
@@ -268,40 +225,13 @@ def run_finetune(ctx: JobContext) -> dict[str, Any]:
             "size_bytes": stored.size_bytes,
             "kind": m.get("kind"),
         },
+        "node": node,
     }
 
 
 def run_evaluate(ctx: JobContext) -> dict[str, Any]:
     params = parse_params(ctx, EvaluateParams)
-    lib = _library(ctx)
-    compiled = _task(params.task, lib)
-    methods = list(params.methods)
-    budget = dataclasses.replace(
-        EvalBudget.for_env(lib.env.name), **params.budget.model_dump(mode="json", exclude_none=True)
-    )
-    done = [0]
-    ctx.progress(0, len(methods))
-
-    def progress(method: str) -> None:
-        done[0] += 1
-        ctx.progress(done[0], len(methods))
-        ctx.log(f"{method} done ({done[0]}/{len(methods)})")
-        ctx.check_stop()  # raises JobStopped out of the harness
-
-    sampling = (
-        params.sampling.model_dump(mode="json", exclude_none=True)
-        if params.sampling is not None
-        else None
-    )
-    res = evaluate_task(
-        lib,
-        compiled,
-        methods,
-        seeds=params.seeds,
-        sampling=sampling,
-        budget=budget,
-        progress=progress,
-    )
+    res, node = _run_work(ctx, evaluate_work, params.resources, ctx.workdir / "unused")
     for i, (m, v) in enumerate(res["methods"].items()):
         ctx.metric(
             i + 1,
@@ -313,7 +243,7 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
                 "env_steps": v["env_steps"],
             },
         )
-    return {"library": ctx.params[PIN], "task": params.task, **json_safe(res)}
+    return {"library": ctx.params[PIN], "task": params.task, **res, "node": node}
 
 
 def _fit_result(
@@ -343,35 +273,10 @@ def run_fit_dynamics(ctx: JobContext) -> dict[str, Any]:
         ctx.log(f"resuming from the library an earlier attempt left ({artifact.parent.name})")
     else:
         params = parse_params(ctx, FitDynamicsParams)
-        ctx.state.store.verify(parent["digest"])  # gone or corrupted: artifact_corrupted
-        done = [0]
-
-        def progress(step: int, total: int) -> bool:
-            done[0] = step
-            ctx.progress(step, total)
-            return not ctx.should_stop()
-
-        ctx.progress(0, None)
         ctx.log(f"fitting a dynamics model for {parent['ref']} ({params.steps} steps per member)")
-        try:
-            artifact, report = fit_library_model(
-                ctx.state.store.path(parent["digest"]),
-                fresh_output(ctx, "library"),
-                steps=params.steps,
-                seed=params.seed,
-                progress=progress,
-            )
-        except InterruptedError:
-            ctx.check_stop()
-            raise
-        except CannotFitModel as e:
-            raise JobFailed(e.code, e.message) from None
-        ctx.metric(done[0], json_safe(report.to_dict()))
-        ctx.log(
-            f"fitted: held-out R2 {report.r2:.4f}, one-step RMSE {report.one_step_rmse:.4g} "
-            f"({report.n_train} train / {report.n_holdout} held-out transitions, "
-            f"{report.wall_s:.1f} s)"
-        )
+        artifact = fresh_output(ctx, "library")
+        _, node = _run_work(ctx, fit_dynamics_work, params.resources, artifact)
+        ctx.log(f"fitted on {node.get('host')} ({node['executor']})")
     manifest, _ = read_manifest(artifact)
     reg = register_result(ctx, name, artifact, parent=parent, dynamics=manifest.get("dynamics", {}))
     return _fit_result(reg.library, reg.version, reg.digest, reg.created, manifest, parent)

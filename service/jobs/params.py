@@ -386,6 +386,7 @@ class FinetuneParams(RequestModel):
     )
     seed: Seed = 0
     hyperparameters: FinetuneHyperparameters = Field(default_factory=FinetuneHyperparameters)
+    resources: Resources = Field(default_factory=Resources)
 
     @model_validator(mode="after")
     def _one_source(self) -> FinetuneParams:
@@ -449,6 +450,7 @@ class EvaluateParams(RequestModel):
     seeds: int = Field(default=3, ge=1, le=MAX_EVAL_SEEDS)
     sampling: SamplingOverrides | None = None
     budget: EvalBudgetBody = Field(default_factory=EvalBudgetBody)
+    resources: Resources = Field(default_factory=Resources)
 
     @field_validator("methods")
     @classmethod
@@ -482,3 +484,4 @@ class FitDynamicsParams(RequestModel):
     )
     seed: Seed | None = Field(default=None, description="Seed of the fit (default: the library's).")
     description: str = Field(default="", max_length=10_000)
+    resources: Resources = Field(default_factory=Resources)

@@ -24,11 +24,13 @@ import time
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from service.jobs.executors import OnDone, Progress, Run, RunDone
+from service.errors import ServiceError
+from service.jobs.executors import OnDone, Progress, Run, RunDone, Work
 from service.jobs.params import Resources
-from service.jobs.runner import JobContext
+from service.jobs.runner import JobContext, JobFailed
 from trainer.library import MANIFEST, read_manifest
 from trainer.pretrain import PretrainConfig
+from trainer.spec import SpecError
 from trainer.train_library import train_library
 
 log = logging.getLogger(__name__)
@@ -36,23 +38,18 @@ log = logging.getLogger(__name__)
 POLL_S = 0.25  # how often the worker forwards progress and looks at the stop flag
 PROGRESS_EVERY_S = 0.5  # a task sends a progress point at most this often
 _connect_lock = threading.Lock()
+# Failures of the job itself, raised by its work on a node: failed for good, as in-process.
+PERMANENT = (JobFailed, ServiceError, SpecError)
 
 
 def train_on_node(
     cfg: PretrainConfig, extra: dict[str, Any], index: int, progress_q: Any
 ) -> dict[str, Any]:
     """The body of one Ray task: train, then return the library's files and where it ran."""
-    import ray
     import torch
 
     torch.set_num_threads(cfg.threads)
-    node = {
-        "executor": "ray",
-        "node_id": ray.get_runtime_context().get_node_id(),
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "started_unix": round(time.time(), 3),  # where a sweep's time goes (bench/ray_sweep.py)
-    }
+    node = _node()
 
     def report(item: tuple[Any, ...]) -> None:
         # Fire and forget (the queue is unbounded): a task blocked in ray.get would lend its
@@ -72,9 +69,70 @@ def train_on_node(
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="skillmatch-ray-") as tmp:
         path, _ = train_library(cfg, Path(tmp) / "library", progress, extra=extra)
-        manifest, _ = read_manifest(path)
-        files = {name: (path / name).read_bytes() for name in [MANIFEST, *manifest["files"]]}
+        files = read_files(path)
     return {"files": files, "node": node, "wall_s": time.perf_counter() - t0}
+
+
+def read_files(path: Path) -> dict[str, bytes]:
+    """An artifact directory's files by their manifest's names (manifest.json included)."""
+    manifest, _ = read_manifest(path)
+    return {name: (path / name).read_bytes() for name in [MANIFEST, *manifest["files"]]}
+
+
+class NodeReporter:
+    """A ``Reporter`` on a Ray node: everything goes to the worker through the queue, fire
+    and forget; a stop comes as ``ray.cancel`` instead."""
+
+    def __init__(self, progress_q: Any) -> None:
+        self._q = progress_q
+
+    def _send(self, item: tuple[Any, ...]) -> None:
+        # A task blocked in ray.get would lend its CPU to another task: never wait here.
+        self._q.actor.put_nowait.remote(item)
+
+    def progress(self, step: int, total: int | None) -> None:
+        self._send(("progress", step, total))
+
+    def metric(self, step: int, values: dict[str, Any]) -> None:
+        self._send(("metric", step, values))
+
+    def log(self, message: str, level: str = "info", **data: Any) -> None:
+        self._send(("log", message, level, data))
+
+    def should_stop(self) -> bool:
+        return False
+
+
+def call_on_node(
+    work: Work, files: dict[str, bytes], payload: dict[str, Any], threads: int, progress_q: Any
+) -> dict[str, Any]:
+    """The body of a Ray task running a job's ``Work`` on a copy of its library."""
+    import torch
+
+    torch.set_num_threads(threads)
+    node = _node()
+    reporter = NodeReporter(progress_q)
+    reporter.log(
+        f"running on Ray node {node['node_id'][:12]} ({node['host']}, pid {node['pid']})", node=node
+    )
+    with tempfile.TemporaryDirectory(prefix="skillmatch-ray-") as tmp:
+        library = write_files(Path(tmp) / "library", files)
+        out = Path(tmp) / "out"
+        value = work(library, payload, reporter, out)
+        made = read_files(out) if (out / MANIFEST).is_file() else {}
+    return {"value": value, "files": made, "node": node}
+
+
+def _node() -> dict[str, Any]:
+    import ray
+
+    return {
+        "executor": "ray",
+        "node_id": ray.get_runtime_context().get_node_id(),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "started_unix": round(time.time(), 3),  # where a sweep's time goes (bench/ray_sweep.py)
+    }
 
 
 def write_files(out: Path, files: dict[str, bytes]) -> Path:
@@ -174,6 +232,71 @@ class RayExecutor:
         if lost:
             names = ", ".join(f"{r.member.label()} ({why})" for r, why in lost)
             raise RunLost(f"{len(lost)} of {len(runs)} runs were lost on the cluster: {names}")
+
+    def call(
+        self,
+        ctx: JobContext,
+        work: Work,
+        library: Path,
+        payload: dict[str, Any],
+        resources: Resources,
+        out: Path,
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        ray = self._connect()
+        from ray.exceptions import RayError, RayTaskError
+        from ray.util.queue import Queue
+
+        progress_q = Queue(actor_options={"num_cpus": 0})
+        ref = (
+            ray.remote(call_on_node)
+            .options(
+                num_cpus=resources.num_cpus,
+                num_gpus=resources.num_gpus,
+                max_retries=0,
+                name=f"{ctx.claimed.kind}-{ctx.job_id[:8]}",
+            )
+            .remote(work, read_files(library), payload, max(1, int(resources.num_cpus)), progress_q)
+        )
+        done = False
+        try:
+            while not done:
+                done = bool(ray.wait([ref], timeout=POLL_S)[0])
+                self._relay(ctx, progress_q)
+                if not done and ctx.should_stop():
+                    ray.cancel(ref, force=True)
+                    ctx.log("stopping: the Ray task was cancelled")
+                    ctx.check_stop()
+            self._relay(ctx, progress_q)
+            try:
+                result = ray.get(ref)
+            except RayTaskError as e:
+                if isinstance(e.cause, PERMANENT):
+                    raise e.cause from None  # the job's own failure, as in-process
+                raise RunLost(f"the Ray task raised {type(e.cause).__name__}: {e.cause}") from None
+            except RayError as e:
+                ctx.log(f"the Ray task was lost ({type(e).__name__})", "warning")
+                raise RunLost(f"the Ray task was lost ({type(e).__name__})") from None
+        finally:
+            if not done:
+                ray.cancel(ref, force=True)
+            progress_q.shutdown(force=True)
+        if result["files"]:
+            write_files(out, result["files"])
+        return result["value"], result["node"]
+
+    @staticmethod
+    def _relay(ctx: JobContext, progress_q: Any) -> None:
+        try:
+            items = progress_q.get_nowait_batch(progress_q.qsize())
+        except Exception:  # noqa: BLE001 - the queue actor is gone: nothing more to relay
+            return
+        for item in items:
+            if item[0] == "progress":
+                ctx.progress(item[1], item[2])
+            elif item[0] == "metric":
+                ctx.metric(item[1], item[2])
+            else:
+                ctx.log(item[1], item[2], **item[3])
 
     @staticmethod
     def _forward(ctx: JobContext, progress_q: Any, tracker: Progress) -> None:

@@ -1,7 +1,8 @@
 """The Ray executor against a real local Ray cluster (``ray start --head`` on loopback, 2 CPUs)
 and a real ``skillmatch worker`` with ``SKILLMATCH_EXECUTOR=ray``: a 3-seed sweep runs as three
 Ray tasks and registers three versions; killing one Ray worker process mid-run re-runs that
-seed only, nothing registered twice; a cancel stops the running Ray task."""
+seed only, nothing registered twice; a cancel stops the running Ray task; finetune, evaluate
+and fit_dynamics jobs run as Ray tasks on a copy of their library."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ import pytest
 from service.devserver import Process
 from service.raycluster import LocalRayCluster, start_local_cluster
 from tests.jobs.support import (
+    FAST_FT,
+    GOAL,
     all_events,
     pretrain_body,
     start_worker,
@@ -93,26 +96,9 @@ def alive(pid: int) -> bool:
     return True
 
 
-def test_three_seed_sweep_runs_as_three_ray_tasks(deployment: tuple[LiveServer, Process]) -> None:
-    server, worker = deployment
-    with server.client() as c:
-        job = c.post("/jobs", json=sweep_body("raysweep", 256, [0, 1, 2], FLEET_HP)).json()
-        done = wait_terminal(c, job["id"], 240)
-        assert done["status"] == "succeeded", (done, worker.log()[-3000:])
-        result = done["result"]
-        assert result["executor"] == "ray" and result["sweep"]
-        members = result["members"]
-        assert [m["member"]["seed"] for m in members] == [0, 1, 2]
-        assert all(m["node"]["executor"] == "ray" and m["node"]["node_id"] for m in members)
-        assert len({m["node"]["pid"] for m in members} | {worker.proc.pid}) >= 2  # not here
-        versions = versions_of(c, "raysweep")
-        assert sorted(v["version"] for v in versions) == [1, 2, 3]
-        assert sorted(v["lineage"]["sweep"]["seed"] for v in versions) == [0, 1, 2]
-        assert all(v["lineage"]["job_id"] == job["id"] for v in versions)
-        assert len(started_runs(c, job["id"])) == 3
-
-
-def test_killing_a_ray_worker_reruns_that_seed_only(deployment: tuple[LiveServer, Process]) -> None:
+def test_a_sweep_runs_as_ray_tasks_and_a_killed_ray_worker_reruns_that_seed_only(
+    deployment: tuple[LiveServer, Process],
+) -> None:
     server, worker = deployment
     hp = {**FLEET_HP, "log_every": 2}
     with server.client() as c:
@@ -124,6 +110,14 @@ def test_killing_a_ray_worker_reruns_that_seed_only(deployment: tuple[LiveServer
         done = wait_terminal(c, job_id, 300)
         assert done["status"] == "succeeded", (done, worker.log()[-3000:])
         assert done["attempt"] == 2
+        # Three Ray tasks in attempt 1, each registering its own version, not on this worker.
+        assert len(started_runs(c, job_id, attempt=1)) == 3
+        members = done["result"]["members"]
+        assert done["result"]["executor"] == "ray"
+        assert [m["member"]["seed"] for m in members] == [0, 1, 2]
+        assert all(m["node"]["executor"] == "ray" and m["node"]["node_id"] for m in members)
+        assert worker.proc.pid not in {m["node"]["pid"] for m in members}
+        assert done["result"]["versions"] == [m["ref"] for m in members]
         versions = versions_of(c, "raykill")
         assert sorted(v["lineage"]["sweep"]["index"] for v in versions) == [0, 1, 2]  # once each
         by_index = {v["lineage"]["sweep"]["index"]: v for v in versions}
@@ -148,3 +142,45 @@ def test_cancel_stops_the_running_ray_task(deployment: tuple[LiveServer, Process
         assert done["status"] == "canceled", (done, worker.log()[-3000:])
         wait_for(lambda: not alive(node["pid"]), 60, 0.2, "the Ray worker process to stop")
         assert versions_of(c, "raycancel") == []
+
+
+def test_finetune_evaluate_and_fit_dynamics_run_as_ray_tasks(
+    deployment: tuple[LiveServer, Process],
+) -> None:
+    server, worker = deployment
+    lib = "planar-default"
+    bodies = {
+        "evaluate": {
+            "library": lib,
+            "task": GOAL,
+            "methods": ["irm_random", "random"],
+            "seeds": 1,
+            "budget": {"oracle_skills": 50, "spearman_skills": 20},
+        },
+        "finetune": {
+            "library": lib,
+            "task": GOAL,
+            "skill": [0.1, 0.2, 0.3, 0.0],
+            "steps": 1500,
+            "hyperparameters": FAST_FT,
+        },
+        "fit_dynamics": {"library": lib, "steps": 30, "name": "ray-fit"},
+    }
+    with server.client() as c:
+        answers = {k: c.post("/jobs", json={"kind": k, "params": p}) for k, p in bodies.items()}
+        refused = [(r.status_code, r.text[-400:]) for r in answers.values() if not r.is_success]
+        assert not refused, refused
+        ids = {k: r.json()["id"] for k, r in answers.items()}
+        jobs = {k: wait_terminal(c, i, 240) for k, i in ids.items()}
+        for kind, job in jobs.items():
+            assert job["status"] == "succeeded", (kind, job, worker.log()[-3000:])
+            assert any(
+                "running on Ray node" in e["message"] for e in all_events(c, ids[kind], type="log")
+            )
+        assert jobs["evaluate"]["result"]["node"]["executor"] == "ray"
+        assert set(jobs["evaluate"]["result"]["methods"]) == {"irm_random", "random"}
+        ft = jobs["finetune"]["result"]
+        assert ft["node"]["executor"] == "ray" and ft["skill"] == [0.1, 0.2, 0.3, 0.0]
+        assert ft["artifact"]["kind"] and len(ft["curve"]) >= 2
+        assert all_events(c, ids["finetune"], type="metric")  # the curve reached the job
+        assert versions_of(c, "ray-fit")[0]["lineage"]["job_id"] == ids["fit_dynamics"]
