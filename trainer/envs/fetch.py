@@ -151,7 +151,7 @@ class _FetchBase(gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": []}
 
     def __init__(self, inner_id: str, task: TaskReward | None, horizon: int) -> None:
-        self.inner = _make_inner(inner_id)
+        self.inner = self._create_inner(inner_id)
         self.task = task
         self.horizon = horizon
         self.observation_space = gym.spaces.Box(
@@ -159,6 +159,9 @@ class _FetchBase(gym.Env[np.ndarray, np.ndarray]):
         )
         self._t = 0
         self._obs = np.zeros(self.spec_.obs_dim, dtype=np.float32)
+
+    def _create_inner(self, inner_id: str) -> Any:
+        return _make_inner(inner_id)
 
     def _observe(self) -> np.ndarray:
         raise NotImplementedError
@@ -218,6 +221,7 @@ class FetchPushPrimitivesEnv(_FetchBase):
     """FetchPush-v4 driven by 4 scripted pushes; one step = one push (see the module docstring)."""
 
     spec_ = FETCH_PUSH
+    stall_m: float | None = None  # no obstacles: a push never stalls
 
     def __init__(self, task: TaskReward | None = None, horizon: int = PUSH_HORIZON) -> None:
         super().__init__("FetchPush-v4", task, horizon)
@@ -230,6 +234,9 @@ class FetchPushPrimitivesEnv(_FetchBase):
         flat = np.concatenate([o[3:5], o[5:6], o[0:3], o[6:9], o[11:14], o[14:17]])
         return flat.astype(np.float32)
 
+    def _start_block(self) -> tuple[float, float]:
+        return BLOCK_START
+
     def _site(self, name: str) -> np.ndarray:
         inner = self.inner
         return np.array(inner._utils.get_site_xpos(inner.model, inner.data, name), dtype=np.float64)
@@ -241,14 +248,23 @@ class FetchPushPrimitivesEnv(_FetchBase):
         return self._site("object0")
 
     def _move_to(self, target: np.ndarray, speed: float, max_steps: int, tol: float = 0.01) -> None:
-        """Drive the gripper towards target with a capped proportional controller."""
+        """Drive the gripper towards target with a capped proportional controller; with
+        ``stall_m`` set (envs with obstacles), stop once a step moves it less than that."""
+        grip = self._grip()
         for _ in range(max_steps):
-            err = target - self._grip()
+            err = target - grip
             if float(np.abs(err).max()) < tol:
                 return
             step = np.clip(err, -speed, speed) / _LOW_STEP
             self.inner.step(np.concatenate([np.clip(step, -1.0, 1.0), [-1.0]]))
             self.low_level_steps += 1
+            moved, grip = grip, self._grip()
+            if self.stall_m is not None and float(np.linalg.norm(grip - moved)) < self.stall_m:
+                # Blocked (by a wall): pressing on, or lifting with the block squeezed between
+                # the fingers, would carry it over the wall. Back off first.
+                away = -err / max(float(np.linalg.norm(err)), 1e-9)
+                self._move_to(grip + 0.03 * away, _LOW_STEP, 3)
+                return
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -257,7 +273,7 @@ class FetchPushPrimitivesEnv(_FetchBase):
         inner = self.inner
         inner.reset(seed=seed)
         qpos = inner._utils.get_joint_qpos(inner.model, inner.data, "object0:joint").copy()
-        qpos[:2] = BLOCK_START
+        qpos[:2] = self._start_block()
         inner._utils.set_joint_qpos(inner.model, inner.data, "object0:joint", qpos)
         inner._mujoco.mj_forward(inner.model, inner.data)
         self._t = 0
