@@ -257,14 +257,16 @@ def segment_loss_fn(
     skills: list[list[float]],
     metric: str = DEFAULT_METRIC,
     variant: str | None = "offline",
+    start: torch.Tensor | None = None,
 ) -> LossFn:
     """The loss ``select_for_task`` minimised for segment ``segment`` of ``task``, given the
     skills it picked (``skills[:segment]`` are used): for rollout sequencing, segment k >= 1
-    matches on the latter half of segment k - 1's states."""
+    matches on the latter half of segment k - 1's states. ``start``: the task's start
+    observations for the model metrics (None: the env's reset states)."""
     reward = task.segments[segment].reward
     if metric in MODEL_METRICS:
-        start = _imagined_start(matching.library, task, skills[:segment])
-        return matching.loss_fn(reward, metric, _steps(task, segment, matching), start)
+        at = _imagined_start(matching.library, task, skills[:segment], start)
+        return matching.loss_fn(reward, metric, _steps(task, segment, matching), at)
     if variant != "rollout" or segment == 0:
         return matching.loss_fn(reward, metric)
     steps = [int(s.steps or 0) for s in task.segments[:segment]]
@@ -277,11 +279,13 @@ def _steps(task: CompiledTask, k: int, matching: Matching) -> int:
 
 
 def _imagined_start(
-    lib: SkillLibrary, task: CompiledTask, skills: list[list[float]]
+    lib: SkillLibrary,
+    task: CompiledTask,
+    skills: list[list[float]],
+    start: torch.Tensor | None = None,
 ) -> torch.Tensor | None:
-    """Where the imagined rollout of the skills chosen for the first segments ends (None: the
-    env's reset states, for segment 0)."""
-    start = None
+    """Where the imagined rollout of the skills chosen for the first segments ends, from
+    ``start`` (None: the env's reset states)."""
     if skills:
         imag = imagination(lib)
         for k, skill in enumerate(skills):
@@ -317,9 +321,12 @@ def select_for_task(
     seed: int = 0,
     metric: str = DEFAULT_METRIC,
     variant: str = "offline",
+    start: torch.Tensor | None = None,
     **budget: Any,
 ) -> TaskSelection:
-    """Pick z* (or one z per waypoint segment) for a compiled task.
+    """Pick z* (or one z per waypoint segment) for a compiled task. ``start`` (S, obs_dim):
+    where the task starts, for the model metrics, when it is not the env's reset state (an
+    obstacle layout's block start); EPIC does not depend on it.
 
     A reward no skill can be ranked by (not finite or constant on the sampled states, or no
     candidate with a finite loss) raises DegenerateReward, located in the task."""
@@ -334,7 +341,7 @@ def select_for_task(
     rewards = [seg.reward for seg in task.segments]
     steps = [seg.steps for seg in task.segments]
     where = segment_locations(task)
-    if not task.is_sequence:
+    if not task.is_sequence and (start is None or metric not in MODEL_METRICS):
         loss = _located(where[0], lambda: matching.loss_fn(rewards[0], metric, steps[0]))
         # CEM on EPIC joins concurrent requests' searches on this context (one pass each
         # iteration) where the service batches; alone it is ``select`` itself.
@@ -346,7 +353,10 @@ def select_for_task(
         for k in range(len(rewards)):
             skills = [r.skill for r in results]
             loss = _located(
-                where[k], functools.partial(segment_loss_fn, matching, task, k, skills, metric)
+                where[k],
+                functools.partial(
+                    segment_loss_fn, matching, task, k, skills, metric, variant, start
+                ),
             )
             results.append(select(method, loss, d, low, high, seed + k, **budget))
     elif variant == "offline":
@@ -381,7 +391,9 @@ def select_for_task(
             check_loss(result.loss, metric)
         except DegenerateReward as e:
             raise e.at(w) from None
-    views = [_views(matching, task, k, results, metric, variant) for k in range(len(results))]
+    views = [
+        _views(matching, task, k, results, metric, variant, start) for k in range(len(results))
+    ]
     return TaskSelection(
         method,
         metric,
@@ -402,6 +414,7 @@ def _views(
     results: list[SelectionResult],
     metric: str,
     variant: str,
+    start: torch.Tensor | None = None,
 ) -> dict[str, float | None]:
     """Segment k's pick seen by EPIC and by the model (mean and spread over its members),
     reusing the search's own loss."""
@@ -424,9 +437,9 @@ def _views(
         "imagined_std": None,
     }
     if lib.has_model:
-        start = _imagined_start(lib, task, skills[:k])
+        at = _imagined_start(lib, task, skills[:k], start)
         imag = imagination(lib)
-        got = imag.returns(task.segments[k].reward, _steps(task, k, matching), z, start)
+        got = imag.returns(task.segments[k].reward, _steps(task, k, matching), z, at)
         out["imagined_return"] = float(got.mean[0])
         # One model (DADS's skill dynamics) has no spread to report.
         out["imagined_std"] = float(got.std[0]) if imag.members > 1 else None

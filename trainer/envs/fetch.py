@@ -163,6 +163,26 @@ class _FetchBase(gym.Env[np.ndarray, np.ndarray]):
     def _create_inner(self, inner_id: str) -> Any:
         return _make_inner(inner_id)
 
+    def get_state(self) -> tuple[np.ndarray, int, np.ndarray]:
+        """Everything a later ``set_state`` needs to continue from here exactly: MuJoCo's
+        integration state (positions, velocities, mocap targets, time...), the step count and
+        the last observation (Env Seq rolls candidates out from the current state)."""
+        inner = self.inner
+        what = inner._mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(inner._mujoco.mj_stateSize(inner.model, what))
+        inner._mujoco.mj_getState(inner.model, inner.data, state, what)
+        return state, self._t, self._obs.copy()
+
+    def set_state(self, saved: tuple[np.ndarray, int, np.ndarray]) -> np.ndarray:
+        inner = self.inner
+        state, self._t, obs = saved
+        inner._mujoco.mj_setState(
+            inner.model, inner.data, state, inner._mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        inner._mujoco.mj_forward(inner.model, inner.data)
+        self._obs = obs.copy()
+        return self._obs.copy()
+
     def _observe(self) -> np.ndarray:
         raise NotImplementedError
 

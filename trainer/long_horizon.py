@@ -1,0 +1,222 @@
+"""Long-horizon waypoint tasks on the Fetch robots, and the harness of the paper's Table 3
+(issue 19): which skill sequence each method picks, and what it returns in the real env.
+
+Tasks (fixed before any result was seen; nothing was chosen on them):
+- **Reach Seq** on ``fetch_reach``, 25 steps per waypoint. Easy: (1.15, 0.55, 0.55) then
+  (1.45, 0.95, 0.75). Hard: a third waypoint, (1.05, 1.05, 0.5), at the same 25 steps: a
+  longer chain rather than a tighter clock. A skill moves the gripper at most 1.25 m in 25
+  steps, so every segment is feasible and the difficulty is in chaining.
+- **Barrier** and **Tunnel** Easy / Hard on ``fetch_push`` libraries, run in
+  ``trainer.envs.fetch_obstacles``'s envs (walls at task time only), 30 pushes per waypoint.
+
+Methods, each returning one skill per segment:
+- ``irm_seq`` (the paper's IRM Seq with EPIC, CEM): every segment matched offline, no env
+  samples (``select_for_task``, variant ``offline``).
+- ``imagined``: the library's model metric, chaining the segments through the model from the
+  task's start state (no env samples; the model has never seen a wall).
+- ``env_seq`` (the paper's Env Seq): per segment, N = 10 / n_segments random skills rolled out
+  in the task env from the current state (MuJoCo state restored exactly), the best committed.
+- ``random``: one random skill per segment (the mean over many sequences is the floor).
+- The oracle, for normalisation: ``env_seq`` with ``oracle_per_segment`` candidates per
+  segment, a dense greedy search in the real env.
+
+Scores: 100 (R - R_random) / (R_oracle - R_random), R the summed task reward of the sequence.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from trainer.envs import FETCH_PUSH, FETCH_REACH
+from trainer.envs.fetch import FetchReachEnv, _FetchBase
+from trainer.envs.fetch_obstacles import LAYOUTS, FetchPushObstaclesEnv
+from trainer.library import SkillLibrary
+from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.spec import CompiledTask, compile_task
+
+REACH_STEPS = 25
+REACH_WAYPOINTS = ((1.15, 0.55, 0.55), (1.45, 0.95, 0.75), (1.05, 1.05, 0.5))
+ENV_SEQ_BUDGET = 10  # skills rolled out per task by Env Seq, split over the segments
+
+
+@dataclass(frozen=True)
+class SeqTask:
+    name: str
+    env: str  # the library's env
+    spec: dict[str, Any]
+    make_env: Callable[[], _FetchBase]
+
+    @property
+    def segments(self) -> int:
+        return len(self.spec["waypoints"])
+
+
+def _reach(level: str) -> SeqTask:
+    points = REACH_WAYPOINTS[: 2 if level == "easy" else 3]
+    spec = {
+        "waypoints": [
+            {"goal": {"feature": "grip", "target": list(p)}, "steps": REACH_STEPS} for p in points
+        ]
+    }
+    return SeqTask(f"reach_seq_{level}", FETCH_REACH.name, spec, FetchReachEnv)
+
+
+def _obstacle(layout: str, level: str) -> SeqTask:
+    return SeqTask(
+        f"{layout}_{level}",
+        FETCH_PUSH.name,
+        LAYOUTS[layout].task(level),
+        lambda: FetchPushObstaclesEnv(layout),
+    )
+
+
+TASKS = {
+    t.name: t
+    for t in (
+        _reach("easy"),
+        _reach("hard"),
+        *(_obstacle(name, level) for name in LAYOUTS for level in ("easy", "hard")),
+    )
+}
+
+
+@dataclass
+class Runner:
+    """Rolls skill sequences out in one task env, from its start or a saved state."""
+
+    task: SeqTask
+    lib: SkillLibrary
+    compiled: CompiledTask = field(init=False)
+    env: _FetchBase = field(init=False)
+    env_steps: int = 0
+
+    def __post_init__(self) -> None:
+        self.compiled = compile_task(self.task.spec, self.lib.env.matching_schema)
+        self.env = self.task.make_env()
+        self.obs_dim = self.lib.env.obs_dim  # the library's policy sees its own env's part
+        self.task_steps = sum(int(s.steps or self.lib.env.horizon) for s in self.compiled.segments)
+
+    def start(self) -> tuple[Any, np.ndarray]:
+        obs, _ = self.env.reset(seed=0)
+        return self.env.get_state(), obs
+
+    def segment(self, saved: Any, k: int, skill: list[float]) -> tuple[float, Any]:
+        """Run segment k's skill from ``saved``: its reward sum and the state it ends in."""
+        obs = self.env.set_state(saved)
+        z = torch.tensor([skill], dtype=torch.float32)
+        seg = self.compiled.segments[k]
+        n = int(seg.steps or self.lib.env.horizon)
+        total = 0.0
+        with torch.no_grad():
+            for _ in range(n):
+                x = torch.as_tensor(obs[None, : self.obs_dim])
+                obs, *_ = self.env.step(self.lib.actor(x, z)[0].numpy())
+                s, s_next = (
+                    self.lib.env.disc_state(x),
+                    self.lib.env.disc_state(torch.as_tensor(obs[None, : self.obs_dim])),
+                )
+                total += float(seg.reward(s, s_next)[0])
+        self.env_steps += n
+        return total, self.env.get_state()
+
+    def returns(self, skills: list[list[float]]) -> float:
+        saved, _ = self.start()
+        total = 0.0
+        for k, z in enumerate(skills):
+            r, saved = self.segment(saved, k, z)
+            total += r
+        return total
+
+    def greedy(self, per_segment: int, gen: torch.Generator) -> list[list[float]]:
+        """Env Seq: per segment, ``per_segment`` random skills from the current state, the
+        best committed (its end state saved, not rolled out again)."""
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in self.lib.support)
+        saved, _ = self.start()
+        chosen = []
+        for k in range(len(self.compiled.segments)):
+            zs = low + (high - low) * torch.rand(per_segment, self.lib.skill_dim, generator=gen)
+            tried = [self.segment(saved, k, [float(x) for x in z]) for z in zs]
+            best = int(np.argmax([r for r, _ in tried]))
+            chosen.append([float(x) for x in zs[best]])
+            saved = tried[best][1]
+        return chosen
+
+
+def start_obs(runner: Runner) -> torch.Tensor:
+    """The task's start observation as the library's env sees it (for the model metrics)."""
+    _, obs = runner.start()
+    return torch.as_tensor(obs[None, : runner.obs_dim], dtype=torch.float32)
+
+
+def evaluate_sequence_task(
+    lib: SkillLibrary,
+    task: SeqTask,
+    seeds: int = 3,
+    random_sequences: int = 50,
+    oracle_per_segment: int = 30,
+    methods: tuple[str, ...] = ("irm_seq", "imagined", "env_seq", "random"),
+) -> dict[str, Any]:
+    """Every method's return on ``task`` (mean over ``seeds`` selection seeds), env steps
+    per selection, and the normalised scores."""
+    runner = Runner(task, lib)
+    gen = torch.Generator().manual_seed(0)
+    low, high = (torch.as_tensor(b, dtype=torch.float32) for b in lib.support)
+    n_seg = task.segments
+    t0 = time.perf_counter()
+
+    def uniform(g: torch.Generator) -> list[list[float]]:
+        zs = low + (high - low) * torch.rand(n_seg, lib.skill_dim, generator=g)
+        return [[float(x) for x in z] for z in zs]
+
+    floor = [runner.returns(uniform(gen)) for _ in range(random_sequences)]
+    r_random = float(np.mean(floor))
+    oracle_seq = runner.greedy(oracle_per_segment, torch.Generator().manual_seed(1))
+    r_oracle = runner.returns(oracle_seq)
+    out: dict[str, Any] = {
+        "task": task.name,
+        "segments": n_seg,
+        "random_return": r_random,
+        "oracle_return": r_oracle,
+        "oracle_env_steps": oracle_per_segment * runner.task_steps,
+        "methods": {},
+    }
+    start = start_obs(runner)
+    for method in methods:
+        rets, steps = [], 0
+        for seed in range(seeds):
+            before = runner.env_steps
+            if method in ("irm_seq", "imagined"):
+                metric = "epic" if method == "irm_seq" else "imagined"
+                matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
+                sel = select_for_task(
+                    matching, runner.compiled, "cem", seed=seed, metric=metric, start=start
+                )
+                skills = [list(map(float, r.skill)) for r in sel.segments]
+                picked = 0
+            elif method == "env_seq":
+                per = max(1, ENV_SEQ_BUDGET // n_seg)
+                skills = runner.greedy(per, torch.Generator().manual_seed(100 + seed))
+                picked = runner.env_steps - before
+            elif method == "random":
+                skills = uniform(torch.Generator().manual_seed(200 + seed))
+                picked = 0
+            else:
+                raise ValueError(f"unknown method {method!r}")
+            rets.append(runner.returns(skills))
+            steps = picked
+        mean = float(np.mean(rets))
+        span = r_oracle - r_random
+        out["methods"][method] = {
+            "return_mean": mean,
+            "return_se": float(np.std(rets, ddof=1) / np.sqrt(len(rets))) if len(rets) > 1 else 0.0,
+            "normalized": 100.0 * (mean - r_random) / span if span > 1e-9 else float("nan"),
+            "env_steps": steps,
+        }
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
