@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from trainer.envs import SCENES
 from trainer.methods import DEFAULT_METHOD, METHOD_NAMES, METRICS, SEQUENCE_VARIANTS, budget_params
 
 T = TypeVar("T")
@@ -184,11 +185,13 @@ if TYPE_CHECKING:
     Method = str
     Metric = str
     Variant = str
+    Scene = str
 else:
     Budget = _budget_model()
     Method = Literal[METHOD_NAMES]
     Metric = Literal[METRICS]
     Variant = Literal[SEQUENCE_VARIANTS]
+    Scene = Literal[tuple(sorted(SCENES))]
 
 
 class SelectRequest(RequestModel):
@@ -243,6 +246,12 @@ class SelectRequest(RequestModel):
     variant: Variant = Field(
         default="offline", description="Sequencing variant for waypoint tasks."
     )
+    scene: Scene | None = Field(
+        default=None,
+        description="An obstacle layout of the library's env the task runs in "
+        "(fetch_push: 'barrier', 'tunnel'): the model metrics imagine from its start state. "
+        "Its walls are in no model: nothing here avoids them.",
+    )
 
 
 class LibraryRef(BaseModel):
@@ -280,6 +289,7 @@ class SelectionRead(BaseModel):
     )
     metric_note: str = Field(default="", description="Why this metric, in words.")
     variant: str | None
+    scene: str | None = Field(default=None, description="The obstacle layout the task ran in.")
     seed: int
     sampling: dict[str, Any] = Field(description="The effective sampling configuration.")
     budget: dict[str, Any]

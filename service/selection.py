@@ -26,6 +26,7 @@ from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRea
 from service.state import ServiceState
 from trainer.cost import CostEstimate, estimate_selection
 from trainer.default_metric import MetricChoice, resolve_metric
+from trainer.envs import scene_segment_steps, scene_start
 from trainer.epic import DegenerateReward, SamplingConfig
 from trainer.imagined_metric import MissingModelData
 from trainer.library import SkillLibrary
@@ -59,9 +60,10 @@ def _compile(task: dict[str, Any], library: SkillLibrary) -> CompiledTask:
     return compile_checked(task, library.env.matching_schema)
 
 
-def check_steps(compiled: CompiledTask, library: SkillLibrary) -> None:
-    """A waypoint segment runs at most the env's horizon (422 naming the segment)."""
-    horizon = library.env.horizon
+def check_steps(compiled: CompiledTask, library: SkillLibrary, scene: str | None = None) -> None:
+    """A waypoint segment runs at most the env's horizon, or a scene's steps per waypoint (422
+    naming the segment)."""
+    horizon = max(library.env.horizon, scene_segment_steps(scene) if scene else 0)
     for i, seg in enumerate(compiled.segments):
         if seg.steps is not None and seg.steps > horizon:
             raise Invalid(
@@ -134,7 +136,11 @@ def run_selection(
     )
     budget = check_budget(req.method, req.budget)
     choice = resolve_metric(library.manifest, req.metric, get_method(req.method).metrics)
-    check_steps(compiled, library)
+    try:
+        start = scene_start(library.env.name, req.scene) if req.scene is not None else None
+    except ValueError as e:
+        raise Invalid(str(e), code="invalid_scene", detail={"scene": req.scene}) from None
+    check_steps(compiled, library, req.scene)
     check_cost(
         state,
         version.digest,
@@ -156,7 +162,14 @@ def run_selection(
     try:
         with state.batching.session() if state.batching is not None else nullcontext():
             result = select_for_task(
-                matching, compiled, req.method, req.seed, choice.metric, req.variant, **budget
+                matching,
+                compiled,
+                req.method,
+                req.seed,
+                choice.metric,
+                req.variant,
+                start=start,
+                **budget,
             )
     except MissingModelData as e:
         raise Conflict(str(e), code="model_missing") from None
@@ -213,6 +226,7 @@ def _record(
     timings = {k: round(v * 1e3, 3) for k, v in timings_s.items()}
     out["timings_ms"] = timings  # stored as is; "store" and "total" join it only in the answer
     out["cache"] = cache
+    out["scene"] = req.scene
     row = Selection(
         id=uuid.uuid4().hex,
         version_id=version.id,
@@ -270,6 +284,7 @@ def selection_read(row: Selection, library_name: str, version: LibraryVersion) -
         timings_ms=res.get("timings_ms", {}),
         cache=res.get("cache", {}),
         warnings=[str(w) for w in res.get("warnings", [])],
+        scene=res.get("scene"),
         landscape_url=f"/selections/{row.id}/landscape.png",
     )
 
@@ -354,7 +369,9 @@ def _render_landscape(
         variant=row.variant,
     )
     matching, _ = matching_for(state, version.digest, library, sampling)
-    loss_fn = segment_loss_fn(matching, compiled, segment, skills, metric, row.variant)
+    scene = row.result.get("scene")
+    start = scene_start(library.env.name, scene) if scene else None
+    loss_fn = segment_loss_fn(matching, compiled, segment, skills, metric, row.variant, start)
     title = (
         f"{name}@{version.version} · {row.method} · segment {segment}"
         if n_seg > 1

@@ -16,6 +16,9 @@ Methods, each returning one skill per segment:
   task's start state (no env samples; the model has never seen a wall).
 - ``env_seq`` (the paper's Env Seq): per segment, N = 10 / n_segments random skills rolled out
   in the task env from the current state (MuJoCo state restored exactly), the best committed.
+- ``hrl`` (the paper's HRL): a TD3 manager over the skill space acting once per segment
+  (``trainer.hrl``), randomly initialised, trained for ``hrl_episodes`` episodes of the task
+  in the real env (its env steps are reported), scored by its greedy sequence.
 - ``random``: one random skill per segment (the mean over many sequences is the floor).
 - The oracle, for normalisation: ``env_seq`` with ``oracle_per_segment`` candidates per
   segment, a dense greedy search in the real env.
@@ -161,6 +164,7 @@ def evaluate_sequence_task(
     random_sequences: int = 50,
     oracle_per_segment: int = 30,
     methods: tuple[str, ...] = ("irm_seq", "imagined", "env_seq", "random"),
+    hrl_episodes: int = 40,
 ) -> dict[str, Any]:
     """Every method's return on ``task`` (mean over ``seeds`` selection seeds), env steps
     per selection, and the normalised scores."""
@@ -202,6 +206,12 @@ def evaluate_sequence_task(
             elif method == "env_seq":
                 per = max(1, ENV_SEQ_BUDGET // n_seg)
                 skills = runner.greedy(per, torch.Generator().manual_seed(100 + seed))
+                picked = runner.env_steps - before
+            elif method == "hrl":
+                from trainer.hrl import ManagerConfig, train_manager
+
+                budget = hrl_episodes * runner.task_steps
+                skills, _ = train_manager(runner, ManagerConfig(env_steps=budget, seed=seed))
                 picked = runner.env_steps - before
             elif method == "random":
                 skills = uniform(torch.Generator().manual_seed(200 + seed))

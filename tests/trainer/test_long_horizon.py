@@ -72,3 +72,15 @@ def test_the_start_state_reaches_the_model_metrics_only(tiny_library_path: Path)
     epic = select_for_task(matching, task, "cem", 0, "epic")
     epic_moved = select_for_task(matching, task, "cem", 0, "epic", start=far)
     assert epic.segments[0].skill == epic_moved.segments[0].skill
+
+
+def test_hrl_manager_trains_within_its_budget(reach_lib) -> None:  # noqa: ANN001
+    from trainer.hrl import ManagerConfig, train_manager
+
+    runner = Runner(TASKS["reach_seq_easy"], reach_lib)
+    chosen, figures = train_manager(runner, ManagerConfig(env_steps=500, warmup_episodes=2))
+    assert figures["episodes"] == 10 and figures["updates"] == 10 * 2 * 8
+    assert figures["env_steps"] == 500 + 50  # the budget, then its greedy sequence once
+    low, high = reach_lib.support
+    assert len(chosen) == 2
+    assert all(lo <= x <= hi for z in chosen for x, lo, hi in zip(z, low, high, strict=True))

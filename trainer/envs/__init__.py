@@ -16,6 +16,9 @@ from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
     FetchReachEnv,
 )
 
+from trainer.envs.fetch_obstacles import LAYOUTS as SCENES  # isort: skip  (after fetch)
+from trainer.envs.fetch_obstacles import scene_segment_steps, scene_start  # isort: skip
+
 ENV_SPECS: dict[str, EnvSpec] = {s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH)}
 # The env that commands and the service use when none is named (its shipped library is the
 # service's main default).
@@ -66,6 +69,7 @@ __all__ = [
     "FETCH_REACH",
     "Feature",
     "PLANAR",
+    "SCENES",
     "BatchedPlanar",
     "FetchPushPrimitivesEnv",
     "FetchReachEnv",
@@ -75,4 +79,6 @@ __all__ = [
     "feature_table",
     "get_env_spec",
     "make_batched_env",
+    "scene_segment_steps",
+    "scene_start",
 ]

@@ -26,6 +26,7 @@ above the block's centre) and is stopped by them when it pushes into one.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +34,7 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
+import torch
 
 from trainer.envs.base import EnvSpec, Feature, TaskReward
 from trainer.envs.fetch import FETCH_PUSH, FetchPushPrimitivesEnv, _make_inner
@@ -194,6 +196,29 @@ def _walled_push(walls: tuple[Wall, ...]) -> Any:
             self.initial_qvel = np.copy(self.data.qvel)
 
     return WalledFetchPush()
+
+
+@functools.cache
+def _start_obs(layout: str) -> tuple[float, ...]:
+    env = FetchPushObstaclesEnv(layout)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    return tuple(float(x) for x in obs[: FETCH_PUSH.obs_dim])
+
+
+def scene_start(env: str, scene: str) -> torch.Tensor:
+    """Where a task in ``scene`` starts, as a library of ``env`` sees it: (1, obs_dim). The
+    model metrics imagine from there (the walls are not in any model)."""
+    if scene not in LAYOUTS:
+        raise ValueError(f"unknown scene {scene!r}; known: {', '.join(sorted(LAYOUTS))}")
+    if env != FETCH_PUSH.name:
+        raise ValueError(f"scene {scene!r} is a layout of {FETCH_PUSH.name}, not of {env}")
+    return torch.tensor([_start_obs(scene)], dtype=torch.float32)
+
+
+def scene_segment_steps(scene: str) -> int:
+    """How long a waypoint segment of ``scene``'s tasks runs (above the pretraining horizon)."""
+    return LAYOUTS[scene].pushes_per_waypoint
 
 
 def register() -> None:

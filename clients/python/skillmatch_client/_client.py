@@ -98,6 +98,7 @@ class Client(BaseClient[httpx.Client]):
         seed: int | None = None,
         sampling: Mapping[str, Any] | None = None,
         budget: Mapping[str, Any] | None = None,
+        scene: str | None = None,
         timeout: Timeout | NotGiven = NOT_GIVEN,
     ) -> Selection:
         """Select the skill (or one skill per waypoint) whose intrinsic reward best matches
@@ -111,6 +112,7 @@ class Client(BaseClient[httpx.Client]):
             seed=seed,
             sampling=sampling,
             budget=budget,
+            scene=scene,
             timeout=timeout,
         )
 
@@ -202,6 +204,7 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
         seed: int | None = None,
         sampling: Mapping[str, Any] | None = None,
         budget: Mapping[str, Any] | None = None,
+        scene: str | None = None,
         timeout: Timeout | NotGiven = NOT_GIVEN,
     ) -> Selection:
         return await self.selections.create(
@@ -213,6 +216,7 @@ class AsyncClient(BaseClient[httpx.AsyncClient]):
             seed=seed,
             sampling=sampling,
             budget=budget,
+            scene=scene,
             timeout=timeout,
         )
 

@@ -67,6 +67,7 @@ def cmd_select(args: argparse.Namespace) -> int:
             seed=args.seed,
             sampling=sampling,
             budget=budget,
+            scene=getattr(args, "scene", None),
         )
     write(sel.to_dict(), args.json)
     return 0
@@ -114,6 +115,9 @@ def _add_select(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
     p.add_argument("--method", default="cem", choices=METHODS)
     p.add_argument("--variant", default=None, choices=VARIANTS)
+    p.add_argument(
+        "--scene", default=None, help="an obstacle layout of the library's env (barrier, tunnel)"
+    )
     p.add_argument("--sampling", default=None, help="JSON overrides of the EPIC sampling")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--json", action="store_true", help="one JSON line")

@@ -131,6 +131,7 @@ class Selection(Model):
     )
     metric_note: str = ""
     variant: str | None = None
+    scene: str | None = Field(default=None, description="the obstacle layout the task ran in")
     seed: int = 0
     sampling: dict[str, Any] = Field(default_factory=dict)
     budget: dict[str, Any] = Field(default_factory=dict)

@@ -25,9 +25,10 @@ def select_body(
     seed: int | None,
     sampling: Mapping[str, Any] | None,
     budget: Mapping[str, Any] | None,
+    scene: str | None = None,
 ) -> dict[str, Any]:
     body: dict[str, Any] = {"library": library, "task": task_to_dict(task), "method": method}
-    for key, value in (("metric", metric), ("variant", variant), ("seed", seed)):
+    for key, value in (("metric", metric), ("variant", variant), ("seed", seed), ("scene", scene)):
         if value is not None:
             body[key] = value
     if sampling is not None:
@@ -49,10 +50,12 @@ class Selections(SyncResource):
         seed: int | None = None,
         sampling: Mapping[str, Any] | None = None,
         budget: Mapping[str, Any] | None = None,
+        scene: str | None = None,
         timeout: T = NOT_GIVEN,
     ) -> Selection:
-        """``POST /select`` (also ``client.select(...)``)."""
-        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
+        """``POST /select`` (also ``client.select(...)``); ``scene``: an obstacle layout of the
+        library's env the task runs in."""
+        body = select_body(library, task, method, metric, variant, seed, sampling, budget, scene)
         return self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
     def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
@@ -83,9 +86,10 @@ class AsyncSelections(AsyncResource):
         seed: int | None = None,
         sampling: Mapping[str, Any] | None = None,
         budget: Mapping[str, Any] | None = None,
+        scene: str | None = None,
         timeout: T = NOT_GIVEN,
     ) -> Selection:
-        body = select_body(library, task, method, metric, variant, seed, sampling, budget)
+        body = select_body(library, task, method, metric, variant, seed, sampling, budget, scene)
         return await self._call("POST", "/select", Selection, json=body, timeout=timeout)
 
     async def get(self, selection_id: str, *, timeout: T = NOT_GIVEN) -> Selection:
