@@ -69,6 +69,11 @@ class EvalBudget:
     env_cem_samples: int = 50
     env_cem_elites: int = 10
     gd_steps: int = 500
+    # Waypoint tasks (trainer.long_horizon): the random floor's sequences, the oracle's
+    # candidates per segment, the HRL manager's training episodes.
+    random_sequences: int = 20
+    oracle_per_segment: int = 20
+    hrl_episodes: int = 40
 
     @classmethod
     def for_env(cls, env: str) -> EvalBudget:

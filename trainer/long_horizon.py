@@ -37,8 +37,8 @@ import numpy as np
 import torch
 
 from trainer.envs import FETCH_PUSH, FETCH_REACH
-from trainer.envs.fetch import FetchReachEnv, _FetchBase
-from trainer.envs.fetch_obstacles import LAYOUTS, FetchPushObstaclesEnv
+from trainer.envs.fetch import FetchPushPrimitivesEnv, FetchReachEnv, _FetchBase
+from trainer.envs.fetch_obstacles import LAYOUTS, FetchPushObstaclesEnv, scene_start
 from trainer.library import SkillLibrary
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.spec import CompiledTask, compile_task
@@ -77,6 +77,24 @@ def _obstacle(layout: str, level: str) -> SeqTask:
         LAYOUTS[layout].task(level),
         lambda: FetchPushObstaclesEnv(layout),
     )
+
+
+SEQUENCE_METHODS = ("irm_seq", "imagined", "env_seq", "hrl", "random")
+
+
+def task_env_factory(env: str, scene: str | None) -> Callable[[], _FetchBase]:
+    """The env a sequence task of a library of ``env`` runs in: the scene's, or the library's
+    own; ValueError when sequences cannot be evaluated there (Env Seq and the oracle restore
+    MuJoCo states: the Fetch envs only)."""
+    if scene is not None:
+        scene_start(env, scene)  # ValueError for a scene of another env
+        return lambda: FetchPushObstaclesEnv(scene)
+    own = {FETCH_REACH.name: FetchReachEnv, FETCH_PUSH.name: FetchPushPrimitivesEnv}
+    if env not in own:
+        raise ValueError(
+            f"waypoint tasks are evaluated on the Fetch envs ({', '.join(own)}), not on {env}"
+        )
+    return own[env]
 
 
 TASKS = {

@@ -243,6 +243,7 @@ def run_evaluate(ctx: JobContext) -> dict[str, Any]:
                 "env_steps": v["env_steps"],
             },
         )
+    ctx.progress(len(res["methods"]), len(res["methods"]))
     return {"library": ctx.params[PIN], "task": params.task, **res, "node": node}
 
 

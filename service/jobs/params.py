@@ -12,10 +12,19 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from service.schemas import MAX_INT, LibraryName, Method, Metric, RequestModel, SamplingOverrides
+from service.schemas import (
+    MAX_INT,
+    LibraryName,
+    Method,
+    Metric,
+    RequestModel,
+    SamplingOverrides,
+    Scene,
+)
 from trainer.envs import DEFAULT_ENV, ENV_SPECS
 from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
 from trainer.fit_model import DEFAULT_STEPS as DEFAULT_DYNAMICS_STEPS
+from trainer.long_horizon import SEQUENCE_METHODS
 from trainer.methods import METHODS
 from trainer.pretrain import PretrainConfig
 from trainer.pretrain_cic import CICConfig
@@ -31,7 +40,8 @@ MAX_DYNAMICS_STEPS = 50_000  # per ensemble member, as pretraining's dynamics_st
 if TYPE_CHECKING:
     EvalMethod = str
 else:
-    EvalMethod = Literal[ALL_METHODS]
+    # single tasks: trainer.evaluate's; waypoint tasks: trainer.long_horizon's
+    EvalMethod = Literal[tuple(dict.fromkeys((*ALL_METHODS, *SEQUENCE_METHODS)))]
 Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
 LibraryRefStr = Annotated[
     str,
@@ -417,6 +427,10 @@ class EvalBudgetBody(RequestModel):
     env_cem_samples: int | None = Field(default=None, ge=2, le=1_000)
     env_cem_elites: int | None = Field(default=None, ge=1, le=1_000)
     gd_steps: int | None = Field(default=None, ge=1, le=int(METHODS["gd"].param("steps").le))
+    # Waypoint tasks (trainer.long_horizon): the random floor, the oracle's greedy search, HRL.
+    random_sequences: int | None = Field(default=None, ge=2, le=1_000)
+    oracle_per_segment: int | None = Field(default=None, ge=1, le=1_000)
+    hrl_episodes: int | None = Field(default=None, ge=1, le=2_000)
 
     @model_validator(mode="after")
     def _elites(self) -> EvalBudgetBody:
@@ -451,6 +465,10 @@ class EvaluateParams(RequestModel):
     sampling: SamplingOverrides | None = None
     budget: EvalBudgetBody = Field(default_factory=EvalBudgetBody)
     resources: Resources = Field(default_factory=Resources)
+    scene: Scene | None = Field(
+        default=None,
+        description="Waypoint tasks: the obstacle layout of the library's env they run in.",
+    )
 
     @field_validator("methods")
     @classmethod

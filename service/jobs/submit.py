@@ -26,6 +26,7 @@ from service.selection import compile_checked
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.fit_model import CannotFitModel, check_fittable
 from trainer.library import manifest_has_model
+from trainer.long_horizon import SEQUENCE_METHODS, task_env_factory
 from trainer.methods import DEFAULT_METHOD, MODEL_METRICS
 from trainer.spec import CompiledTask
 
@@ -118,7 +119,12 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
     if not isinstance(p, FinetuneParams | EvaluateParams):
         return params  # a kind without submit-time checks
     row = registry.resolve(session, p.library)
-    _compile(p.task, _env(row.env), body.kind)
+    if isinstance(p, EvaluateParams) and is_waypoints(p.task):
+        _check_sequence_evaluation(p, row.env, params)
+    else:
+        _compile(p.task, _env(row.env), body.kind)
+        if isinstance(p, EvaluateParams) and p.scene is not None:
+            raise Invalid("scene applies to waypoint tasks only", code="invalid_scene")
     params[PIN] = _pin(row)
     if isinstance(p, FinetuneParams):
         if p.skill is not None:
@@ -132,6 +138,27 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         )
         _check_model([m for m in p.methods if m in MODEL_METRICS], row, p.library)
     return params
+
+
+def is_waypoints(task: dict[str, Any]) -> bool:
+    return isinstance(task, dict) and "waypoints" in task
+
+
+def _check_sequence_evaluation(p: EvaluateParams, env: str, params: dict[str, Any]) -> None:
+    """A waypoint task for an evaluate job (trainer.long_horizon): its env can be evaluated
+    there, its methods are the sequence methods (default: all of them)."""
+    compile_checked(p.task, _env(env).matching_schema)
+    try:
+        task_env_factory(env, p.scene)
+    except ValueError as e:
+        raise Invalid(str(e), code="invalid_scene" if p.scene else "invalid_task") from None
+    if "methods" not in p.model_fields_set:
+        params["methods"] = list(SEQUENCE_METHODS)
+    elif bad := [m for m in p.methods if m not in SEQUENCE_METHODS]:
+        raise Invalid(
+            f"methods {bad} evaluate single tasks; a waypoint task takes {list(SEQUENCE_METHODS)}",
+            code="invalid_methods",
+        )
 
 
 def _check_model(wanted: list[str], row: LibraryVersion, ref: str) -> None:

@@ -21,6 +21,7 @@ from trainer.evaluate import EvalBudget, evaluate_task
 from trainer.finetune import FinetuneConfig, finetune, write_finetuned
 from trainer.fit_model import CannotFitModel, fit_library_model
 from trainer.library import SkillLibrary, load_library
+from trainer.long_horizon import SeqTask, evaluate_sequence_task, task_env_factory
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.methods import DEFAULT_METHOD, get_method
 from trainer.spec import CompiledTask, compile_task
@@ -94,11 +95,11 @@ def evaluate_work(
     """The evaluation harness on one task (``trainer.evaluate``); no artifact."""
     params = EvaluateParams.model_validate(payload["params"])
     lib = load_library(library)
+    if "waypoints" in params.task:
+        return _evaluate_sequence(lib, params, rep)
     compiled = single_task(params.task, lib)
     methods = list(params.methods)
-    budget = dataclasses.replace(
-        EvalBudget.for_env(lib.env.name), **params.budget.model_dump(mode="json", exclude_none=True)
-    )
+    budget = _budget(lib, params)
     done = [0]
     rep.progress(0, len(methods))
 
@@ -124,6 +125,30 @@ def evaluate_work(
         progress=progress,
     )
     return json_safe(res)
+
+
+def _budget(lib: SkillLibrary, params: EvaluateParams) -> EvalBudget:
+    """The env's evaluation budget, then the job's overrides."""
+    given = params.budget.model_dump(mode="json", exclude_none=True)
+    return dataclasses.replace(EvalBudget.for_env(lib.env.name), **given)
+
+
+def _evaluate_sequence(lib: SkillLibrary, params: EvaluateParams, rep: Reporter) -> dict[str, Any]:
+    """A waypoint task through the long-horizon harness, in its scene or the library's env."""
+    task = SeqTask("task", lib.env.name, params.task, task_env_factory(lib.env.name, params.scene))
+    b = _budget(lib, params)
+    rep.progress(0, None)
+    res = evaluate_sequence_task(
+        lib,
+        task,
+        seeds=params.seeds,
+        random_sequences=b.random_sequences,
+        oracle_per_segment=b.oracle_per_segment,
+        methods=tuple(params.methods),
+        hrl_episodes=b.hrl_episodes,
+    )
+    rep.log(f"evaluated {len(params.methods)} methods on {task.segments} segments")
+    return json_safe({**res, "scene": params.scene})
 
 
 def fit_dynamics_work(

@@ -13,6 +13,7 @@ import pytest
 
 import trainer.train_library as train_library_module
 from tests.conftest import built_once
+from tests.jobs.support import wait_terminal
 from tests.service.support import LiveServer, live_server, migrated
 from trainer.envs import SCENES, scene_start
 from trainer.train_library import make_config, train_library
@@ -41,7 +42,10 @@ def client(push_library: Path, tmp_path_factory: pytest.TempPathFactory) -> Iter
     data = tmp_path_factory.mktemp("scenes")
     url = migrated(f"sqlite:///{data / 'db.sqlite'}")
     server: LiveServer
-    with live_server(data / "data", url, push_library) as server, server.client() as c:
+    with (
+        live_server(data / "data", url, push_library, SKILLMATCH_WORKER="true") as server,
+        server.client() as c,
+    ):
         yield c
 
 
@@ -81,3 +85,46 @@ def test_refused_scenes_name_the_problem(client: httpx.Client) -> None:
     assert r.status_code == 422 and "scene" in r.text
     with pytest.raises(ValueError, match="layout of fetch_push, not of planar"):
         scene_start("planar", "barrier")
+
+
+SHORT_BARRIER = {
+    "waypoints": [
+        {"goal": {"feature": "block_xy", "target": [1.31, 0.6]}, "steps": 4},
+        {"goal": {"feature": "block_xy", "target": [1.31, 0.9]}, "steps": 4},
+    ]
+}
+
+
+def test_an_evaluate_job_runs_a_waypoint_task_in_the_scene(client: httpx.Client) -> None:
+    params = {
+        "library": _library(client),
+        "task": SHORT_BARRIER,
+        "scene": "barrier",
+        "methods": ["irm_seq", "env_seq", "random"],
+        "seeds": 1,
+        "budget": {"random_sequences": 2, "oracle_per_segment": 2},
+    }
+    r = client.post("/jobs", json={"kind": "evaluate", "params": params})
+    assert r.status_code == 202, r.text
+    job = wait_terminal(client, r.json()["id"], 180)
+    assert job["status"] == "succeeded", job
+    res = job["result"]
+    assert res["scene"] == "barrier" and res["segments"] == 2
+    assert set(res["methods"]) == {"irm_seq", "env_seq", "random"}
+    assert res["methods"]["env_seq"]["env_steps"] == 2 * 5 * 4  # N = 10 / 2 per segment
+    assert res["methods"]["irm_seq"]["env_steps"] == 0
+
+
+@pytest.mark.parametrize(
+    ("change", "code"),
+    [
+        ({"methods": ["irm_cem"]}, "invalid_methods"),
+        ({"task": {"goal": {"feature": "block_xy", "target": [1.3, 0.6]}}}, "invalid_scene"),
+    ],
+)
+def test_evaluate_jobs_refuse_mismatched_methods_and_scenes(
+    client: httpx.Client, change: dict[str, object], code: str
+) -> None:
+    params = {"library": _library(client), "task": SHORT_BARRIER, "scene": "barrier", **change}
+    r = client.post("/jobs", json={"kind": "evaluate", "params": params})
+    assert r.status_code == 422 and r.json()["error"]["code"] == code, r.text
