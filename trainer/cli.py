@@ -167,14 +167,24 @@ def cmd_select(args: argparse.Namespace) -> int:
     choice = resolve_metric(
         lib.manifest, getattr(args, "metric", None), get_method(args.method).metrics
     )
+    from trainer.envs import scene_start
     from trainer.epic import DegenerateReward
 
     try:
+        start = scene_start(lib.env.name, args.scene) if args.scene else None
         result = select_for_task(
-            matching, task, args.method, seed=args.seed, metric=choice.metric, variant=args.variant
+            matching,
+            task,
+            args.method,
+            seed=args.seed,
+            metric=choice.metric,
+            variant=args.variant,
+            start=start,
         )
     except DegenerateReward as e:
         raise SystemExit(f"task error [degenerate_reward]: {e}") from None
+    except ValueError as e:
+        raise SystemExit(f"task error: {e}") from None
     for warning in result.warnings:
         log.warning("%s", warning)
     out = {**result.to_dict(), **choice.to_dict()}
@@ -287,6 +297,12 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         default="offline",
         choices=SEQUENCE_VARIANTS,
         help="sequencing variant for waypoint tasks",
+    )
+    p.add_argument(
+        "--scene",
+        default=None,
+        help="an obstacle layout of the library's env the task runs in, for its start state "
+        "(fetch_push: barrier, tunnel)",
     )
     p.add_argument("--sampling", default=None, help="JSON overrides of the library's EPIC sampling")
     p.add_argument("--seed", type=int, default=0)
