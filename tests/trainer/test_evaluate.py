@@ -185,6 +185,11 @@ def test_cli_select_reports_spec_errors(tiny_library_path: Path) -> None:
     assert out.returncode != 0 and "pos" in out.stderr
 
 
+def test_cli_select_refuses_a_scene_of_another_env(tiny_library_path: Path) -> None:
+    out = _select_cli(tiny_library_path, GOAL, "--scene", "barrier")
+    assert out.returncode != 0 and "layout of fetch_push, not of planar" in out.stderr
+
+
 def test_cli_evaluate_takes_the_default_and_the_model_metrics(tiny_library_path: Path) -> None:
     methods = "default,imagined,epic+imagined,relabel"
     out = run_cli(
