@@ -1,27 +1,57 @@
 """Draw the obstacle layouts (top view of the table): docs/images/fetch-{barrier,tunnel}.png.
 
-    .venv/bin/python scripts/draw_obstacles.py [OUT_DIR]
+    .venv/bin/python scripts/draw_obstacles.py [--library PUSH_LIBRARY] [OUT_DIR]
 
-The push region, the walls, the block's start and the task's waypoints (Easy's in bold).
+The push region, the walls, the block's start and the task's waypoints (Easy's in bold). With
+a fetch_push library: the block's real path under the sequence the library's imagined metric
+picks for the Hard task (CEM, seed 0), one colour per segment.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from trainer.envs.fetch import PUSH_X, PUSH_Y  # noqa: E402
 from trainer.envs.fetch_obstacles import BLOCK_HALF, LAYOUTS, Layout  # noqa: E402
 
 
-def draw(layout: Layout, out: Path) -> None:
-    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=120)
+def picked_path(layout: Layout, library: Path) -> list[np.ndarray]:
+    """Block xy per push of each segment of the imagined metric's pick for the Hard task."""
+    from trainer.library import load_library
+    from trainer.long_horizon import TASKS, Runner, start_obs
+    from trainer.matching import Matching, sampling_config, select_for_task
+
+    lib = load_library(library)
+    runner = Runner(TASKS[f"{layout.name}_hard"], lib)
+    matching = Matching.build(lib, sampling_config(lib, None, seed=0))
+    sel = select_for_task(
+        matching, runner.compiled, "cem", seed=0, metric="imagined", start=start_obs(runner)
+    )
+    obs = runner.env.set_state(runner.start()[0])
+    paths = []
+    for k, seg in enumerate(sel.segments):
+        z = torch.tensor([seg.skill], dtype=torch.float32)
+        pts = [obs[:2].copy()]
+        for _ in range(int(runner.compiled.segments[k].steps or 0)):
+            with torch.no_grad():
+                a = lib.actor(torch.as_tensor(obs[None, : runner.obs_dim]), z)[0].numpy()
+            obs, *_ = runner.env.step(a)
+            pts.append(obs[:2].copy())
+        paths.append(np.array(pts))
+    return paths
+
+
+def draw(layout: Layout, out: Path, paths: list[np.ndarray] | None = None) -> None:
+    fig, ax = plt.subplots(figsize=(4.6, 5.6), dpi=120)
     ax.add_patch(
         Rectangle(
             (PUSH_X[0], PUSH_Y[0]),
@@ -60,6 +90,8 @@ def draw(layout: Layout, out: Path) -> None:
         easy = i in layout.easy
         ax.plot(x, y, "o", ms=9 if easy else 7, color="#d9472b" if easy else "#f0a58f")
         ax.annotate(str(i + 1), (x, y), xytext=(6, 6), textcoords="offset points")
+    for k, path in enumerate(paths or []):
+        ax.plot(path[:, 0], path[:, 1], "-", lw=1.8, color=f"C{k + 2}", label=f"segment {k + 1}")
     ax.plot([], [], "o", color="#d9472b", label="waypoint (Easy and Hard)")
     ax.plot([], [], "o", color="#f0a58f", label="waypoint (Hard only)")
     ax.set_xlim(0.9, 1.6)
@@ -68,17 +100,23 @@ def draw(layout: Layout, out: Path) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"Fetch {layout.name.title()} (top view)")
-    ax.legend(loc="lower left", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7)
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
 
 
 def main() -> None:
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/images")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", nargs="?", default="docs/images")
+    ap.add_argument("--library", type=Path, default=None)
+    args = ap.parse_args()
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
     for layout in LAYOUTS.values():
-        draw(layout, out / f"fetch-{layout.name}.png")
+        paths = picked_path(layout, args.library) if args.library else None
+        draw(layout, out / f"fetch-{layout.name}.png", paths)
 
 
 if __name__ == "__main__":
