@@ -179,9 +179,9 @@ def evaluate_sequence_task(
     lib: SkillLibrary,
     task: SeqTask,
     seeds: int = 3,
-    random_sequences: int = 50,
-    oracle_per_segment: int = 30,
-    methods: tuple[str, ...] = ("irm_seq", "imagined", "env_seq", "random"),
+    random_sequences: int = 20,
+    oracle_per_segment: int = 20,
+    methods: tuple[str, ...] = SEQUENCE_METHODS,
     hrl_episodes: int = 40,
 ) -> dict[str, Any]:
     """Every method's return on ``task`` (mean over ``seeds`` selection seeds), env steps

@@ -46,7 +46,12 @@ def test_env_seq_commits_the_best_candidate_from_the_exact_state(reach_lib) -> N
 
 def test_harness_scores_every_method(reach_lib) -> None:  # noqa: ANN001
     res = evaluate_sequence_task(
-        reach_lib, TASKS["reach_seq_easy"], seeds=2, random_sequences=4, oracle_per_segment=4
+        reach_lib,
+        TASKS["reach_seq_easy"],
+        seeds=2,
+        random_sequences=4,
+        oracle_per_segment=4,
+        methods=("irm_seq", "imagined", "env_seq", "random"),
     )
     m = res["methods"]
     assert set(m) == {"irm_seq", "imagined", "env_seq", "random"}
