@@ -28,15 +28,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from trainer.library import load_library
 from trainer.long_horizon import TASKS, evaluate_sequence_task
 
-METHODS = ("irm_seq", "imagined", "env_seq", "hrl", "random")
+METHODS = ("irm_seq", "irm_seq_rollout", "imagined", "env_seq", "hrl", "random")
 
 
 def summarize(paths: list[str]) -> None:
     rows: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     steps: dict[tuple[str, str], int] = {}
-    for path in paths:
+    libraries: dict[str, set[str]] = defaultdict(set)
+    for path in paths:  # lines of one (library, task) in several files add their methods
         for line in Path(path).read_text().splitlines():
             r = json.loads(line)
+            libraries[r["task"]].add(r["library"])
             for m, v in r["methods"].items():
                 rows[r["task"]][m].append(v["normalized"])
                 steps[r["task"], m] = v["env_steps"]
@@ -48,9 +50,12 @@ def summarize(paths: list[str]) -> None:
         cells = []
         for m in METHODS:
             xs = rows[task][m]
+            if not xs:
+                cells.append("—")
+                continue
             se = statistics.stdev(xs) / len(xs) ** 0.5 if len(xs) > 1 else 0.0
             cells.append(f"{statistics.mean(xs):.1f} ± {se:.1f} ({steps[task, m]})")
-        print(f"| {task} | " + " | ".join(cells) + f" | {len(rows[task]['random'])} |")
+        print(f"| {task} | " + " | ".join(cells) + f" | {len(libraries[task])} |")
 
 
 def main() -> None:
@@ -61,6 +66,13 @@ def main() -> None:
     ap.add_argument("--random", type=int, default=20, help="random sequences for the floor")
     ap.add_argument("--oracle", type=int, default=20, help="candidates per segment (oracle)")
     ap.add_argument("--hrl-episodes", type=int, default=40, help="the HRL manager's budget")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument(
+        "--floor-from",
+        default=None,
+        help="a JSONL of an earlier run of these libraries: its random floor and oracle are "
+        "reused (both deterministic), so only --methods run",
+    )
     ap.add_argument("--summarize", nargs="+")
     args = ap.parse_args()
     if args.summarize:
@@ -68,6 +80,12 @@ def main() -> None:
         return
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
+    methods = tuple(args.methods.split(","))
+    floors = {}
+    if args.floor_from:
+        for line in Path(args.floor_from).read_text().splitlines():
+            r = json.loads(line)
+            floors[r["library"], r["task"]] = (r["random_return"], r["oracle_return"])
     for path in args.libraries:
         lib = load_library(path)
         for name in args.tasks.split(","):
@@ -80,7 +98,9 @@ def main() -> None:
                 seeds=args.seeds,
                 random_sequences=args.random,
                 oracle_per_segment=args.oracle,
-                methods=METHODS,
+                methods=methods,
+                hrl_episodes=args.hrl_episodes,
+                floor=floors[path, name] if args.floor_from else None,
             )
             print(json.dumps({"bench": "fetch_seq_eval", "library": path, **res}), flush=True)
 

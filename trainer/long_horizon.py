@@ -12,6 +12,9 @@ Tasks (fixed before any result was seen; nothing was chosen on them):
 Methods, each returning one skill per segment:
 - ``irm_seq`` (the paper's IRM Seq with EPIC, CEM): every segment matched offline, no env
   samples (``select_for_task``, variant ``offline``).
+- ``irm_seq_rollout`` (the paper's IRM Seq scheme): the first segment matched offline; each
+  later one on the latter half of the states of the segment before it, the chosen skills
+  replayed in the task env (env samples, counted).
 - ``imagined``: the library's model metric, chaining the segments through the model from the
   task's start state (no env samples; the model has never seen a wall).
 - ``env_seq`` (the paper's Env Seq): per segment, N = 10 / n_segments random skills rolled out
@@ -79,7 +82,7 @@ def _obstacle(layout: str, level: str) -> SeqTask:
     )
 
 
-SEQUENCE_METHODS = ("irm_seq", "imagined", "env_seq", "hrl", "random")
+SEQUENCE_METHODS = ("irm_seq", "irm_seq_rollout", "imagined", "env_seq", "hrl", "random")
 
 
 def task_env_factory(env: str, scene: str | None) -> Callable[[], _FetchBase]:
@@ -146,6 +149,23 @@ class Runner:
         self.env_steps += n
         return total, self.env.get_state()
 
+    def last_segment_states(self, skills: list[list[float]], steps: list[int]) -> torch.Tensor:
+        """The chosen skills replayed from the start in the task env: the last segment's
+        states, as the library's env sees them (the rollout variant's Pearson states)."""
+        obs = self.env.set_state(self.start()[0])
+        states = []
+        with torch.no_grad():
+            for k, (skill, n) in enumerate(zip(skills, steps, strict=True)):
+                z = torch.tensor([skill], dtype=torch.float32)
+                for _ in range(n):
+                    obs, *_ = self.env.step(
+                        self.lib.actor(torch.as_tensor(obs[None, : self.obs_dim]), z)[0].numpy()
+                    )
+                    if k == len(skills) - 1:
+                        states.append(obs[: self.obs_dim].copy())
+        self.env_steps += sum(steps)
+        return torch.as_tensor(np.stack(states), dtype=torch.float32)
+
     def returns(self, skills: list[list[float]]) -> float:
         saved, _ = self.start()
         total = 0.0
@@ -183,9 +203,11 @@ def evaluate_sequence_task(
     oracle_per_segment: int = 20,
     methods: tuple[str, ...] = SEQUENCE_METHODS,
     hrl_episodes: int = 40,
+    floor: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """Every method's return on ``task`` (mean over ``seeds`` selection seeds), env steps
-    per selection, and the normalised scores."""
+    per selection, and the normalised scores. ``floor``: (R_random, R_oracle) of an earlier
+    run of the same task and library (both are deterministic), not measured again."""
     runner = Runner(task, lib)
     gen = torch.Generator().manual_seed(0)
     low, high = (torch.as_tensor(b, dtype=torch.float32) for b in lib.support)
@@ -196,16 +218,18 @@ def evaluate_sequence_task(
         zs = low + (high - low) * torch.rand(n_seg, lib.skill_dim, generator=g)
         return [[float(x) for x in z] for z in zs]
 
-    floor = [runner.returns(uniform(gen)) for _ in range(random_sequences)]
-    r_random = float(np.mean(floor))
-    oracle_seq = runner.greedy(oracle_per_segment, torch.Generator().manual_seed(1))
-    r_oracle = runner.returns(oracle_seq)
+    if floor is None:
+        r_random = float(np.mean([runner.returns(uniform(gen)) for _ in range(random_sequences)]))
+        oracle_seq = runner.greedy(oracle_per_segment, torch.Generator().manual_seed(1))
+        r_oracle = runner.returns(oracle_seq)
+    else:
+        r_random, r_oracle = floor
     out: dict[str, Any] = {
         "task": task.name,
         "segments": n_seg,
         "random_return": r_random,
         "oracle_return": r_oracle,
-        "oracle_env_steps": oracle_per_segment * runner.task_steps,
+        "oracle_env_steps": oracle_per_segment * runner.task_steps if floor is None else None,
         "methods": {},
     }
     start = start_obs(runner)
@@ -213,14 +237,21 @@ def evaluate_sequence_task(
         rets, steps = [], 0
         for seed in range(seeds):
             before = runner.env_steps
-            if method in ("irm_seq", "imagined"):
-                metric = "epic" if method == "irm_seq" else "imagined"
+            if method in ("irm_seq", "irm_seq_rollout", "imagined"):
+                metric = "imagined" if method == "imagined" else "epic"
                 matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
                 sel = select_for_task(
-                    matching, runner.compiled, "cem", seed=seed, metric=metric, start=start
+                    matching,
+                    runner.compiled,
+                    "cem",
+                    seed=seed,
+                    metric=metric,
+                    variant="rollout" if method == "irm_seq_rollout" else "offline",
+                    start=start,
+                    rollout=runner.last_segment_states,
                 )
                 skills = [list(map(float, r.skill)) for r in sel.segments]
-                picked = 0
+                picked = runner.env_steps - before
             elif method == "env_seq":
                 per = max(1, ENV_SEQ_BUDGET // n_seg)
                 skills = runner.greedy(per, torch.Generator().manual_seed(100 + seed))

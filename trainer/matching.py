@@ -322,11 +322,14 @@ def select_for_task(
     metric: str = DEFAULT_METRIC,
     variant: str = "offline",
     start: torch.Tensor | None = None,
+    rollout: Callable[[list[list[float]], list[int]], torch.Tensor] | None = None,
     **budget: Any,
 ) -> TaskSelection:
     """Pick z* (or one z per waypoint segment) for a compiled task. ``start`` (S, obs_dim):
     where the task starts, for the model metrics, when it is not the env's reset state (an
-    obstacle layout's block start); EPIC does not depend on it.
+    obstacle layout's block start); EPIC does not depend on it. ``rollout``: how the rollout
+    variant rolls the chosen skills out (default: in the library's env, from its start): the
+    states of the last segment.
 
     A reward no skill can be ranked by (not finite or constant on the sampled states, or no
     candidate with a finite loss) raises DegenerateReward, located in the task."""
@@ -370,10 +373,9 @@ def select_for_task(
         def make_loss(k: int, pearson: torch.Tensor | None) -> LossFn:
             return _located(where[k], lambda: _loss_on(matching, rewards[k], metric, pearson))
 
-        rollout = functools.partial(_last_segment_states, lib)
         results = select_sequence_rollout(
             make_loss,
-            rollout,
+            rollout or functools.partial(_last_segment_states, lib),
             [int(s or 0) for s in steps],
             method,
             d,

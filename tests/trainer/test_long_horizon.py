@@ -51,10 +51,11 @@ def test_harness_scores_every_method(reach_lib) -> None:  # noqa: ANN001
         seeds=2,
         random_sequences=4,
         oracle_per_segment=4,
-        methods=("irm_seq", "imagined", "env_seq", "random"),
+        methods=("irm_seq", "irm_seq_rollout", "imagined", "env_seq", "random"),
     )
     m = res["methods"]
-    assert set(m) == {"irm_seq", "imagined", "env_seq", "random"}
+    assert set(m) == {"irm_seq", "irm_seq_rollout", "imagined", "env_seq", "random"}
+    assert m["irm_seq_rollout"]["env_steps"] == 25  # segment 1's skill replayed for segment 2
     assert m["irm_seq"]["env_steps"] == m["imagined"]["env_steps"] == m["random"]["env_steps"] == 0
     assert m["env_seq"]["env_steps"] == 2 * 5 * 25  # N = 10 / 2 per segment
     span = res["oracle_return"] - res["random_return"]
