@@ -26,9 +26,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trainer.library import load_library
-from trainer.long_horizon import TASKS, evaluate_sequence_task
+from trainer.long_horizon import SEQUENCE_METHODS, TASKS, evaluate_sequence_task
 
-METHODS = ("irm_seq", "irm_seq_rollout", "imagined", "env_seq", "hrl", "random")
+METHODS = SEQUENCE_METHODS
 
 
 def summarize(paths: list[str]) -> None:

@@ -11,11 +11,13 @@ Tasks (fixed before any result was seen; nothing was chosen on them):
 
 Methods, each returning one skill per segment:
 - ``irm_seq`` (the paper's IRM Seq with EPIC, CEM): every segment matched offline, no env
-  samples (``select_for_task``, variant ``offline``).
+  samples (``select_for_task``, variant ``offline``); ``irm_seq_random`` and ``irm_seq_gd``
+  the same with random search and gradient descent.
 - ``irm_seq_rollout`` (the paper's IRM Seq scheme): the first segment matched offline; each
   later one on the latter half of the states of the segment before it, the chosen skills
   replayed in the task env (env samples, counted).
-- ``imagined``: the library's model metric, chaining the segments through the model from the
+- ``imagined`` and ``epic+imagined`` (the imagined re-ranking of EPIC's shortlist): the model
+  metrics, chaining the segments through the model from the
   task's start state (no env samples; the model has never seen a wall).
 - ``env_seq`` (the paper's Env Seq): per segment, N = 10 / n_segments random skills rolled out
   in the task env from the current state (MuJoCo state restored exactly), the best committed.
@@ -82,7 +84,16 @@ def _obstacle(layout: str, level: str) -> SeqTask:
     )
 
 
-SEQUENCE_METHODS = ("irm_seq", "irm_seq_rollout", "imagined", "env_seq", "hrl", "random")
+# The selections from the library alone: (search, metric, sequencing variant).
+ZERO_SHOT = {
+    "irm_seq": ("cem", "epic", "offline"),
+    "irm_seq_random": ("random", "epic", "offline"),
+    "irm_seq_gd": ("gd", "epic", "offline"),
+    "irm_seq_rollout": ("cem", "epic", "rollout"),
+    "imagined": ("cem", "imagined", "offline"),
+    "epic+imagined": ("cem", "epic+imagined", "offline"),
+}
+SEQUENCE_METHODS = (*ZERO_SHOT, "env_seq", "hrl", "random")
 
 
 def task_env_factory(env: str, scene: str | None) -> Callable[[], _FetchBase]:
@@ -237,16 +248,16 @@ def evaluate_sequence_task(
         rets, steps = [], 0
         for seed in range(seeds):
             before = runner.env_steps
-            if method in ("irm_seq", "irm_seq_rollout", "imagined"):
-                metric = "imagined" if method == "imagined" else "epic"
+            if method in ZERO_SHOT:
+                search, metric, variant = ZERO_SHOT[method]
                 matching = Matching.build(lib, sampling_config(lib, None, seed=seed))
                 sel = select_for_task(
                     matching,
                     runner.compiled,
-                    "cem",
+                    search,
                     seed=seed,
                     metric=metric,
-                    variant="rollout" if method == "irm_seq_rollout" else "offline",
+                    variant=variant,
                     start=start,
                     rollout=runner.last_segment_states,
                 )
