@@ -24,6 +24,7 @@ from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import compile_checked
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.evaluate import ALL_METHODS
 from trainer.fit_model import CannotFitModel, check_fittable
 from trainer.library import manifest_has_model
 from trainer.long_horizon import SEQUENCE_METHODS, task_env_factory
@@ -123,8 +124,14 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         _check_sequence_evaluation(p, row.env, params)
     else:
         _compile(p.task, _env(row.env), body.kind)
-        if isinstance(p, EvaluateParams) and p.scene is not None:
-            raise Invalid("scene applies to waypoint tasks only", code="invalid_scene")
+        if isinstance(p, EvaluateParams):
+            if p.scene is not None:
+                raise Invalid("scene applies to waypoint tasks only", code="invalid_scene")
+            if bad := [m for m in p.methods if m not in ALL_METHODS]:
+                raise Invalid(
+                    f"methods {bad} evaluate waypoint tasks; a single task takes {list(ALL_METHODS)}",
+                    code="invalid_methods",
+                )
     params[PIN] = _pin(row)
     if isinstance(p, FinetuneParams):
         if p.skill is not None:

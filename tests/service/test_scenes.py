@@ -120,6 +120,14 @@ def test_an_evaluate_job_runs_a_waypoint_task_in_the_scene(client: httpx.Client)
     [
         ({"methods": ["irm_cem"]}, "invalid_methods"),
         ({"task": {"goal": {"feature": "block_xy", "target": [1.3, 0.6]}}}, "invalid_scene"),
+        (
+            {
+                "task": {"goal": {"feature": "block_xy", "target": [1.3, 0.6]}},
+                "scene": None,
+                "methods": ["env_seq"],
+            },
+            "invalid_methods",
+        ),
     ],
 )
 def test_evaluate_jobs_refuse_mismatched_methods_and_scenes(
