@@ -74,7 +74,9 @@ def test_everything_else_derives_from_the_registry() -> None:
     fin = FinetuneParams.model_json_schema()["properties"]["method"]["anyOf"][0]
     assert tuple(fin["enum"]) == METHOD_NAMES
     ev = EvaluateParams.model_json_schema()["properties"]["methods"]["items"]
-    assert set(ev["enum"]) == set(ALL_METHODS)
+    from trainer.long_horizon import SEQUENCE_METHODS
+
+    assert set(ev["enum"]) == set(ALL_METHODS) | set(SEQUENCE_METHODS)  # single, waypoint tasks
 
 
 def test_the_registry_imports_no_torch() -> None:
