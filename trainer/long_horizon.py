@@ -143,39 +143,41 @@ class Runner:
 
     def segment(self, saved: Any, k: int, skill: list[float]) -> tuple[float, Any]:
         """Run segment k's skill from ``saved``: its reward sum and the state it ends in."""
+        total, end, _ = self._segment(saved, k, skill)
+        return total, end
+
+    def _segment(self, saved: Any, k: int, skill: list[float]) -> tuple[float, Any, np.ndarray]:
+        """``segment``, and its states as the library's env sees them (after each step)."""
         obs = self.env.set_state(saved)
         z = torch.tensor([skill], dtype=torch.float32)
         seg = self.compiled.segments[k]
-        n = int(seg.steps or self.lib.env.horizon)
-        total = 0.0
+        states = [obs[: self.obs_dim]]
         with torch.no_grad():
-            for _ in range(n):
-                x = torch.as_tensor(obs[None, : self.obs_dim])
+            for _ in range(int(seg.steps or self.lib.env.horizon)):
+                x = torch.as_tensor(states[-1][None])
                 obs, *_ = self.env.step(self.lib.actor(x, z)[0].numpy())
-                s, s_next = (
-                    self.lib.env.disc_state(x),
-                    self.lib.env.disc_state(torch.as_tensor(obs[None, : self.obs_dim])),
-                )
-                total += float(seg.reward(s, s_next)[0])
-        self.env_steps += n
-        return total, self.env.get_state()
+                states.append(obs[: self.obs_dim].copy())
+        self.env_steps += len(states) - 1
+        visited = torch.as_tensor(np.stack(states))
+        s = self.lib.env.disc_state(visited)
+        total = float(seg.reward(s[:-1], s[1:]).sum())  # one batched call over the segment
+        return total, self.env.get_state(), visited[1:].numpy()
 
     def last_segment_states(self, skills: list[list[float]], steps: list[int]) -> torch.Tensor:
         """The chosen skills replayed from the start in the task env: the last segment's
-        states, as the library's env sees them (the rollout variant's Pearson states)."""
-        obs = self.env.set_state(self.start()[0])
-        states = []
-        with torch.no_grad():
-            for k, (skill, n) in enumerate(zip(skills, steps, strict=True)):
-                z = torch.tensor([skill], dtype=torch.float32)
-                for _ in range(n):
-                    obs, *_ = self.env.step(
-                        self.lib.actor(torch.as_tensor(obs[None, : self.obs_dim]), z)[0].numpy()
-                    )
-                    if k == len(skills) - 1:
-                        states.append(obs[: self.obs_dim].copy())
-        self.env_steps += sum(steps)
-        return torch.as_tensor(np.stack(states), dtype=torch.float32)
+        states, as the library's env sees them (the rollout variant's Pearson states).
+        ``steps`` are the task's own segment lengths."""
+        saved, _ = self.start()
+        states = np.zeros((0, self.obs_dim))
+        for k, skill in enumerate(skills):
+            _, saved, states = self._segment(saved, k, skill)
+        return torch.as_tensor(states, dtype=torch.float32)
+
+    def random_skills(self, n: int, gen: torch.Generator) -> list[list[float]]:
+        """``n`` skills uniform over the library's support."""
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in self.lib.support)
+        zs = low + (high - low) * torch.rand(n, self.lib.skill_dim, generator=gen)
+        return [[float(x) for x in z] for z in zs]
 
     def returns(self, skills: list[list[float]]) -> float:
         saved, _ = self.start()
@@ -188,14 +190,13 @@ class Runner:
     def greedy(self, per_segment: int, gen: torch.Generator) -> list[list[float]]:
         """Env Seq: per segment, ``per_segment`` random skills from the current state, the
         best committed (its end state saved, not rolled out again)."""
-        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in self.lib.support)
         saved, _ = self.start()
         chosen = []
         for k in range(len(self.compiled.segments)):
-            zs = low + (high - low) * torch.rand(per_segment, self.lib.skill_dim, generator=gen)
-            tried = [self.segment(saved, k, [float(x) for x in z]) for z in zs]
+            zs = self.random_skills(per_segment, gen)
+            tried = [self.segment(saved, k, z) for z in zs]
             best = int(np.argmax([r for r, _ in tried]))
-            chosen.append([float(x) for x in zs[best]])
+            chosen.append(zs[best])
             saved = tried[best][1]
         return chosen
 
@@ -221,13 +222,11 @@ def evaluate_sequence_task(
     run of the same task and library (both are deterministic), not measured again."""
     runner = Runner(task, lib)
     gen = torch.Generator().manual_seed(0)
-    low, high = (torch.as_tensor(b, dtype=torch.float32) for b in lib.support)
     n_seg = task.segments
     t0 = time.perf_counter()
 
     def uniform(g: torch.Generator) -> list[list[float]]:
-        zs = low + (high - low) * torch.rand(n_seg, lib.skill_dim, generator=g)
-        return [[float(x) for x in z] for z in zs]
+        return runner.random_skills(n_seg, g)
 
     if floor is None:
         r_random = float(np.mean([runner.returns(uniform(gen)) for _ in range(random_sequences)]))

@@ -103,6 +103,7 @@ class Progress:
 
     def __post_init__(self) -> None:
         self.total = sum(r.cfg.steps for r in self.runs)
+        self.sweep = any(r.sweep for r in self.runs)
         self.ctx.progress(0, self.total)
 
     def update(self, index: int, step: int, metrics: dict[str, Any] | None) -> None:
@@ -111,8 +112,10 @@ class Progress:
             done = sum(self._steps.values())
         self.ctx.progress(done, self.total)
         if metrics:
-            sweep = any(r.sweep for r in self.runs)
-            self.ctx.metric(step, {**metrics, "member": index} if sweep else metrics)
+            self.metric(index, step, metrics)
+
+    def metric(self, index: int, step: int, values: dict[str, Any]) -> None:
+        self.ctx.metric(step, {**values, "member": index} if self.sweep else values)
 
 
 def this_node(executor: str) -> dict[str, Any]:

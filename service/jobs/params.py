@@ -475,6 +475,11 @@ class EvaluateParams(RequestModel):
     def _unique(cls, v: list[str]) -> list[str]:
         return list(dict.fromkeys(v))
 
+    @property
+    def is_waypoints(self) -> bool:
+        """A waypoint task: evaluated by ``trainer.long_horizon``, not ``trainer.evaluate``."""
+        return "waypoints" in self.task
+
 
 # --- fit_dynamics --------------------------------------------------------------------------
 

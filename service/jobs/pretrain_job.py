@@ -13,6 +13,7 @@ are registered, and the queue's retry re-runs only it.
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 from typing import Any
 
 from service.jobs.executors import Run, RunDone, executor_for
@@ -34,64 +35,34 @@ def _is_sweep(params: dict[str, Any]) -> bool:
     return params.get("seeds") is not None or params.get("grid") is not None
 
 
-def _run_dir(member: SweepMember, sweep: bool) -> str:
-    return f"member-{member.index}/library" if sweep else "library"
-
-
 def run_pretrain(ctx: JobContext) -> dict[str, Any]:
     # The library name was resolved at submit time. A single run's params are re-validated
     # only where they are used, for training: a retry that registers must not fail on them.
     name = ctx.params["library"]
     sweep = _is_sweep(ctx.params)
-    if not sweep:
-        with ctx.state.sessions() as session:
-            found = version_of_job(session, ctx.job_id)
-        if found is not None:
-            lib_name, row = found
-            ctx.log(f"{lib_name}@{row.version} was already registered by this job; not training")
-            return version_result(lib_name, row.version, row.digest, False, row.manifest)
-        artifact = finished_artifact(ctx.workdir, "library")
-        if artifact is not None:
-            ctx.log(
-                f"resuming from the trained library an earlier attempt left ({artifact.parent.name})"
-            )
-            manifest, _ = read_manifest(artifact)
-            reg = register_result(ctx, name, artifact, training=manifest.get("training", {}))
-            return version_result(reg.library, reg.version, reg.digest, reg.created, manifest)
+    if not sweep and (done := _earlier(ctx, name, None)) is not None:
+        return done
     params = parse_params(ctx, PretrainParams)
     params.hyperparameters.log_every = params.hyperparameters.log_every or JOB_LOG_EVERY
     results: dict[int, dict[str, Any]] = {}
     todo: list[Run] = []
     for member in params.members():
-        if sweep and _known(ctx, name, member, results):
+        if sweep and (done := _earlier(ctx, name, member)) is not None:
+            results[member.index] = done
             continue
         cfg = params.config(threads=ctx.state.settings.torch_threads, member=member)
         extra = {"training_job": {"id": ctx.job_id, "attempt": ctx.attempt}}
         if sweep:
             extra["training_job"]["sweep"] = _member_entry(member)
-        out = fresh_output(ctx, _run_dir(member, sweep))
+        out = fresh_output(ctx, _run_dir(member if sweep else None))
         todo.append(Run(member, cfg, out, extra, sweep))
 
     executor = executor_for(ctx.state.settings)
 
     def register(done: RunDone) -> None:
         m = done.run.member
-        manifest, _ = read_manifest(done.artifact)
-        lineage: dict[str, Any] = {"training": manifest.get("training", {}), "node": done.node}
-        if sweep:
-            lineage["sweep"] = _member_entry(m)
-        reg = register_result(
-            ctx,
-            name,
-            done.artifact,
-            member=m.index if sweep else None,
-            scratch=done.artifact.parent if sweep else None,
-            **lineage,
-        )
         results[m.index] = {
-            **version_result(reg.library, reg.version, reg.digest, reg.created, manifest),
-            **({"member": _member_entry(m)} if sweep else {}),
-            "node": done.node,
+            **_register(ctx, name, m if sweep else None, done.artifact, done.node),
             "run_s": round(done.wall_s, 1),  # training, dynamics fit and writing, where it ran
         }
         ctx.log(f"{m.label()}: trained in {done.wall_s:.1f} s on {done.node.get('host')}")
@@ -121,35 +92,53 @@ def _member_entry(member: SweepMember) -> dict[str, Any]:
     return {"index": member.index, "seed": member.seed, "overrides": member.overrides}
 
 
-def _known(ctx: JobContext, name: str, member: SweepMember, results: dict[int, Any]) -> bool:
-    """A sweep run already done by an earlier attempt: its version found (or its finished
-    library registered now) and put into ``results``."""
-    with ctx.state.sessions() as session:
-        found = version_of_job(session, ctx.job_id, member=member.index)
-    if found is not None:
-        lib_name, row = found
-        results[member.index] = {
-            **version_result(lib_name, row.version, row.digest, False, row.manifest),
-            "member": _member_entry(member),
-            "node": (row.lineage or {}).get("node"),
-        }
-        return True
-    artifact = finished_artifact(ctx.workdir, _run_dir(member, True))
-    if artifact is None:
-        return False
+def _run_dir(member: SweepMember | None) -> str:
+    """Where a run's library goes in the job's scratch dir (``member``: of a sweep)."""
+    return f"member-{member.index}/library" if member is not None else "library"
+
+
+def _register(
+    ctx: JobContext,
+    name: str,
+    member: SweepMember | None,
+    artifact: Path,
+    node: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """Register a run's library once; its entry in the job's result."""
     manifest, _ = read_manifest(artifact)
+    lineage: dict[str, Any] = {"training": manifest.get("training", {}), "node": node}
+    if member is not None:
+        lineage["sweep"] = _member_entry(member)
     reg = register_result(
         ctx,
         name,
         artifact,
-        member=member.index,
-        scratch=artifact.parent,
-        training=manifest.get("training", {}),
-        sweep=_member_entry(member),
+        member=member.index if member is not None else None,
+        scratch=artifact.parent if member is not None else None,
+        **lineage,
     )
-    results[member.index] = {
+    return {
         **version_result(reg.library, reg.version, reg.digest, reg.created, manifest),
-        "member": _member_entry(member),
-        "node": None,
+        **({"member": _member_entry(member)} if member is not None else {}),
+        "node": node,
     }
-    return True
+
+
+def _earlier(ctx: JobContext, name: str, member: SweepMember | None) -> dict[str, Any] | None:
+    """A run (``member``: of a sweep) an earlier attempt did: its version found, or its
+    finished library registered now; its entry in the job's result (None: train it)."""
+    with ctx.state.sessions() as session:
+        found = version_of_job(session, ctx.job_id, member.index if member else None)
+    if found is not None:
+        lib_name, row = found
+        ctx.log(f"{lib_name}@{row.version} was already registered by this job; not training")
+        return {
+            **version_result(lib_name, row.version, row.digest, False, row.manifest),
+            **({"member": _member_entry(member)} if member is not None else {}),
+            "node": (row.lineage or {}).get("node"),
+        }
+    artifact = finished_artifact(ctx.workdir, _run_dir(member))
+    if artifact is None:
+        return None
+    ctx.log(f"resuming from the trained library an earlier attempt left ({artifact.parent.name})")
+    return _register(ctx, name, member, artifact, None)

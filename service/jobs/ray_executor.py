@@ -50,20 +50,16 @@ def train_on_node(
 
     torch.set_num_threads(cfg.threads)
     node = _node()
-
-    def report(item: tuple[Any, ...]) -> None:
-        # Fire and forget (the queue is unbounded): a task blocked in ray.get would lend its
-        # CPU to another task, and the cluster would run more runs than it has CPUs.
-        progress_q.actor.put_nowait.remote(item)
-
-    report(("start", index, node))
+    reporter = NodeReporter(progress_q, member=index)
+    reporter.log(_started(node), member=index, node=node)
     last = [0.0]
 
     def progress(step: int, total: int, metrics: dict[str, float]) -> bool:
         now = time.monotonic()
         if now - last[0] >= PROGRESS_EVERY_S or step >= total:
             last[0] = now
-            report(("progress", index, step, metrics))
+            reporter.progress(step, total)
+            reporter.metric(step, metrics)
         return True
 
     t0 = time.perf_counter()
@@ -71,6 +67,10 @@ def train_on_node(
         path, _ = train_library(cfg, Path(tmp) / "library", progress, extra=extra)
         files = read_files(path)
     return {"files": files, "node": node, "wall_s": time.perf_counter() - t0}
+
+
+def _started(node: dict[str, Any]) -> str:
+    return f"started on Ray node {node['node_id'][:12]} ({node['host']}, pid {node['pid']})"
 
 
 def read_files(path: Path) -> dict[str, bytes]:
@@ -83,21 +83,23 @@ class NodeReporter:
     """A ``Reporter`` on a Ray node: everything goes to the worker through the queue, fire
     and forget; a stop comes as ``ray.cancel`` instead."""
 
-    def __init__(self, progress_q: Any) -> None:
+    def __init__(self, progress_q: Any, member: int | None = None) -> None:
         self._q = progress_q
+        self._member = member  # a sweep's run: its index (its progress is summed over runs)
 
-    def _send(self, item: tuple[Any, ...]) -> None:
-        # A task blocked in ray.get would lend its CPU to another task: never wait here.
-        self._q.actor.put_nowait.remote(item)
+    def _send(self, *item: Any) -> None:
+        # Fire and forget (the queue is unbounded): a task blocked in ray.get would lend its
+        # CPU to another task, and the cluster would run more runs than it has CPUs.
+        self._q.actor.put_nowait.remote((self._member, *item))
 
     def progress(self, step: int, total: int | None) -> None:
-        self._send(("progress", step, total))
+        self._send("progress", step, total)
 
     def metric(self, step: int, values: dict[str, Any]) -> None:
-        self._send(("metric", step, values))
+        self._send("metric", step, values)
 
     def log(self, message: str, level: str = "info", **data: Any) -> None:
-        self._send(("log", message, level, data))
+        self._send("log", message, level, data)
 
     def should_stop(self) -> bool:
         return False
@@ -112,9 +114,7 @@ def call_on_node(
     torch.set_num_threads(threads)
     node = _node()
     reporter = NodeReporter(progress_q)
-    reporter.log(
-        f"running on Ray node {node['node_id'][:12]} ({node['host']}, pid {node['pid']})", node=node
-    )
+    reporter.log(_started(node), node=node)
     with tempfile.TemporaryDirectory(prefix="skillmatch-ray-") as tmp:
         library = write_files(Path(tmp) / "library", files)
         out = Path(tmp) / "out"
@@ -204,7 +204,7 @@ class RayExecutor:
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
-                self._forward(ctx, progress_q, tracker)
+                self._relay(ctx, progress_q, tracker)
                 for ref in ready:
                     run = refs[ref]
                     try:
@@ -224,7 +224,7 @@ class RayExecutor:
                         ray.cancel(ref, force=True)
                     ctx.log(f"stopping: {len(pending)} Ray tasks cancelled")
                     ctx.check_stop()
-            self._forward(ctx, progress_q, tracker)
+            self._relay(ctx, progress_q, tracker)
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
@@ -285,34 +285,23 @@ class RayExecutor:
         return result["value"], result["node"]
 
     @staticmethod
-    def _relay(ctx: JobContext, progress_q: Any) -> None:
+    def _relay(ctx: JobContext, progress_q: Any, tracker: Progress | None = None) -> None:
+        """The tasks' reports into the job; a sweep run's progress and metric points through
+        ``tracker`` (summed over runs, points tagged with the run)."""
         try:
             items = progress_q.get_nowait_batch(progress_q.qsize())
         except Exception:  # noqa: BLE001 - the queue actor is gone: nothing more to relay
             return
-        for item in items:
-            if item[0] == "progress":
-                ctx.progress(item[1], item[2])
-            elif item[0] == "metric":
-                ctx.metric(item[1], item[2])
+        for member, kind, *rest in items:
+            if kind == "log":
+                message, level, data = rest
+                ctx.log(message, level, **data)
+            elif tracker is not None and member is not None:
+                if kind == "progress":
+                    tracker.update(member, rest[0], None)
+                else:
+                    tracker.metric(member, rest[0], rest[1])
+            elif kind == "progress":
+                ctx.progress(rest[0], rest[1])
             else:
-                ctx.log(item[1], item[2], **item[3])
-
-    @staticmethod
-    def _forward(ctx: JobContext, progress_q: Any, tracker: Progress) -> None:
-        try:
-            items = progress_q.get_nowait_batch(progress_q.qsize())
-        except Exception:  # noqa: BLE001 - the queue actor is gone: no more progress to show
-            return
-        for item in items:
-            if item[0] == "start":
-                _, index, node = item
-                ctx.log(
-                    f"run {index} started on Ray node {node['node_id'][:12]} "
-                    f"({node['host']}, pid {node['pid']})",
-                    member=index,
-                    node=node,
-                )
-            else:
-                _, index, step, metrics = item
-                tracker.update(index, step, metrics)
+                ctx.metric(rest[0], rest[1])

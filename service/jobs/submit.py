@@ -120,7 +120,7 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
     if not isinstance(p, FinetuneParams | EvaluateParams):
         return params  # a kind without submit-time checks
     row = registry.resolve(session, p.library)
-    if isinstance(p, EvaluateParams) and is_waypoints(p.task):
+    if isinstance(p, EvaluateParams) and p.is_waypoints:
         _check_sequence_evaluation(p, row.env, params)
     else:
         _compile(p.task, _env(row.env), body.kind)
@@ -145,10 +145,6 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
         )
         _check_model([m for m in p.methods if m in MODEL_METRICS], row, p.library)
     return params
-
-
-def is_waypoints(task: dict[str, Any]) -> bool:
-    return isinstance(task, dict) and "waypoints" in task
 
 
 def _check_sequence_evaluation(p: EvaluateParams, env: str, params: dict[str, Any]) -> None:

@@ -95,7 +95,7 @@ def evaluate_work(
     """The evaluation harness on one task (``trainer.evaluate``); no artifact."""
     params = EvaluateParams.model_validate(payload["params"])
     lib = load_library(library)
-    if "waypoints" in params.task:
+    if params.is_waypoints:
         return _evaluate_sequence(lib, params, rep)
     compiled = single_task(params.task, lib)
     methods = list(params.methods)

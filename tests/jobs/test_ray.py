@@ -175,7 +175,7 @@ def test_finetune_evaluate_and_fit_dynamics_run_as_ray_tasks(
         for kind, job in jobs.items():
             assert job["status"] == "succeeded", (kind, job, worker.log()[-3000:])
             assert any(
-                "running on Ray node" in e["message"] for e in all_events(c, ids[kind], type="log")
+                "started on Ray node" in e["message"] for e in all_events(c, ids[kind], type="log")
             )
         assert jobs["evaluate"]["result"]["node"]["executor"] == "ray"
         assert set(jobs["evaluate"]["result"]["methods"]) == {"irm_random", "random"}

@@ -267,9 +267,17 @@ class FetchPushPrimitivesEnv(_FetchBase):
     def _block(self) -> np.ndarray:
         return self._site("object0")
 
-    def _move_to(self, target: np.ndarray, speed: float, max_steps: int, tol: float = 0.01) -> None:
+    def _move_to(
+        self,
+        target: np.ndarray,
+        speed: float,
+        max_steps: int,
+        tol: float = 0.01,
+        stall: bool = True,
+    ) -> None:
         """Drive the gripper towards target with a capped proportional controller; with
-        ``stall_m`` set (envs with obstacles), stop once a step moves it less than that."""
+        ``stall_m`` set (envs with obstacles) and ``stall``, stop once a step moves it less
+        than that, and back off."""
         grip = self._grip()
         for _ in range(max_steps):
             err = target - grip
@@ -278,12 +286,13 @@ class FetchPushPrimitivesEnv(_FetchBase):
             step = np.clip(err, -speed, speed) / _LOW_STEP
             self.inner.step(np.concatenate([np.clip(step, -1.0, 1.0), [-1.0]]))
             self.low_level_steps += 1
-            moved, grip = grip, self._grip()
-            if self.stall_m is not None and float(np.linalg.norm(grip - moved)) < self.stall_m:
+            before, grip = grip, self._grip()
+            if stall and self.stall_m is not None and np.linalg.norm(grip - before) < self.stall_m:
                 # Blocked (by a wall): pressing on, or lifting with the block squeezed between
-                # the fingers, would carry it over the wall. Back off first.
+                # the fingers, would carry it over the wall. Back off first (never stalling:
+                # a back-off that meets a wall too just ends).
                 away = -err / max(float(np.linalg.norm(err)), 1e-9)
-                self._move_to(grip + 0.03 * away, _LOW_STEP, 3)
+                self._move_to(grip + 0.03 * away, _LOW_STEP, 3, stall=False)
                 return
 
     def reset(
