@@ -86,6 +86,37 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_kitchen_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny-budget CIC library on Franka Kitchen (real MuJoCo, 48 env steps, with transitions
+    and a dynamics model), built once per run for the trainer's and the service's tests."""
+    from functools import partial
+
+    import trainer.train_library as train_library_module
+    from trainer.train_library import make_config
+
+    cfg = make_config(
+        "cic",
+        "franka_kitchen",
+        steps=48,
+        learning_starts=16,
+        n_envs=2,
+        batch_size=32,
+        buffer_size=500,
+        hidden=32,
+        log_every=5,
+        dynamics_steps=20,
+    )
+
+    def build(out: Path) -> Path:
+        with pytest.MonkeyPatch.context() as mp:  # the manifest's model error on 2 skills only
+            err = partial(train_library_module.rollout_error, n_skills=2)
+            mp.setattr(train_library_module, "rollout_error", err)
+            return train_library_module.train_library(cfg, out / "kitchen")[0]
+
+    return built_once(tmp_path_factory, "tiny-kitchen-cic", build)
+
+
+@pytest.fixture(scope="session")
 def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
     """A real S3-compatible server (moto's, its own process on loopback) with one bucket; the
     AWS_* variables point at it from here on, in this process and in the ones it starts. Tests

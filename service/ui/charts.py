@@ -112,9 +112,12 @@ def _mark_start(ax: Any, state: torch.Tensor, x: Axis, y: Axis) -> None:
 
 
 def view_title(k: int, x: Axis, y: Axis) -> str:
-    """``top view (grip.x, grip.y)``: the projection a panel of a 3-D workspace shows."""
-    name = ("top view", "side view")[k] if k < 2 else "view"
-    return f"{name} ({x.label.split(' ')[0]}, {y.label.split(' ')[0]})"
+    """``top view (grip.x, grip.y)``: the projection a panel of a 3-D workspace shows; a view
+    across features is named by its axes only."""
+    names = (x.label.split(" ")[0], y.label.split(" ")[0])
+    same = names[0].split(".")[0] == names[1].split(".")[0]
+    name = ("top view", "side view")[k] if k < 2 and same else "view"
+    return f"{name} ({names[0]}, {names[1]})"
 
 
 def _skill_label(z: torch.Tensor) -> str:

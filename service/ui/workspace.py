@@ -48,9 +48,13 @@ def workspace_axes(spec: EnvSpec) -> list[Axis]:
 
 
 def panels(spec: EnvSpec) -> list[tuple[Axis, Axis]]:
-    """The 2-D views a plot of the workspace shows: the plane itself for 2-D features; for
-    3-D ones the top view (x, y) and the side view (x, z), both projections."""
+    """The 2-D views a plot of the workspace shows: the env's own ``views`` where it names
+    them (Kitchen: the kettle from above, the cabinet doors, the switch); else the plane itself
+    for 2-D features, and for 3-D ones the top view (x, y) and the side view (x, z)."""
     axes = workspace_axes(spec)
+    if spec.views:
+        by_name = {a.label.split(" ")[0]: a for a in axes}
+        return [(by_name[x], by_name[y]) for x, y in spec.views]
     if len(axes) < 2:
         return []
     if len(axes) == 2:

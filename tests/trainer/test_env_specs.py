@@ -68,6 +68,14 @@ def test_env_facts_are_the_ones_measured() -> None:
     assert EvalBudget.for_env("fetch_push") == EvalBudget(
         oracle_skills=500, env_cem_samples=16, env_cem_elites=4
     )
+    # The paper's Kitchen setup: skill dim 2, discriminator hidden 64, alpha 0.1.
+    kitchen = make_config("cic", "franka_kitchen")
+    assert (kitchen.skill_dim, kitchen.disc_hidden, kitchen.apt_weight, kitchen.steps) == (
+        2,
+        64,
+        0.1,
+        60_000,
+    )
 
 
 def test_shipped_libraries_come_from_the_specs() -> None:

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from service.ui import charts, workspace
-from trainer.envs import FETCH_PUSH, FETCH_REACH, PLANAR
+from trainer.envs import FETCH_PUSH, FETCH_REACH, FRANKA_KITCHEN, PLANAR
 from trainer.library import SkillLibrary, load_library
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -32,6 +32,12 @@ def test_workspace_views_and_units() -> None:
         ("grip.x (m)", "grip.z (m)"),
     ]
     assert [a.index for a in workspace.workspace_axes(FETCH_PUSH)] == [0, 1]
+    kitchen = workspace.panels(FRANKA_KITCHEN)  # the env's own views, across features
+    assert [(x.label, y.label) for x, y in kitchen] == [
+        ("kettle.x (m)", "kettle.y (m)"),
+        ("slide (m)", "hinge.y (rad)"),
+        ("light.x (workspace units)", "hinge.x (rad)"),
+    ]
     assert workspace.feature_slices(FETCH_REACH) == {"grip": slice(0, 3)}
 
 

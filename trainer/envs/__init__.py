@@ -18,8 +18,11 @@ from trainer.envs.fetch import (  # isort: skip  (after base, which it imports)
 
 from trainer.envs.fetch_obstacles import LAYOUTS as SCENES  # isort: skip  (after fetch)
 from trainer.envs.fetch_obstacles import scene_segment_steps, scene_start  # isort: skip
+from trainer.envs.kitchen import FRANKA_KITCHEN, FrankaKitchenEnv  # isort: skip
 
-ENV_SPECS: dict[str, EnvSpec] = {s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH)}
+ENV_SPECS: dict[str, EnvSpec] = {
+    s.name: s for s in (PLANAR, FETCH_REACH, FETCH_PUSH, FRANKA_KITCHEN)
+}
 # The env that commands and the service use when none is named (its shipped library is the
 # service's main default).
 DEFAULT_ENV = PLANAR.name
@@ -67,12 +70,14 @@ __all__ = [
     "EnvSpec",
     "FETCH_PUSH",
     "FETCH_REACH",
+    "FRANKA_KITCHEN",
     "Feature",
     "PLANAR",
     "SCENES",
     "BatchedPlanar",
     "FetchPushPrimitivesEnv",
     "FetchReachEnv",
+    "FrankaKitchenEnv",
     "PlanarEnv",
     "ShippedLibrary",
     "TaskReward",

@@ -91,6 +91,9 @@ class EnvSpec:
     eval_budget: Mapping[str, int] = field(default_factory=dict, hash=False)
     # The default library shipped for this env, if any.
     shipped_library: ShippedLibrary | None = None
+    # The 2-D views a picture of the workspace shows, as pairs of discriminator components
+    # ("kettle.x", "slide"); empty: the first feature's plane (a top and a side view if 3-D).
+    views: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         # Module-level singletons: their tables are read-only views, not shared mutable dicts.
