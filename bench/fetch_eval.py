@@ -97,6 +97,11 @@ def summarize(lines: list[dict]) -> dict:
     }
 
 
+def read_lines(files: list[str], marker: str) -> list[dict]:
+    """The JSON lines of earlier runs' outputs that contain ``marker`` (per-goal lines)."""
+    return [json.loads(x) for f in files for x in Path(f).read_text().splitlines() if marker in x]
+
+
 def _mean_or_none(xs: list[float | None]) -> float | None:
     got = [x for x in xs if x is not None]
     return round(statistics.mean(got), 3) if got else None
@@ -120,12 +125,7 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.summarize:
-        lines = [
-            json.loads(x)
-            for f in args.summarize
-            for x in Path(f).read_text().splitlines()
-            if '"normalized"' in x and '"bench"' not in x
-        ]
+        lines = [x for x in read_lines(args.summarize, '"normalized"') if "bench" not in x]
         print(json.dumps(summarize(lines)))
         return
     if not args.task or not args.libraries:

@@ -22,11 +22,10 @@ import json
 import logging
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 import torch
-from fetch_eval import mean_se
+from fetch_eval import mean_se, read_lines
 
 from trainer.envs.kitchen import COMPLETION_RADIUS, KITCHEN_TASKS
 from trainer.evaluate import TrajectoryCache, evaluate_task
@@ -108,12 +107,7 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.summarize:
-        lines = [
-            json.loads(x)
-            for f in args.summarize
-            for x in Path(f).read_text().splitlines()
-            if '"return_mean"' in x
-        ]
+        lines = read_lines(args.summarize, '"return_mean"')
         print(json.dumps(summarize(lines)))
         return
     if not args.libraries:

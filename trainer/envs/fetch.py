@@ -30,10 +30,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from trainer.envs.base import EnvSpec, Feature, ShippedLibrary, TaskReward
 from trainer.envs.batched import LockstepEnvs
+from trainer.envs.mujoco_state import MujocoStateMixin
 
 REACH_HORIZON = 50
 PUSH_HORIZON = 10
@@ -146,7 +146,7 @@ def _make_inner(gym_id: str) -> Any:
     return gym.make(gym_id).unwrapped
 
 
-class _FetchBase(gym.Env[np.ndarray, np.ndarray]):
+class _FetchBase(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
     spec_: EnvSpec
     metadata = {"render_modes": []}
 
@@ -163,35 +163,12 @@ class _FetchBase(gym.Env[np.ndarray, np.ndarray]):
     def _create_inner(self, inner_id: str) -> Any:
         return _make_inner(inner_id)
 
-    def get_state(self) -> tuple[np.ndarray, int, np.ndarray]:
-        """Everything a later ``set_state`` needs to continue from here exactly: MuJoCo's
-        integration state (positions, velocities, mocap targets, time...), the step count and
-        the last observation (Env Seq rolls candidates out from the current state)."""
-        inner = self.inner
-        what = inner._mujoco.mjtState.mjSTATE_INTEGRATION
-        state = np.empty(inner._mujoco.mj_stateSize(inner.model, what))
-        inner._mujoco.mj_getState(inner.model, inner.data, state, what)
-        return state, self._t, self._obs.copy()
-
-    def set_state(self, saved: tuple[np.ndarray, int, np.ndarray]) -> np.ndarray:
-        inner = self.inner
-        state, self._t, obs = saved
-        inner._mujoco.mj_setState(
-            inner.model, inner.data, state, inner._mujoco.mjtState.mjSTATE_INTEGRATION
-        )
-        inner._mujoco.mj_forward(inner.model, inner.data)
-        self._obs = obs.copy()
-        return self._obs.copy()
+    @property
+    def mj(self) -> tuple[Any, Any]:
+        return self.inner.model, self.inner.data
 
     def _observe(self) -> np.ndarray:
         raise NotImplementedError
-
-    def _reward(self, prev: np.ndarray, obs: np.ndarray) -> float:
-        if self.task is None:
-            return 0.0
-        s = self.spec_.disc_state(torch.as_tensor(prev)[None])
-        s_next = self.spec_.disc_state(torch.as_tensor(obs)[None])
-        return float(self.task(s, s_next)[0])
 
 
 class FetchReachEnv(_FetchBase):

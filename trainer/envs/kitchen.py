@@ -30,10 +30,10 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
-import torch
 
 from trainer.envs.base import EnvSpec, Feature, TaskReward
 from trainer.envs.batched import LockstepEnvs
+from trainer.envs.mujoco_state import MujocoStateMixin
 
 KITCHEN_HORIZON = 100
 SUBSTEPS = 20
@@ -160,7 +160,7 @@ def _make_kitchen_model() -> tuple[Any, np.ndarray]:
     return inner, np.array(inner.robot_env.init_qpos, dtype=np.float64)
 
 
-class FrankaKitchenEnv(gym.Env[np.ndarray, np.ndarray]):
+class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
     """FrankaKitchen-v1 under end-effector control (see the module docstring)."""
 
     spec_ = FRANKA_KITCHEN
@@ -209,22 +209,15 @@ class FrankaKitchenEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obs = self._observe()
         return self._obs.copy(), {}
 
-    def get_state(self) -> tuple[np.ndarray, int, np.ndarray]:
-        """Everything a later ``set_state`` needs to continue from here exactly: MuJoCo's
-        integration state plus the commanded point, the step count and the last observation."""
-        what = mujoco.mjtState.mjSTATE_INTEGRATION
-        state = np.empty(mujoco.mj_stateSize(self.model, what))
-        mujoco.mj_getState(self.model, self.data, state, what)
-        return np.concatenate([state, self._target]), self._t, self._obs.copy()
+    @property
+    def mj(self) -> tuple[Any, Any]:
+        return self.model, self.data
 
-    def set_state(self, saved: tuple[np.ndarray, int, np.ndarray]) -> np.ndarray:
-        state, self._t, obs = saved
-        self._target = state[-3:].copy()
-        what = mujoco.mjtState.mjSTATE_INTEGRATION
-        mujoco.mj_setState(self.model, self.data, state[:-3], what)
-        mujoco.mj_forward(self.model, self.data)
-        self._obs = obs.copy()
-        return self._obs.copy()
+    def _controller_state(self) -> np.ndarray:
+        return self._target.copy()  # the commanded point
+
+    def _restore_controller(self, saved: np.ndarray) -> None:
+        self._target = saved.copy()
 
     def _joint_targets(self, move: np.ndarray) -> np.ndarray:
         """Arm joint targets that move the hand by ``move`` (towards the commanded point) and keep
@@ -263,13 +256,6 @@ class FrankaKitchenEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obs = self._observe()
         self._t += 1
         return self._obs.copy(), self._reward(prev, self._obs), False, self._t >= self.horizon, {}
-
-    def _reward(self, prev: np.ndarray, obs: np.ndarray) -> float:
-        if self.task is None:
-            return 0.0
-        s = self.spec_.disc_state(torch.as_tensor(prev)[None])
-        s_next = self.spec_.disc_state(torch.as_tensor(obs)[None])
-        return float(self.task(s, s_next)[0])
 
 
 def register() -> None:
