@@ -1,7 +1,7 @@
 """Zero-shot table on Franka Kitchen: one JSON line per (library, task) + a summary line.
 
-    python bench/kitchen_eval.py runs/kitchen/cic-s0 runs/kitchen/cic-s1 runs/kitchen/cic-s2
-    python bench/kitchen_eval.py --tasks dev runs/kitchen/cic-s0 ...   # the dev tasks
+    python bench/kitchen_eval.py runs/kitchen/obj-s0 runs/kitchen/obj-s1 runs/kitchen/obj-s2
+    python bench/kitchen_eval.py --tasks dev runs/kitchen/obj-s0 ...   # the dev tasks
     python bench/kitchen_eval.py --summarize eval-s0.jsonl ...          # lines -> summary
 
 The evaluation tasks are the paper's four (``trainer.envs.kitchen.KITCHEN_TASKS``:

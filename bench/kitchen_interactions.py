@@ -1,6 +1,6 @@
 """Task-free diagnostic of a Kitchen library: of 200 random skills, how many move each object.
 
-    python bench/kitchen_interactions.py runs/kitchen/cic-s0 [...]
+    python bench/kitchen_interactions.py runs/kitchen/obj-s0 [...]
 
 One JSON line per library: per object, the skills whose rollout moves it by more than a
 threshold (kettle 5 cm, slide 2 cm, hinge 0.1 rad, light switch and microwave 0.1) at any point

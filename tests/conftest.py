@@ -6,7 +6,9 @@ import fcntl
 import os
 import tempfile
 from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -85,13 +87,22 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
+def train_tiny_mujoco(cfg: Any, out: Path, error_skills: int = 4) -> Path:
+    """``train_library(cfg, out)`` for a tiny MuJoCo run: writing a library measures its model's
+    error on fresh env rollouts of 32 skills (for the manifest; no test reads it), which on
+    MuJoCo is most of a tiny run. ``error_skills`` still run that path end to end."""
+    import trainer.train_library as train_library_module
+
+    with pytest.MonkeyPatch.context() as mp:
+        err = partial(train_library_module.rollout_error, n_skills=error_skills)
+        mp.setattr(train_library_module, "rollout_error", err)
+        return train_library_module.train_library(cfg, out)[0]
+
+
 @pytest.fixture(scope="session")
 def tiny_kitchen_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny-budget CIC library on Franka Kitchen (real MuJoCo, 48 env steps, with transitions
     and a dynamics model), built once per run for the trainer's and the service's tests."""
-    from functools import partial
-
-    import trainer.train_library as train_library_module
     from trainer.train_library import make_config
 
     cfg = make_config(
@@ -106,14 +117,9 @@ def tiny_kitchen_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
         log_every=5,
         dynamics_steps=20,
     )
-
-    def build(out: Path) -> Path:
-        with pytest.MonkeyPatch.context() as mp:  # the manifest's model error on 2 skills only
-            err = partial(train_library_module.rollout_error, n_skills=2)
-            mp.setattr(train_library_module, "rollout_error", err)
-            return train_library_module.train_library(cfg, out / "kitchen")[0]
-
-    return built_once(tmp_path_factory, "tiny-kitchen-cic", build)
+    return built_once(
+        tmp_path_factory, "tiny-kitchen-cic", lambda out: train_tiny_mujoco(cfg, out / "kitchen", 2)
+    )
 
 
 @pytest.fixture(scope="session")

@@ -5,18 +5,16 @@ imagining from the scene's block start; refused scenes are 422s naming the probl
 from __future__ import annotations
 
 from collections.abc import Iterator
-from functools import partial
 from pathlib import Path
 
 import httpx
 import pytest
 
-import trainer.train_library as train_library_module
-from tests.conftest import built_once
+from tests.conftest import built_once, train_tiny_mujoco
 from tests.jobs.support import wait_terminal
 from tests.service.support import LiveServer, live_server, migrated
 from trainer.envs import SCENES, scene_start
-from trainer.train_library import make_config, train_library
+from trainer.train_library import make_config
 
 TINY_PUSH = dict(
     n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10, dynamics_steps=20
@@ -29,10 +27,7 @@ def push_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
         cfg = make_config(
             "cic", "fetch_push", steps=24, learning_starts=8, updates_per_iter=2.0, **TINY_PUSH
         )
-        with pytest.MonkeyPatch.context() as mp:  # the manifest's model error on 4 skills only
-            err = partial(train_library_module.rollout_error, n_skills=4)
-            mp.setattr(train_library_module, "rollout_error", err)
-            return train_library(cfg, out / "push")[0]
+        return train_tiny_mujoco(cfg, out / "push")
 
     return built_once(tmp_path_factory, "tiny-push-cic", build)
 

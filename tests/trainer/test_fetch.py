@@ -7,7 +7,6 @@ are benchmarks (bench/fetch_eval.py, docs/benchmarks.md).
 
 from __future__ import annotations
 
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +15,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-import trainer.train_library as train_library_module
+from tests.conftest import train_tiny_mujoco
 from trainer.envs import (
     FETCH_PUSH,
     FETCH_REACH,
@@ -30,7 +29,7 @@ from trainer.library import load_library
 from trainer.matching import Matching, sampling_config, select_for_task
 from trainer.rollout import episode_returns, rollout_skills
 from trainer.spec import compile_task, parse_task
-from trainer.train_library import make_config, recommended_matching, train_library
+from trainer.train_library import make_config, recommended_matching
 
 from .conftest import TINY_EVAL
 
@@ -131,10 +130,6 @@ def test_lockstep_envs_step_in_parallel_and_return_to_the_pool() -> None:
 @pytest.fixture(scope="module")
 def fetch_libraries(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("fetch-libs")
-    # Writing a library measures its model's error on fresh env rollouts of 32 skills (for the
-    # manifest; no test here reads it): on MuJoCo that was most of this fixture. 4 skills still
-    # run that path end to end.
-    rollout_error = partial(train_library_module.rollout_error, n_skills=4)
     runs = {
         "reach-cic": make_config("cic", "fetch_reach", steps=240, learning_starts=64, **TINY_FETCH),
         "reach-dads": make_config(
@@ -147,9 +142,7 @@ def fetch_libraries(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
             "dads", "fetch_push", steps=24, learning_starts=8, updates_per_iter=2.0, **TINY_FETCH
         ),
     }
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train_library_module, "rollout_error", rollout_error)
-        return {name: train_library(cfg, out / name)[0] for name, cfg in runs.items()}
+    return {name: train_tiny_mujoco(cfg, out / name) for name, cfg in runs.items()}
 
 
 @pytest.mark.parametrize(

@@ -37,21 +37,21 @@ from trainer.envs.mujoco_state import MujocoStateMixin
 
 KITCHEN_HORIZON = 100
 SUBSTEPS = 20
-EE_STEP = 0.03  # metres per env step at full action (0.75 m/s)
+# Metres per env step commanded at full action; the damped joints reach about 1.1 cm per step
+# (docs/decisions.md, "Franka Kitchen").
+EE_STEP = 0.03
 _DAMPING = 0.05  # damped least squares: bounded joint moves near singular poses
 _NULL_GAIN = 0.1  # null-space pull towards the start posture, per step
 _ORIENT_GAIN = 0.5
 _MAX_LEAD = 3 * EE_STEP  # the commanded point leads the hand by at most this much
 FINGER_OPEN = 0.04
-# FrankaKitchen-v1's task goals (its OBS_ELEMENT_GOALS) and completion radius (BONUS_THRESH).
+# FrankaKitchen-v1's goals for the four tasks' objects (its OBS_ELEMENT_GOALS) and its completion
+# radius (BONUS_THRESH).
 TASK_GOALS = {
     "kettle": (-0.23, 0.75, 1.62),
     "slide": (0.37,),
     "hinge": (0.0, 1.45),
     "light": (-0.69, -0.05),
-    "microwave": (-0.75,),
-    "bottom_burner": (-0.88, -0.01),
-    "top_burner": (-0.92, -0.01),
 }
 COMPLETION_RADIUS = 0.3
 
@@ -190,8 +190,10 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _observe(self) -> np.ndarray:
         qpos = self.data.qpos
-        parts = [self._ee(), qpos[7:9], qpos[:7]]
-        parts += [qpos[_QPOS[f.name]] for f in self.spec_.features[3:]]
+        robot = {"ee": self._ee(), "fingers": qpos[7:9], "arm": qpos[:7]}
+        parts = [
+            robot[f.name] if f.name in robot else qpos[_QPOS[f.name]] for f in self.spec_.features
+        ]
         return np.concatenate(parts).astype(np.float32)
 
     def reset(
