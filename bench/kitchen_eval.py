@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 import torch
+from fetch_eval import METHODS as FETCH_METHODS
 from fetch_eval import mean_se, read_lines
 
 from trainer.envs.kitchen import COMPLETION_RADIUS, KITCHEN_TASKS
@@ -32,18 +33,8 @@ from trainer.evaluate import TrajectoryCache, evaluate_task
 from trainer.library import load_library
 from trainer.spec import compile_task, parse_task
 
-METHODS = (
-    "default",
-    "irm_cem",
-    "irm_gd",
-    "imagined",
-    "epic+imagined",
-    "env_rollout",
-    "env_cem",
-    "grid",
-    "relabel",
-    "random",
-)
+# Fetch's columns without random search (CEM and GD are the paper's Kitchen rows).
+METHODS = tuple(m for m in FETCH_METHODS if m != "irm_random")
 ZERO_SAMPLE = ("default", "irm_cem", "irm_gd", "imagined", "epic+imagined", "relabel")
 
 
