@@ -82,10 +82,18 @@ class Settings(BaseSettings):
     # Build (or load) a version's recommended matching context right after it is registered
     # and at start-up, in the background, so that its first /select does not wait for it.
     warm_contexts: bool = True
+    # Where matching contexts (derived data, keyed by library digest and sampling, checksummed)
+    # are stored; default: beside the artifacts. Replicas may share one directory.
+    context_dir: Path | None = None
     log_level: str = "INFO"
     # A running job whose worker has not heartbeated for this long is re-queued (or failed
     # when no attempts are left). Workers heartbeat six times per lease.
     lease_seconds: float = Field(default=30.0, gt=0.0, le=3600.0)
+
+    @field_validator("context_dir", mode="before")
+    @classmethod
+    def _empty_is_default(cls, value: object) -> object:
+        return None if value == "" else value
 
     @field_validator("tokens", mode="before")
     @classmethod

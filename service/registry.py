@@ -19,7 +19,7 @@ from typing import Any
 
 from sqlalchemy import Select, func, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, contains_eager
 
 from service.artifacts import ArtifactStore, StoredArtifact, check_stored_library
 from service.db.base import to_read
@@ -149,8 +149,30 @@ def get_alias(session: Session, lib: Library, alias: str) -> Alias:
 
 
 def resolve(session: Session, ref: str | Ref) -> LibraryVersion:
-    """The one immutable version a reference names."""
+    """The one immutable version a reference names, its library loaded with it.
+
+    One query on every /select; only a reference that names nothing takes the step-by-step
+    path, which says which part is missing."""
     r = parse_ref(ref) if isinstance(ref, str) else ref
+    q = (
+        select(LibraryVersion)
+        .join(Library, LibraryVersion.library_id == Library.id)
+        .where(Library.name == r.name)
+        .options(contains_eager(LibraryVersion.library))
+    )
+    if r.version is not None:
+        q = q.where(LibraryVersion.version == r.version)
+    elif r.alias is None or r.alias == LATEST:
+        q = q.order_by(*VERSIONS_NEWEST_FIRST.order()).limit(1)
+    else:
+        q = q.join(Alias, Alias.version_id == LibraryVersion.id).where(
+            Alias.library_id == Library.id, Alias.name == r.alias
+        )
+    found = session.scalar(q)
+    return found if found is not None else _resolve_stepwise(session, r)
+
+
+def _resolve_stepwise(session: Session, r: Ref) -> LibraryVersion:
     lib = get_library(session, r.name)
     if r.version is not None:
         return get_version(session, lib, r.version)

@@ -123,8 +123,9 @@ class ServiceState:
 
     @property
     def context_root(self) -> Path:
-        """Where matching contexts are stored (trainer.context_store): beside the artifacts."""
-        return self.store.root / CONTEXTS_DIR
+        """Where matching contexts are stored (trainer.context_store): the configured
+        directory, else beside the artifacts."""
+        return self.settings.context_dir or self.store.root / CONTEXTS_DIR
 
     def close(self) -> None:
         self.engine.dispose()

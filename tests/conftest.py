@@ -17,6 +17,10 @@ from tests.s3_support import S3Server, moto_server
 PG_ENV = "SKILLMATCH_TEST_PG_URL"
 # The local CLI keeps matching contexts under ~/.cache by default: not the tests' to fill.
 os.environ.setdefault("SKILLMATCH_CONTEXT_CACHE", tempfile.mkdtemp(prefix="skillmatch-contexts-"))
+# The servers' matching contexts, shared by every server this test process starts (as replicas
+# may share one): a context is a pure function of (digest, sampling), so only the first server
+# to select on a library builds it. tests/service/test_contexts.py checks the default place.
+os.environ.setdefault("SKILLMATCH_CONTEXT_DIR", tempfile.mkdtemp(prefix="skillmatch-served-"))
 # One intra-op thread in the test process and in every CLI, server and worker it starts (the
 # servers already ask for one): a test process and its server share two cores, and torch ops
 # split over threads that wait on each other slow down severalfold when a core is taken

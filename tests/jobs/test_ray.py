@@ -41,15 +41,18 @@ def ray_cluster() -> Iterator[LocalRayCluster]:
         cluster.stop()
 
 
-@pytest.fixture()
+@pytest.fixture(scope="module")
 def deployment(
-    ray_cluster: LocalRayCluster, databases: Databases, tiny_library_path: Path, tmp_path: Path
+    ray_cluster: LocalRayCluster,
+    databases: Databases,
+    tiny_library_path: Path,
+    tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[tuple[LiveServer, Process]]:
-    """A server without a worker, and one ``skillmatch worker`` that runs jobs on Ray."""
+    """A server without a worker, and one ``skillmatch worker`` that runs jobs on Ray; shared
+    by the tests (each uses its own libraries and waits for its jobs to end)."""
     url = migrated(databases.new("sqlite", "ray"))
-    with live_server(
-        tmp_path / "data", url, tiny_library_path, SKILLMATCH_WORKER="false"
-    ) as server:
+    data = tmp_path_factory.mktemp("ray") / "data"
+    with live_server(data, url, tiny_library_path, SKILLMATCH_WORKER="false") as server:
         worker = start_worker(
             server.data_dir,
             url,

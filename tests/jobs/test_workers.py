@@ -115,7 +115,11 @@ def test_two_workers_twenty_jobs_each_once(cluster) -> None:  # noqa: ANN001
         # Without the matching context each registration builds (seconds a job, more than its
         # training): the other tests here keep it.
         quick = {"SKILLMATCH_WARM_CONTEXTS": "false"}
-        workers += [start_worker(data, url, "a", **quick), start_worker(data, url, "b", **quick)]
+        # Nobody is killed here: a long lease, so that a busy machine stalling a worker for a
+        # few seconds (measured: 4 s) does not hand its job to the other.
+        workers += [
+            start_worker(data, url, name, lease_seconds=30.0, **quick) for name in ("a", "b")
+        ]
         jobs = [wait_terminal(c, j, 240) for j in ids]
         assert [j["status"] for j in jobs] == ["succeeded"] * 20, jobs
         assert all(j["attempt"] == 1 for j in jobs)  # nobody's lease was taken over

@@ -28,7 +28,7 @@ def warm(
 ) -> Iterator[LiveServer]:
     with fresh_live_server(
         "contexts", "sqlite", databases, library_path, tmp_path_factory,
-        SKILLMATCH_WARM_CONTEXTS="true",
+        SKILLMATCH_WARM_CONTEXTS="true", SKILLMATCH_CONTEXT_DIR="",  # the default place
     ) as s:  # fmt: skip
         yield s
 

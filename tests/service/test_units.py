@@ -125,6 +125,10 @@ def test_settings_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> N
     assert s.resolved_artifact_dir == (tmp_path / "store").resolve()
     monkeypatch.delenv("SKILLMATCH_TOKENS")
     assert Settings().auth_enabled is False
+    monkeypatch.setenv("SKILLMATCH_CONTEXT_DIR", "")  # empty: the default, beside the artifacts
+    assert Settings().context_dir is None
+    monkeypatch.setenv("SKILLMATCH_CONTEXT_DIR", str(tmp_path / "ctx"))
+    assert Settings().context_dir == tmp_path / "ctx"
 
 
 def test_token_compare() -> None:

@@ -339,7 +339,8 @@ def test_concurrent_epic_selections_search_as_one(library_path: Path) -> None:
 @HANG_GUARD
 def test_idle_keys_are_forgotten() -> None:
     """A key per budget or step count must not pile up in a long-running server."""
-    hub = Hub(window_s=30.0, max_batch=64)
+    # Three keys: no batch ever holds every session, so each closes on the (short) window.
+    hub = Hub(window_s=0.05, max_batch=64)
     out = run_together(hub, 6, lambda i: coalesce(("k", i % 3), doubled, i))
     assert out == [2 * i for i in range(6)]
     assert hub._coalescers == {}

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 import torch
 
@@ -160,6 +159,7 @@ class FetchPushObstaclesEnv(FetchPushPrimitivesEnv):
 def _walled_push(walls: tuple[Wall, ...]) -> Any:
     """gymnasium-robotics' FetchPush-v4 whose model is its own XML with ``walls`` added
     (static boxes that collide with the block and the gripper)."""
+    import mujoco
     from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
 
     _make_inner("FetchPush-v4")  # registers gymnasium-robotics quietly

@@ -28,7 +28,6 @@ import io
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 
 from trainer.envs.base import EnvSpec, Feature, TaskReward
@@ -167,6 +166,9 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": []}
 
     def __init__(self, task: TaskReward | None = None, horizon: int = KITCHEN_HORIZON) -> None:
+        import mujoco  # here: a process without MuJoCo envs (a planar server) never loads it
+
+        self._mujoco = mujoco
         self.inner, self.start_qpos = _make_kitchen_model()
         self.model, self.data = self.inner.model, self.inner.data
         self.task = task
@@ -200,11 +202,11 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        mujoco.mj_resetData(self.model, self.data)
+        self._mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.start_qpos
         self.data.qvel[:] = 0.0
         self.data.ctrl[:] = self.start_qpos[: self.model.nu]
-        mujoco.mj_forward(self.model, self.data)
+        self._mujoco.mj_forward(self.model, self.data)
         self._home_rot = self.data.site_xmat[self._site].reshape(3, 3).copy()
         self._target = self._ee()
         self._t = 0
@@ -225,7 +227,7 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         """Arm joint targets that move the hand by ``move`` (towards the commanded point) and keep
         its start orientation."""
         m, d = self.model, self.data
-        mujoco.mj_jacSite(m, d, self._jac_pos, self._jac_rot, self._site)
+        self._mujoco.mj_jacSite(m, d, self._jac_pos, self._jac_rot, self._site)
         jac = np.vstack([self._jac_pos[:, :7], self._jac_rot[:, :7]])
         rot = d.site_xmat[self._site].reshape(3, 3)
         # Axis-angle error from the current to the start orientation (small-angle form).
@@ -250,11 +252,11 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         ctrl[:7] = self._joint_targets(self._target - ee)
         ctrl[7:] = FINGER_OPEN if a[3] > 0 else 0.0
         self.data.ctrl[:] = np.clip(ctrl, self._ctrl_low, self._ctrl_high)
-        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+        self._mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         # mj_step leaves positions one integration ahead of the derived quantities (the hand's
         # site): recompute them, so the observation is the state's and a restored state steps
         # exactly as the original.
-        mujoco.mj_forward(self.model, self.data)
+        self._mujoco.mj_forward(self.model, self.data)
         self._obs = self._observe()
         self._t += 1
         return self._obs.copy(), self._reward(prev, self._obs), False, self._t >= self.horizon, {}

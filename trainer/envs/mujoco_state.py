@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import mujoco
 import numpy as np
 import torch
 
@@ -39,6 +38,8 @@ class MujocoStateMixin:
         """Everything a later ``set_state`` needs to continue from here exactly: MuJoCo's
         integration state (positions, velocities, controls, mocap targets, time...) and the
         controller's memory, the step count and the last observation."""
+        import mujoco  # here, not at the top: a process without MuJoCo envs never loads it
+
         model, data = self.mj
         what = mujoco.mjtState.mjSTATE_INTEGRATION
         state = np.empty(mujoco.mj_stateSize(model, what))
@@ -46,6 +47,8 @@ class MujocoStateMixin:
         return np.concatenate([state, self._controller_state()]), self._t, self._obs.copy()
 
     def set_state(self, saved: SavedState) -> np.ndarray:
+        import mujoco
+
         model, data = self.mj
         state, self._t, obs = saved
         what = mujoco.mjtState.mjSTATE_INTEGRATION
