@@ -1,0 +1,90 @@
+"""Can the Kitchen env's hand do the paper's tasks at all? Scripted hand paths, no learning.
+
+    python bench/kitchen_reach.py
+
+Each path is a list of (point, steps): the hand is steered at the point (full speed, clipped)
+for that many steps, gripper closed. Paths were written from the object sites' positions in
+the model, not from any library or evaluation. One JSON line: per path, the task it aims at,
+the step at which that task is first solved (its FrankaKitchen goal within tolerance; null if
+never), the largest movement of the object and where the hand ended. It says what a skill of
+``KITCHEN_HORIZON`` steps could reach, and why a library may have no skill for a task
+(docs/decisions.md, "Franka Kitchen").
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from trainer.envs.kitchen import (
+    EE_STEP,
+    FRANKA_KITCHEN,
+    KITCHEN_HORIZON,
+    KITCHEN_TASKS,
+    FrankaKitchenEnv,
+)
+
+Path = list[tuple[tuple[float, float, float], int]]
+
+PATHS: dict[str, tuple[str, Path]] = {
+    # in front of the light switch at its height, then sweep left across it
+    "light_sweep": ("light_switch", [((-0.25, 0.55, 2.26), 50), ((-0.25, 0.66, 2.26), 20),
+                                     ((-0.7, 0.66, 2.26), 60)]),
+    "light_sweep_low": ("light_switch", [((-0.25, 0.55, 2.22), 50), ((-0.25, 0.64, 2.22), 20),
+                                         ((-0.7, 0.64, 2.22), 60)]),
+    # to the right door's handle, then pull back and right
+    "hinge_pull": ("hinge_cabinet", [((-0.45, 0.45, 2.6), 60), ((-0.53, 0.55, 2.6), 30),
+                                     ((-0.53, 0.58, 2.6), 10), ((-0.35, 0.35, 2.6), 60),
+                                     ((-0.1, 0.3, 2.6), 60)]),
+    # behind the door's edge, then sweep it open from inside
+    "hinge_sweep": ("hinge_cabinet", [((-0.45, 0.45, 2.6), 60), ((-0.40, 0.62, 2.6), 30),
+                                      ((-0.40, 0.70, 2.6), 20), ((-0.15, 0.70, 2.6), 40),
+                                      ((0.0, 0.5, 2.6), 40)]),
+    # to the slide door's handle, then right
+    "slide_push": ("slide_cabinet", [((-0.2, 0.5, 2.6), 50), ((-0.15, 0.6, 2.6), 20),
+                                     ((0.3, 0.6, 2.6), 60)]),
+}  # fmt: skip
+
+
+def solved(task: str, obs: np.ndarray) -> bool:
+    goal = KITCHEN_TASKS[task]["goal"]
+    f = FRANKA_KITCHEN.feature(goal["feature"])
+    return bool(
+        np.linalg.norm(obs[f.start : f.stop] - np.array(goal["target"])) <= goal["tolerance"]
+    )
+
+
+def follow(task: str, path: Path) -> dict:
+    goal_feature = FRANKA_KITCHEN.feature(KITCHEN_TASKS[task]["goal"]["feature"])
+    env = FrankaKitchenEnv(horizon=sum(n for _, n in path))
+    obs, _ = env.reset(seed=0)
+    start = obs[goal_feature.start : goal_feature.stop].copy()
+    first, moved, t = None, 0.0, 0
+    for point, steps in path:
+        for _ in range(steps):
+            action = np.zeros(4)
+            action[:3] = np.clip((np.array(point) - env._ee()) / EE_STEP, -1.0, 1.0)
+            action[3] = -1.0
+            obs, *_ = env.step(action)
+            t += 1
+            now = obs[goal_feature.start : goal_feature.stop]
+            moved = max(moved, float(np.linalg.norm(now - start)))
+            if first is None and solved(task, obs):
+                first = t
+    return {
+        "task": task,
+        "steps": t,
+        "solved_at_step": first,
+        "object_moved": round(moved, 3),
+        "hand_end": [round(float(x), 3) for x in env._ee()],
+    }
+
+
+def main() -> None:
+    out = {name: follow(task, path) for name, (task, path) in PATHS.items()}
+    print(json.dumps({"bench": "kitchen_reach", "horizon": KITCHEN_HORIZON, "paths": out}))
+
+
+if __name__ == "__main__":
+    main()
