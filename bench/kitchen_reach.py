@@ -24,6 +24,7 @@ from trainer.envs.kitchen import (
     KITCHEN_TASKS,
     FrankaKitchenEnv,
 )
+from trainer.spec import compile_task, parse_task
 
 Path = list[tuple[tuple[float, float, float], int]]
 
@@ -47,37 +48,33 @@ PATHS: dict[str, tuple[str, Path]] = {
 }  # fmt: skip
 
 
-def solved(task: str, obs: np.ndarray) -> bool:
-    goal = KITCHEN_TASKS[task]["goal"]
-    f = FRANKA_KITCHEN.feature(goal["feature"])
-    return bool(
-        np.linalg.norm(obs[f.start : f.stop] - np.array(goal["target"])) <= goal["tolerance"]
-    )
-
-
 def follow(task: str, path: Path) -> dict:
-    goal_feature = FRANKA_KITCHEN.feature(KITCHEN_TASKS[task]["goal"]["feature"])
-    env = FrankaKitchenEnv(horizon=sum(n for _, n in path))
+    """Steer the hand along ``path`` in an env scoring ``task`` by its own spec (sparse: the
+    reward is positive exactly while the task is done)."""
+    spec = KITCHEN_TASKS[task]
+    reward = compile_task(parse_task(spec), FRANKA_KITCHEN.matching_schema).segments[0].reward
+    obj, ee = FRANKA_KITCHEN.feature(spec["goal"]["feature"]), FRANKA_KITCHEN.feature("ee")
+    env = FrankaKitchenEnv(task=reward, horizon=sum(n for _, n in path))
     obs, _ = env.reset(seed=0)
-    start = obs[goal_feature.start : goal_feature.stop].copy()
+    start = obs[obj.start : obj.stop].copy()
     first, moved, t = None, 0.0, 0
     for point, steps in path:
         for _ in range(steps):
+            hand = obs[ee.start : ee.stop]
             action = np.zeros(4)
-            action[:3] = np.clip((np.array(point) - env._ee()) / EE_STEP, -1.0, 1.0)
+            action[:3] = np.clip((np.array(point) - hand) / EE_STEP, -1.0, 1.0)
             action[3] = -1.0
-            obs, *_ = env.step(action)
+            obs, r, *_ = env.step(action)
             t += 1
-            now = obs[goal_feature.start : goal_feature.stop]
-            moved = max(moved, float(np.linalg.norm(now - start)))
-            if first is None and solved(task, obs):
+            moved = max(moved, float(np.linalg.norm(obs[obj.start : obj.stop] - start)))
+            if first is None and r > 0:
                 first = t
     return {
         "task": task,
         "steps": t,
         "solved_at_step": first,
         "object_moved": round(moved, 3),
-        "hand_end": [round(float(x), 3) for x in env._ee()],
+        "hand_end": [round(float(x), 3) for x in obs[ee.start : ee.stop]],
     }
 
 
