@@ -28,6 +28,24 @@ from trainer.spec import compile_task, parse_task
 
 Path = list[tuple[tuple[float, float, float], int]]
 
+# The right hinged door turns about a vertical axis at its right edge (the model's
+# right_hinge_cabinet joint anchor, x -0.224, y 0.71); opening swings its handle toward the robot.
+HINGE_AXIS = (-0.224, 0.71)
+
+
+def door_arc(hand: tuple[float, float, float], turn: float, points: int, steps: int) -> Path:
+    """Points that carry ``hand`` around the door's axis by ``turn`` radians."""
+    ax, ay = HINGE_AXIS
+    rx, ry = hand[0] - ax, hand[1] - ay
+    return [
+        (
+            (ax + np.cos(a) * rx - np.sin(a) * ry, ay + np.sin(a) * rx + np.cos(a) * ry, hand[2]),
+            steps,
+        )
+        for a in np.linspace(0.0, turn, points)
+    ]
+
+
 PATHS: dict[str, tuple[str, Path]] = {
     # in front of the light switch at its height, then sweep left across it
     "light_sweep": ("light_switch", [((-0.25, 0.55, 2.26), 50), ((-0.25, 0.66, 2.26), 20),
@@ -38,6 +56,11 @@ PATHS: dict[str, tuple[str, Path]] = {
     "hinge_pull": ("hinge_cabinet", [((-0.45, 0.45, 2.6), 60), ((-0.53, 0.55, 2.6), 30),
                                      ((-0.53, 0.58, 2.6), 10), ((-0.35, 0.35, 2.6), 60),
                                      ((-0.1, 0.3, 2.6), 60)]),
+    # left of the right door's handle, into the gap between handle and door, hook it from
+    # behind, then carry it round the door's axis
+    "hinge_hook": ("hinge_cabinet", [((-0.62, 0.50, 2.6), 35), ((-0.62, 0.63, 2.6), 8),
+                                     ((-0.55, 0.63, 2.6), 6)]
+                   + door_arc((-0.55, 0.63, 2.6), 1.8, 15, 3)),
     # behind the door's edge, then sweep it open from inside
     "hinge_sweep": ("hinge_cabinet", [((-0.45, 0.45, 2.6), 60), ((-0.40, 0.62, 2.6), 30),
                                       ((-0.40, 0.70, 2.6), 20), ((-0.15, 0.70, 2.6), 40),

@@ -105,9 +105,15 @@ class SkillObjective(Protocol):
         ...
 
     def rl_reward(
-        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+        self,
+        s: torch.Tensor,
+        s_next: torch.Tensor,
+        z: torch.Tensor,
+        gen: torch.Generator,
+        obs_next: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Intrinsic RL reward per transition, and the reward terms to log."""
+        """Intrinsic RL reward per transition, and the reward terms to log; ``obs_next`` is the
+        full next observation (for an exploration term over features the discriminator lacks)."""
         ...
 
 
@@ -223,7 +229,9 @@ def run_pretraining(
                 terms = objective.update(pair_s, pair_next, b_z)
 
                 with torch.no_grad():
-                    reward, reward_terms = objective.rl_reward(pair_s, pair_next, b_z, gen)
+                    reward, reward_terms = objective.rl_reward(
+                        pair_s, pair_next, b_z, gen, obs_next=b_next
+                    )
                     noise = (torch.randn(b_act.shape, generator=gen) * cfg.target_noise).clamp(
                         -cfg.target_noise_clip, cfg.target_noise_clip
                     )

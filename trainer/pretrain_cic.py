@@ -1,7 +1,9 @@
 """CIC pretraining (Laskin et al. 2022): the contrastive discriminator and its RL reward.
 
 RL reward = kNN particle entropy (APT) of the reached state + the discriminator's
-positive logit. Without the logit term every skill ends in the same place and the
+positive logit. The entropy is over the discriminator's input, or, where the env names
+exploration groups, one term per group of the full observation (Kitchen: the hand and each
+object apart). Without the logit term every skill ends in the same place and the
 discriminator stays at chance (measured), so both weights default to 1. The TD3 loop
 itself is ``trainer.pretrain.run_pretraining``.
 """
@@ -10,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 
@@ -20,6 +22,7 @@ from trainer.agents.cic_discriminator import (
     DiscriminatorShape,
     check_disc_inputs,
 )
+from trainer.agents.nets import BoxNormalizer
 from trainer.envs import EnvSpec
 from trainer.pretrain import (
     PairMode,
@@ -33,6 +36,7 @@ from trainer.pretrain import (
 __all__ = [
     "CICConfig",
     "CICObjective",
+    "GroupedAPT",
     "PairMode",
     "PretrainResult",
     "ProgressFn",
@@ -43,6 +47,7 @@ __all__ = [
 
 
 LogitReward = Literal["positive", "contrastive"]
+AptOver = Literal["groups", "disc"]
 
 
 @dataclass
@@ -58,12 +63,19 @@ class CICConfig(PretrainConfig):
     logit_reward: LogitReward = "positive"
     # What the discriminator sees: the pair (s, s'), or only the state reached s'.
     disc_inputs: DiscInputs = "pair"
+    # What the entropy term is over: "groups", the env's exploration groups where it names any
+    # (EnvSpec.explore_groups), else the discriminator's input; "disc", always the latter.
+    apt_over: AptOver = "groups"
 
     algo = "cic"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_disc_inputs(self.disc_inputs)  # before any env is built (a 422 for jobs)
+        if self.apt_over not in get_args(AptOver):
+            raise ValueError(
+                f"unknown apt_over {self.apt_over!r}; valid: {', '.join(get_args(AptOver))}"
+            )
 
 
 class RunningMean:
@@ -77,11 +89,43 @@ class RunningMean:
         return self.mean
 
 
-def apt_reward(x: torch.Tensor, k: int, scale: RunningMean) -> torch.Tensor:
-    """Particle-entropy reward: log(1 + mean distance to the k nearest states in the batch)."""
+def apt_reward(x: torch.Tensor, k: int, scale: RunningMean, floor: float = 1e-8) -> torch.Tensor:
+    """Particle-entropy reward: log(1 + mean distance to the k nearest states in the batch),
+    over the running mean of that distance (at least ``floor``)."""
     d = torch.cdist(x, x)
     knn = d.topk(k + 1, dim=1, largest=False).values[:, 1:].mean(dim=1)
-    return torch.log1p(knn / max(scale.update(float(knn.mean())), 1e-8))
+    return torch.log1p(knn / max(scale.update(float(knn.mean())), floor))
+
+
+# The smallest distance scale of one exploration group, in its box's [-1, 1] units: an object
+# that never moves has a running kNN distance near 0, and its first small motion (0.5% of its
+# range) then earns log(2) rather than an unbounded reward.
+GROUP_SCALE_FLOOR = 0.01
+
+
+class GroupedAPT:
+    """One particle-entropy term per feature group of the full observation, each over its own
+    box and its own running scale, summed (``EnvSpec.explore_groups``)."""
+
+    def __init__(self, spec: EnvSpec, k: int) -> None:
+        low, high = spec.obs_bounds()
+        self.k = k
+        self.index: list[torch.Tensor] = []
+        self.normalizers: list[BoxNormalizer] = []
+        for group in spec.explore_groups:
+            idx = torch.cat(
+                [torch.arange(spec.feature(n).start, spec.feature(n).stop) for n in group]
+            )
+            self.index.append(idx)
+            self.normalizers.append(BoxNormalizer(low[idx], high[idx]))
+        self.scales = [RunningMean() for _ in spec.explore_groups]
+
+    def __call__(self, obs_next: torch.Tensor) -> torch.Tensor:
+        terms = [
+            apt_reward(norm(obs_next[:, idx]), self.k, scale, GROUP_SCALE_FLOOR)
+            for idx, norm, scale in zip(self.index, self.normalizers, self.scales, strict=True)
+        ]
+        return torch.stack(terms).sum(dim=0)
 
 
 class CICObjective:
@@ -104,6 +148,8 @@ class CICObjective:
         )
         self.opt = torch.optim.Adam(self.module.parameters(), lr=cfg.disc_lr)
         self.apt_scale = RunningMean()
+        grouped = cfg.apt_over == "groups" and bool(spec.explore_groups)
+        self.grouped_apt = GroupedAPT(spec, cfg.knn_k) if grouped else None
 
     def update(self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor) -> dict[str, float]:
         loss, acc = self.module.contrastive_loss(s, s_next, z)
@@ -114,13 +160,21 @@ class CICObjective:
 
     @torch.no_grad()
     def rl_reward(
-        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+        self,
+        s: torch.Tensor,
+        s_next: torch.Tensor,
+        z: torch.Tensor,
+        gen: torch.Generator,
+        obs_next: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        r_apt = (
-            apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
-            if self.cfg.apt_weight
-            else torch.zeros(s.shape[0])
-        )
+        if not self.cfg.apt_weight:
+            r_apt = torch.zeros(s.shape[0])
+        elif self.grouped_apt is not None:
+            if obs_next is None:
+                raise ValueError("this env's exploration groups need the full next observation")
+            r_apt = self.grouped_apt(obs_next)
+        else:
+            r_apt = apt_reward(self.module.normalize_state(s_next), self.cfg.knn_k, self.apt_scale)
         if self.cfg.logit_reward == "contrastive":
             logits = self.module.contrastive_logits(s, s_next, z)
             r_logit = logits.diagonal() - torch.logsumexp(logits, dim=1) + math.log(len(logits))

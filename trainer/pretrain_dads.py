@@ -47,7 +47,12 @@ class DADSObjective:
         return {f"dyn_{k}": float(v) for k, v in metrics.items()}
 
     def rl_reward(
-        self, s: torch.Tensor, s_next: torch.Tensor, z: torch.Tensor, gen: torch.Generator
+        self,
+        s: torch.Tensor,
+        s_next: torch.Tensor,
+        z: torch.Tensor,
+        gen: torch.Generator,
+        obs_next: torch.Tensor | None = None,  # DADS has no exploration term
     ) -> tuple[torch.Tensor, dict[str, float]]:
         r = self.module.rl_reward(s, s_next, z, gen, self.cfg.n_prior)
         return r, {"reward_dads": float(r.mean())}

@@ -104,6 +104,11 @@ class PretrainHyperparameters(RequestModel):
     disc_inputs: Literal["pair", "next"] | None = Field(
         default=None, description="what the CIC discriminator sees: (s, s') or only s'"
     )
+    apt_over: Literal["groups", "disc"] | None = Field(
+        default=None,
+        description="what CIC's entropy term is over: the env's exploration groups "
+        "(Kitchen: the hand and each object) or the discriminator's input",
+    )
     updates_per_iter: float | None = Field(
         default=None, gt=0.0, le=64.0, description="gradient updates per iteration of the envs"
     )
@@ -229,6 +234,7 @@ class PretrainParams(RequestModel):
                     "logit_weight",
                     "logit_reward",
                     "disc_inputs",
+                    "apt_over",
                 )
                 if getattr(hp, k) is not None or k in (self.grid or {})
             )

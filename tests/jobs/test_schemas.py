@@ -88,6 +88,17 @@ def test_dads_pretrain_jobs_reject_cic_only_hyperparameters() -> None:
         {"kind": "pretrain", "params": {"hyperparameters": {"disc_inputs": "next"}}}
     )
     assert cic.params.config().disc_inputs == "next"
+    flat = ta.validate_python(
+        {
+            "kind": "pretrain",
+            "params": {"env": "franka_kitchen", "hyperparameters": {"apt_over": "disc"}},
+        }
+    )
+    assert flat.params.config().apt_over == "disc"
+    with pytest.raises(ValidationError, match="apt_over"):
+        ta.validate_python(
+            {"kind": "pretrain", "params": {"hyperparameters": {"apt_over": "hands"}}}
+        )
 
 
 def test_pretrain_jobs_resolve_the_envs_defaults() -> None:

@@ -23,8 +23,8 @@ from .conftest import TINY_EVAL
 
 ROOT = Path(__file__).resolve().parents[2]
 # Toward the kettle's back edge and down: the hand pushes the kettle back towards its goal
-# burner (measured: +0.35 m in y in 100 steps).
-PUSH_KETTLE = np.array([0.5, 1.0, -0.5, 1.0], dtype=np.float32)
+# burner (measured: +0.28 m in y in 100 steps, ending 0.12 m from its goal).
+PUSH_KETTLE = np.array([0.5, 1.0, -0.3, 1.0], dtype=np.float32)
 
 
 def feature(obs: np.ndarray, name: str) -> np.ndarray:

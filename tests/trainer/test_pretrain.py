@@ -205,3 +205,49 @@ def test_next_state_discriminator_ignores_the_first_state_and_round_trips(tmp_pa
         assert float(r.std()) > 0
     with pytest.raises(ValueError, match="unknown disc_inputs 'both'"):
         CICConfig(disc_inputs="both")  # type: ignore[arg-type]
+
+
+def test_grouped_exploration_pays_a_small_rare_motion_like_a_large_common_one() -> None:
+    from trainer.envs import FRANKA_KITCHEN
+    from trainer.pretrain_cic import GroupedAPT
+
+    spec = FRANKA_KITCHEN
+    apt = GroupedAPT(spec, k=4)
+    low, high = spec.obs_bounds()
+    obs = ((low + high) / 2).expand(64, -1).clone()  # everything at rest, the hand still
+    assert torch.equal(apt(obs), torch.zeros(64))
+    gen = torch.Generator().manual_seed(0)
+    kettle, light = spec.feature("kettle"), spec.feature("light")
+    # The kettle is knocked 10-30 cm in half the batch; the switch turns 1 cm in one row.
+    obs[:32, kettle.start : kettle.stop] += (torch.rand(32, 3, generator=gen) - 0.5) * 0.4
+    obs[40, light.start] -= 0.01
+    r = apt(obs)
+    assert r[40] >= 0.5 * r[:32].median(), (float(r[40]), float(r[:32].median()))
+    assert torch.equal(r[41:], torch.zeros(23))  # rows where nothing moved earn nothing
+    # Over the discriminator's input as one box, the same switch turn is worth far less than
+    # a kettle knock: the reason for the groups.
+    from trainer.agents.nets import BoxNormalizer
+    from trainer.pretrain_cic import RunningMean, apt_reward
+
+    flat_box = BoxNormalizer(*spec.disc_bounds())
+    flat = apt_reward(flat_box(spec.disc_state(obs)), 4, RunningMean())
+    assert flat[40] < 0.5 * flat[:32].median(), (float(flat[40]), float(flat[:32].median()))
+
+
+def test_grouped_exploration_needs_the_full_observation() -> None:
+    from trainer.envs import FRANKA_KITCHEN
+    from trainer.pretrain_cic import CICObjective
+
+    obj = CICObjective(CICConfig(skill_dim=2), FRANKA_KITCHEN)
+    s = torch.zeros(32, FRANKA_KITCHEN.disc_dim)
+    with pytest.raises(ValueError, match="full next observation"):
+        obj.rl_reward(s, s, torch.rand(32, 2), torch.Generator())
+    obs = torch.zeros(32, FRANKA_KITCHEN.obs_dim)
+    r, terms = obj.rl_reward(s, s, torch.rand(32, 2), torch.Generator(), obs_next=obs)
+    assert r.shape == (32,) and "reward_apt" in terms
+    # apt_over="disc" puts the entropy back on the discriminator's input: no observation needed
+    flat = CICObjective(CICConfig(skill_dim=2, apt_over="disc"), FRANKA_KITCHEN)
+    assert flat.grouped_apt is None
+    assert flat.rl_reward(s, s, torch.rand(32, 2), torch.Generator())[0].shape == (32,)
+    with pytest.raises(ValueError, match="apt_over"):
+        CICConfig(apt_over="hands")

@@ -94,6 +94,10 @@ class EnvSpec:
     # The 2-D views a picture of the workspace shows, as pairs of discriminator components
     # ("kettle.x", "slide"); empty: the first feature's plane (a top and a side view if 3-D).
     views: tuple[tuple[str, str], ...] = ()
+    # Feature groups of CIC's exploration bonus, one particle-entropy term each with its own
+    # scale, so that a small motion of a switch counts as much as a large one of a kettle;
+    # empty: one term over the discriminator's input.
+    explore_groups: tuple[tuple[str, ...], ...] = ()
 
     def __post_init__(self) -> None:
         # Module-level singletons: their tables are read-only views, not shared mutable dicts.

@@ -13,9 +13,10 @@ observation are ours:
   its joint limits. Commands that would leave the workspace box ``ee`` are clipped (a safety
   box, as on Fetch Reach). FrankaKitchen's joint-velocity action (9-D) and its observation noise
   are not used: a skill's outcome depends on the skill only.
-- **Step**: ``SUBSTEPS`` MuJoCo steps of 2 ms (40 ms; FrankaKitchen's 40 substeps are 80 ms).
-  An episode is ``KITCHEN_HORIZON`` steps (4 s of simulated time); the paper's 1,000-step
-  episodes are out of reach of this machine's budget (docs/benchmarks.md).
+- **Step**: ``SUBSTEPS`` MuJoCo steps of 2 ms (80 ms, FrankaKitchen's own step). An episode is
+  ``KITCHEN_HORIZON`` steps (8 s of simulated time): long enough for a scripted hand to do each
+  of the four tasks (bench/kitchen_reach.py); the paper's 1,000-step episodes are out of reach of
+  this machine's budget (docs/benchmarks.md).
 - **Observation**: the features below, read straight from MuJoCo's state.
 
 Each step is a real MuJoCo simulation of the kitchen; nothing is faked.
@@ -35,8 +36,10 @@ from trainer.envs.batched import LockstepEnvs
 from trainer.envs.mujoco_state import MujocoStateMixin
 
 KITCHEN_HORIZON = 100
-SUBSTEPS = 20
-# Metres per env step commanded at full action; the damped joints reach about 1.1 cm per step
+# FrankaKitchen's 80 ms. At 40 ms the light switch and the hinged door were out of a 100-step
+# episode's reach (docs/decisions.md, "Franka Kitchen", measured).
+SUBSTEPS = 40
+# Metres per env step commanded at full action; the damped joints reach about 1.2-2 cm per step
 # (docs/decisions.md, "Franka Kitchen").
 EE_STEP = 0.03
 _DAMPING = 0.05  # damped least squares: bounded joint moves near singular poses
@@ -117,11 +120,15 @@ FRANKA_KITCHEN = EnvSpec(
     # apart by where the hand goes, and few of them touch anything (docs/decisions.md,
     # "Franka Kitchen", measured).
     disc_features=("kettle", "slide", "hinge", "light"),
+    # Exploration rewards the hand's reach and each task object's motion apart: over the
+    # discriminator's input alone, the kettle's large motions drowned the rest and no skill
+    # found the switch or the hinge (docs/decisions.md, "Franka Kitchen").
+    explore_groups=(("ee",), ("kettle",), ("slide",), ("hinge",), ("light",)),
     horizon=KITCHEN_HORIZON,
     action_dim=4,
     skill_steps=KITCHEN_HORIZON,
     step_scale=EE_STEP,
-    notes="FrankaKitchen-v1, end-effector control (4-D), 100 steps of 40 ms",
+    notes="FrankaKitchen-v1, end-effector control (4-D), 100 steps of 80 ms",
     make_batched=_batched_kitchen,
     batch_limit=LockstepEnvs.max_batch,
     # The paper's Kitchen setup (skill dim 2, hidden 64, alpha 0.1), sized for a 2-core CPU.
