@@ -1,6 +1,7 @@
 """Can the Kitchen env's hand do the paper's tasks at all? Scripted hand paths, no learning.
 
-    python bench/kitchen_reach.py
+    python bench/kitchen_reach.py                 # the env's step (80 ms)
+    python bench/kitchen_reach.py --substeps 20   # the first design's 40 ms step
 
 Each path is a list of (point, steps): the hand is steered at the point (full speed, clipped)
 for that many steps, gripper closed. Paths were written from the object sites' positions in
@@ -13,6 +14,7 @@ never), the largest movement of the object and where the hand ended. It says wha
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -22,6 +24,7 @@ from trainer.envs.kitchen import (
     FRANKA_KITCHEN,
     KITCHEN_HORIZON,
     KITCHEN_TASKS,
+    SUBSTEPS,
     FrankaKitchenEnv,
 )
 from trainer.spec import compile_task, parse_task
@@ -71,13 +74,13 @@ PATHS: dict[str, tuple[str, Path]] = {
 }  # fmt: skip
 
 
-def follow(task: str, path: Path) -> dict:
+def follow(task: str, path: Path, substeps: int = SUBSTEPS) -> dict:
     """Steer the hand along ``path`` in an env scoring ``task`` by its own spec (sparse: the
     reward is positive exactly while the task is done)."""
     spec = KITCHEN_TASKS[task]
     reward = compile_task(parse_task(spec), FRANKA_KITCHEN.matching_schema).segments[0].reward
     obj, ee = FRANKA_KITCHEN.feature(spec["goal"]["feature"]), FRANKA_KITCHEN.feature("ee")
-    env = FrankaKitchenEnv(task=reward, horizon=sum(n for _, n in path))
+    env = FrankaKitchenEnv(task=reward, horizon=sum(n for _, n in path), substeps=substeps)
     obs, _ = env.reset(seed=0)
     start = obs[obj.start : obj.stop].copy()
     first, moved, t = None, 0.0, 0
@@ -102,8 +105,20 @@ def follow(task: str, path: Path) -> dict:
 
 
 def main() -> None:
-    out = {name: follow(task, path) for name, (task, path) in PATHS.items()}
-    print(json.dumps({"bench": "kitchen_reach", "horizon": KITCHEN_HORIZON, "paths": out}))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--substeps", type=int, default=SUBSTEPS, help="2 ms MuJoCo steps per step")
+    args = ap.parse_args()
+    out = {name: follow(task, path, args.substeps) for name, (task, path) in PATHS.items()}
+    print(
+        json.dumps(
+            {
+                "bench": "kitchen_reach",
+                "horizon": KITCHEN_HORIZON,
+                "step_ms": 2 * args.substeps,
+                "paths": out,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Literal
 
 import torch
 
@@ -20,6 +20,7 @@ from trainer.agents.cic_discriminator import (
     CICDiscriminator,
     DiscInputs,
     DiscriminatorShape,
+    check_choice,
     check_disc_inputs,
 )
 from trainer.agents.nets import BoxNormalizer
@@ -72,10 +73,7 @@ class CICConfig(PretrainConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_disc_inputs(self.disc_inputs)  # before any env is built (a 422 for jobs)
-        if self.apt_over not in get_args(AptOver):
-            raise ValueError(
-                f"unknown apt_over {self.apt_over!r}; valid: {', '.join(get_args(AptOver))}"
-            )
+        check_choice("apt_over", self.apt_over, AptOver)
 
 
 class RunningMean:
@@ -108,22 +106,16 @@ class GroupedAPT:
     box and its own running scale, summed (``EnvSpec.explore_groups``)."""
 
     def __init__(self, spec: EnvSpec, k: int) -> None:
-        low, high = spec.obs_bounds()
-        self.k = k
-        self.index: list[torch.Tensor] = []
-        self.normalizers: list[BoxNormalizer] = []
-        for group in spec.explore_groups:
-            idx = torch.cat(
-                [torch.arange(spec.feature(n).start, spec.feature(n).stop) for n in group]
-            )
-            self.index.append(idx)
-            self.normalizers.append(BoxNormalizer(low[idx], high[idx]))
+        self.spec, self.k = spec, k
+        self.normalizers = [BoxNormalizer(*spec.bounds(g)) for g in spec.explore_groups]
         self.scales = [RunningMean() for _ in spec.explore_groups]
 
     def __call__(self, obs_next: torch.Tensor) -> torch.Tensor:
         terms = [
-            apt_reward(norm(obs_next[:, idx]), self.k, scale, GROUP_SCALE_FLOOR)
-            for idx, norm, scale in zip(self.index, self.normalizers, self.scales, strict=True)
+            apt_reward(norm(self.spec.project(obs_next, group)), self.k, scale, GROUP_SCALE_FLOOR)
+            for group, norm, scale in zip(
+                self.spec.explore_groups, self.normalizers, self.scales, strict=True
+            )
         ]
         return torch.stack(terms).sum(dim=0)
 

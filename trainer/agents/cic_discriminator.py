@@ -10,7 +10,7 @@ EPIC exact (docs/architecture.md, "The math of batched EPIC").
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import torch
 import torch.nn.functional as F
@@ -23,9 +23,14 @@ from trainer.agents.nets import BoxNormalizer, center_skill, mlp
 DiscInputs = Literal["pair", "next"]
 
 
+def check_choice(name: str, value: str, choices: Any) -> None:
+    """A ValueError naming ``name`` unless ``value`` is one of the ``Literal`` ``choices``."""
+    if value not in get_args(choices):
+        raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(get_args(choices))}")
+
+
 def check_disc_inputs(value: str) -> None:
-    if value not in get_args(DiscInputs):
-        raise ValueError(f"unknown disc_inputs {value!r}; valid: {', '.join(get_args(DiscInputs))}")
+    check_choice("disc_inputs", value, DiscInputs)
 
 
 @dataclass(frozen=True)

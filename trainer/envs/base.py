@@ -130,13 +130,14 @@ class EnvSpec:
 
     def disc_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Workspace box (low, high) of the discriminator input."""
-        return self._bounds(self.disc_features)
+        return self.bounds(self.disc_features)
 
     def obs_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Box (low, high) of the full observation, used to normalise policy and critic inputs."""
-        return self._bounds(tuple(self.schema))
+        return self.bounds(tuple(self.schema))
 
-    def _bounds(self, names: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    def bounds(self, names: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Box (low, high) of the named features, concatenated in the given order."""
         low: list[float] = []
         high: list[float] = []
         for n in names:
@@ -145,7 +146,11 @@ class EnvSpec:
             high.extend(f.high)
         return torch.tensor(low), torch.tensor(high)
 
+    def project(self, obs: torch.Tensor, names: tuple[str, ...]) -> torch.Tensor:
+        """The named features of flat observations (..., obs_dim), concatenated in order."""
+        parts = [obs[..., self.feature(n).start : self.feature(n).stop] for n in names]
+        return torch.cat(parts, dim=-1)
+
     def disc_state(self, obs: torch.Tensor) -> torch.Tensor:
         """Project flat observations (..., obs_dim) to discriminator input (..., disc_dim)."""
-        parts = [obs[..., self.feature(n).start : self.feature(n).stop] for n in self.disc_features]
-        return torch.cat(parts, dim=-1)
+        return self.project(obs, self.disc_features)

@@ -172,7 +172,12 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
     spec_ = FRANKA_KITCHEN
     metadata = {"render_modes": []}
 
-    def __init__(self, task: TaskReward | None = None, horizon: int = KITCHEN_HORIZON) -> None:
+    def __init__(
+        self,
+        task: TaskReward | None = None,
+        horizon: int = KITCHEN_HORIZON,
+        substeps: int = SUBSTEPS,  # another step length, for bench/kitchen_reach.py only
+    ) -> None:
         import mujoco  # here: a process without MuJoCo envs (a planar server) never loads it
 
         self._mujoco = mujoco
@@ -180,6 +185,7 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         self.model, self.data = self.inner.model, self.inner.data
         self.task = task
         self.horizon = horizon
+        self.substeps = substeps
         self.observation_space = gym.spaces.Box(
             -np.inf, np.inf, shape=(self.spec_.obs_dim,), dtype=np.float32
         )
@@ -259,7 +265,7 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         ctrl[:7] = self._joint_targets(self._target - ee)
         ctrl[7:] = FINGER_OPEN if a[3] > 0 else 0.0
         self.data.ctrl[:] = np.clip(ctrl, self._ctrl_low, self._ctrl_high)
-        self._mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+        self._mujoco.mj_step(self.model, self.data, nstep=self.substeps)
         # mj_step leaves positions one integration ahead of the derived quantities (the hand's
         # site): recompute them, so the observation is the state's and a restored state steps
         # exactly as the original.
