@@ -28,8 +28,12 @@ lint: install
 # two cores. PYTEST_WORKERS=0 runs it in one process.
 PYTEST_WORKERS ?= 2
 
+# The suite starts about 100 Python processes (servers, workers, CLI calls). Where the
+# environment sets PYTHONDONTWRITEBYTECODE (these machines do), each would compile our modules
+# from source again: compiling them once first cut the suite's CPU by ~2 min (docs/benchmarks.md).
 test: install lint
 	bash scripts/ensure_chromium.sh
+	$(BIN)/python -m compileall -q -j 0 service trainer clients tests bench
 	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
 	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 -n $(PYTEST_WORKERS) --dist loadfile \
 	  $(PYTEST_ARGS)
