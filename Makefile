@@ -13,7 +13,11 @@ $(STAMP): pyproject.toml $(wildcard clients/python/pyproject.toml)
 	test ! -f clients/python/pyproject.toml || $(BIN)/pip install -q -e clients/python
 	touch $(STAMP)
 
+# Bytecode for our own modules, every time: where the environment sets PYTHONDONTWRITEBYTECODE
+# (these machines do), each process would compile them from source again. The suite starts
+# about 100 (servers, workers, CLI calls): this cut its CPU by ~2 min (docs/benchmarks.md).
 install: $(STAMP)
+	$(BIN)/python -m compileall -q -j 0 service trainer clients tests bench
 
 demo: install
 	bash scripts/demo.sh
@@ -28,12 +32,8 @@ lint: install
 # two cores. PYTEST_WORKERS=0 runs it in one process.
 PYTEST_WORKERS ?= 2
 
-# The suite starts about 100 Python processes (servers, workers, CLI calls). Where the
-# environment sets PYTHONDONTWRITEBYTECODE (these machines do), each would compile our modules
-# from source again: compiling them once first cut the suite's CPU by ~2 min (docs/benchmarks.md).
 test: install lint
 	bash scripts/ensure_chromium.sh
-	$(BIN)/python -m compileall -q -j 0 service trainer clients tests bench
 	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
 	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 -n $(PYTEST_WORKERS) --dist loadfile \
 	  $(PYTEST_ARGS)
