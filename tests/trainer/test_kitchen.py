@@ -130,6 +130,33 @@ def test_state_is_saved_and_restored_exactly() -> None:
     np.testing.assert_array_equal(np.stack(ahead), np.stack(again))
 
 
+def test_a_start_places_the_hand_and_nothing_else_or_falls_back() -> None:
+    env = FrankaKitchenEnv()
+    start, _ = env.reset()
+    goal = feature(start, "ee") + np.array([0.02, 0.1, 0.25])  # up and behind: free space
+    obs, info = env.reset(options={"start_obs": np.concatenate([goal, start[3:]])})
+    assert info["placed"]
+    assert np.linalg.norm(feature(obs, "ee") - goal) < kitchen.PLACE_TOLERANCE
+    np.testing.assert_array_equal(obs[12:], start[12:])  # every object where it starts
+    # The hand holds still there (the actuators hold the placed pose).
+    held = [env.step(np.array([0.0, 0.0, 0.0, 1.0]))[0] for _ in range(5)][-1]
+    assert np.linalg.norm(feature(held, "ee") - feature(obs, "ee")) < 0.02
+    # Inside the hinged cabinet: the arm would go through its door, so the usual start.
+    inside = np.concatenate([[-0.88, 0.68, 2.65], start[3:]])
+    obs, info = env.reset(options={"start_obs": inside})
+    assert not info["placed"]
+    np.testing.assert_allclose(obs, start, atol=1e-6)
+    # The batched form: one row each, as pretraining's start_states="uniform" asks.
+    batched = make_batched_env(FRANKA_KITCHEN, 2)
+    try:
+        starts = torch.as_tensor(np.stack([np.concatenate([goal, start[3:]]), inside]))
+        got = batched.reset_to(starts.float()).numpy()  # type: ignore[attr-defined]
+    finally:
+        batched.close()
+    assert np.linalg.norm(feature(got[0], "ee") - goal) < kitchen.PLACE_TOLERANCE
+    np.testing.assert_allclose(got[1], start, atol=1e-6)
+
+
 def test_the_paper_tasks_are_the_ones_in_the_docs() -> None:
     text = (ROOT / "docs" / "spec.md").read_text()
     for name, spec in KITCHEN_TASKS.items():
@@ -142,6 +169,7 @@ def test_the_paper_tasks_are_the_ones_in_the_docs() -> None:
 def test_tiny_kitchen_library_selects_and_evaluates(tiny_kitchen_library: Path) -> None:
     lib = load_library(tiny_kitchen_library)
     assert lib.env is FRANKA_KITCHEN and lib.skill_dim == 2 and lib.has_model
+    assert lib.manifest["hyperparameters"]["start_states"] == "uniform"  # the env's default
     task = compile_task(parse_task(KITCHEN_TASKS["slide_cabinet"]), lib.env.matching_schema)
     methods = ["irm_cem", "imagined", "env_rollout", "random"]
     res = evaluate_task(

@@ -116,6 +116,7 @@ def test_uniform_start_states_need_an_env_that_can_be_reset_to_a_state() -> None
     with pytest.raises(ValueError, match="unknown start_states"):
         CICConfig(start_states="random")  # type: ignore[arg-type]
     assert CICConfig(env="fetch_reach").start_states == "fixed"
+    assert CICConfig(env="franka_kitchen", start_states="uniform").start_states == "uniform"
 
 
 def test_make_config_refuses_unknown_and_mistyped_hyperparameters() -> None:

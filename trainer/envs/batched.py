@@ -43,6 +43,20 @@ class LockstepEnvs:
             np.stack([e.reset(seed=0)[0] for e in self.envs]), dtype=torch.float32
         )
 
+    def reset_to(self, starts: torch.Tensor) -> torch.Tensor:
+        """Each env started at its row of ``starts`` (full observations), as far as the env can
+        (its ``reset(options={"start_obs": row})``); for envs that declare ``can_reset_to``."""
+        rows = starts.detach().cpu().numpy()
+        return torch.as_tensor(
+            np.stack(
+                [
+                    e.reset(seed=0, options={"start_obs": rows[i]})[0]
+                    for i, e in enumerate(self.envs)
+                ]
+            ),
+            dtype=torch.float32,
+        )
+
     def step(self, action: torch.Tensor) -> torch.Tensor:
         a = action.detach().cpu().numpy()
         return torch.as_tensor(

@@ -18,6 +18,10 @@ observation are ours:
   of the four tasks (bench/kitchen_reach.py); the paper's 1,000-step episodes are out of reach of
   this machine's budget (docs/benchmarks.md).
 - **Observation**: the features below, read straight from MuJoCo's state.
+- **Start**: FrankaKitchen's. Pretraining with ``start_states="uniform"`` asks for a start at a
+  random point of the hand's box: the arm is placed there by inverse kinematics without
+  simulating (the objects stay where they start), and where it cannot be placed without going
+  through something (inside a cabinet, below the counter top) the episode starts as usual.
 
 Each step is a real MuJoCo simulation of the kitchen; nothing is faked.
 """
@@ -47,6 +51,11 @@ _NULL_GAIN = 0.1  # null-space pull towards the start posture, per step
 _ORIENT_GAIN = 0.5
 _MAX_LEAD = 3 * EE_STEP  # the commanded point leads the hand by at most this much
 FINGER_OPEN = 0.04
+# Placing the hand at a given start (reset options "ee"): IK iterations, how close it must get,
+# and how deep the arm may sink into another body (resting contacts are about 2 mm).
+PLACE_ITERATIONS = 60
+PLACE_TOLERANCE = 0.05
+PLACE_CLEARANCE = 0.003
 # FrankaKitchen-v1's goals for the four tasks' objects (its OBS_ELEMENT_GOALS) and its completion
 # radius (BONUS_THRESH).
 TASK_GOALS = {
@@ -130,6 +139,8 @@ FRANKA_KITCHEN = EnvSpec(
     step_scale=EE_STEP,
     notes="FrankaKitchen-v1, end-effector control (4-D), 100 steps of 80 ms",
     make_batched=_batched_kitchen,
+    # Pretraining may start the hand anywhere it can be placed (start_states="uniform").
+    can_reset_to=True,
     batch_limit=LockstepEnvs.max_batch,
     # The paper's Kitchen setup (skill dim 2, hidden 64, alpha 0.1), sized for a 2-core CPU.
     pretrain_defaults={
@@ -145,6 +156,10 @@ FRANKA_KITCHEN = EnvSpec(
         "learning_starts": 2_048,
         "expl_decay_steps": 30_000,
         "updates_per_iter": 2.0,
+        # Episodes start with the hand anywhere it can be placed: over 3 seeds, 146-147 of 200
+        # skills open the slide in two, against none from the fixed start (docs/decisions.md,
+        # "Franka Kitchen", task-free counts).
+        "start_states": "uniform",
     },
     # The kettle from above, the two cabinets' doors, and the light switch against the hinge.
     views=(("kettle.x", "kettle.y"), ("slide", "hinge.y"), ("light.x", "hinge.x")),
@@ -152,6 +167,7 @@ FRANKA_KITCHEN = EnvSpec(
     eval_budget={"oracle_skills": 200, "env_cem_samples": 16, "env_cem_elites": 4},
 )
 
+_EE = slice(0, 3)  # the hand's position in an observation (feature "ee")
 _EE_LOW = np.array(EE_LOW)
 _EE_HIGH = np.array(EE_HIGH)
 
@@ -195,6 +211,11 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         self._jac_rot = np.zeros((3, self.model.nv))
         self._ctrl_low = self.model.actuator_ctrlrange[:, 0].copy()
         self._ctrl_high = self.model.actuator_ctrlrange[:, 1].copy()
+        self._robot_bodies = {
+            i
+            for i in range(self.model.nbody)
+            if (self.model.body(i).name or "").startswith("panda")
+        }
         self._t = 0
         self._home_rot = np.eye(3)
         self._target = np.zeros(3)
@@ -214,17 +235,50 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """FrankaKitchen's start; ``options={"start_obs": obs}`` starts the hand at that
+        observation's ``ee`` instead (the arm placed by inverse kinematics, the objects at their
+        start), where the arm reaches it without going through anything, else at the usual
+        start (``info["placed"]`` says which; pretraining's ``start_states="uniform"``)."""
         super().reset(seed=seed)
+        self._start_pose()
+        self._home_rot = self.data.site_xmat[self._site].reshape(3, 3).copy()
+        start = (options or {}).get("start_obs")
+        placed = start is not None and self._place_hand(np.asarray(start)[_EE])
+        self._target = self._ee()
+        self._t = 0
+        self._obs = self._observe()
+        return self._obs.copy(), {"placed": placed}
+
+    def _start_pose(self) -> None:
         self._mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.start_qpos
         self.data.qvel[:] = 0.0
         self.data.ctrl[:] = self.start_qpos[: self.model.nu]
         self._mujoco.mj_forward(self.model, self.data)
-        self._home_rot = self.data.site_xmat[self._site].reshape(3, 3).copy()
-        self._target = self._ee()
-        self._t = 0
-        self._obs = self._observe()
-        return self._obs.copy(), {}
+
+    def _place_hand(self, ee: Any) -> bool:
+        """Move the arm kinematically (no simulation, so nothing else moves) until the hand is
+        at ``ee`` (clipped to its box); False, with the start pose restored, where it cannot
+        get within PLACE_TOLERANCE or the arm would go through something."""
+        m, d = self.model, self.data
+        goal = np.clip(np.asarray(ee, dtype=np.float64), _EE_LOW, _EE_HIGH)
+        for _ in range(PLACE_ITERATIONS):
+            move = np.clip(goal - self._ee(), -_MAX_LEAD, _MAX_LEAD)
+            d.qpos[:7] = np.clip(self._joint_targets(move), m.jnt_range[:7, 0], m.jnt_range[:7, 1])
+            self._mujoco.mj_forward(m, d)
+        if np.linalg.norm(goal - self._ee()) > PLACE_TOLERANCE or self._arm_penetrates():
+            self._start_pose()
+            return False
+        d.ctrl[:7] = d.qpos[:7]  # the position actuators hold the new pose
+        return True
+
+    def _arm_penetrates(self) -> bool:
+        robot = self._robot_bodies
+        for c in self.data.contact[: self.data.ncon]:
+            bodies = (self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2])
+            if c.dist < -PLACE_CLEARANCE and (bodies[0] in robot or bodies[1] in robot):
+                return True
+        return False
 
     @property
     def mj(self) -> tuple[Any, Any]:
