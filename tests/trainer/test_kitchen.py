@@ -133,11 +133,12 @@ def test_state_is_saved_and_restored_exactly() -> None:
 def test_a_start_places_the_hand_and_nothing_else_or_falls_back() -> None:
     env = FrankaKitchenEnv()
     start, _ = env.reset()
+    objects = slice(FRANKA_KITCHEN.feature("kettle").start, None)  # the kettle onwards
     goal = feature(start, "ee") + np.array([0.02, 0.1, 0.25])  # up and behind: free space
     obs, info = env.reset(options={"start_obs": np.concatenate([goal, start[3:]])})
     assert info["placed"]
     assert np.linalg.norm(feature(obs, "ee") - goal) < kitchen.PLACE_TOLERANCE
-    np.testing.assert_array_equal(obs[12:], start[12:])  # every object where it starts
+    np.testing.assert_array_equal(obs[objects], start[objects])  # every object where it starts
     # The hand holds still there (the actuators hold the placed pose).
     held = [env.step(np.array([0.0, 0.0, 0.0, 1.0]))[0] for _ in range(5)][-1]
     assert np.linalg.norm(feature(held, "ee") - feature(obs, "ee")) < 0.02

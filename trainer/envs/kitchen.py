@@ -51,7 +51,7 @@ _NULL_GAIN = 0.1  # null-space pull towards the start posture, per step
 _ORIENT_GAIN = 0.5
 _MAX_LEAD = 3 * EE_STEP  # the commanded point leads the hand by at most this much
 FINGER_OPEN = 0.04
-# Placing the hand at a given start (reset options "ee"): IK iterations, how close it must get,
+# Placing the hand at a given start (reset options "start_obs"): IK iterations, how close it must get,
 # and how deep the arm may sink into another body (resting contacts are about 2 mm).
 PLACE_ITERATIONS = 60
 PLACE_TOLERANCE = 0.05
@@ -167,7 +167,7 @@ FRANKA_KITCHEN = EnvSpec(
     eval_budget={"oracle_skills": 200, "env_cem_samples": 16, "env_cem_elites": 4},
 )
 
-_EE = slice(0, 3)  # the hand's position in an observation (feature "ee")
+_EE = slice(FRANKA_KITCHEN.feature("ee").start, FRANKA_KITCHEN.feature("ee").stop)
 _EE_LOW = np.array(EE_LOW)
 _EE_HIGH = np.array(EE_HIGH)
 
