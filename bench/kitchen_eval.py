@@ -74,6 +74,9 @@ def summarize(lines: list[dict]) -> dict:
                 m: None if v is None else [round(x, 1) for x in v] for m, v in norm.items()
             },
             "oracle_return": mean_se([x["oracle_return"] for x in rows])[0],
+            # What the Random column estimates from 3 picks a library: a uniform skill's expected
+            # return, here the mean of the 200-skill sweep.
+            "random_expected": [round(v, 2) for v in mean_se([x["random_return"] for x in rows])],
             "env_steps": {m: max(x["env_steps"][m] for x in rows) for m in methods},
             "best_zero_sample": best,
             # Ties at 0 are not wins: where no method solved the task, the answer is None.

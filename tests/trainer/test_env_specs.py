@@ -74,7 +74,7 @@ def test_env_facts_are_the_ones_measured() -> None:
         2,
         64,
         0.1,
-        60_000,
+        200_000,
     )
 
 

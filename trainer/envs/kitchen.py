@@ -149,7 +149,10 @@ FRANKA_KITCHEN = EnvSpec(
         "apt_weight": 0.1,
         # As on Fetch: the positive logit rewards transitions every skill makes.
         "logit_reward": "contrastive",
-        "steps": 60_000,
+        # 200k steps (27-60 min a seed, two side by side, by machine): at 60k no seed's skills
+        # turned the switch or opened the hinged door; at 200k two of three seeds cover three
+        # objects each (docs/decisions.md, "Franka Kitchen"). The paper spends 2M.
+        "steps": 200_000,
         "n_envs": 8,
         "batch_size": 256,
         "buffer_size": 60_000,
