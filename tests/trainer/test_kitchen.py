@@ -134,8 +134,15 @@ def test_a_start_places_the_hand_and_nothing_else_or_falls_back() -> None:
     env = FrankaKitchenEnv()
     start, _ = env.reset()
     objects = slice(FRANKA_KITCHEN.feature("kettle").start, None)  # the kettle onwards
+    ee = FRANKA_KITCHEN.feature("ee")
+
+    def hand_at(point: list[float] | np.ndarray) -> np.ndarray:
+        obs = start.copy()
+        obs[ee.start : ee.stop] = point
+        return obs
+
     goal = feature(start, "ee") + np.array([0.02, 0.1, 0.25])  # up and behind: free space
-    obs, info = env.reset(options={"start_obs": np.concatenate([goal, start[3:]])})
+    obs, info = env.reset(options={"start_obs": hand_at(goal)})
     assert info["placed"]
     assert np.linalg.norm(feature(obs, "ee") - goal) < kitchen.PLACE_TOLERANCE
     np.testing.assert_array_equal(obs[objects], start[objects])  # every object where it starts
@@ -143,14 +150,14 @@ def test_a_start_places_the_hand_and_nothing_else_or_falls_back() -> None:
     held = [env.step(np.array([0.0, 0.0, 0.0, 1.0]))[0] for _ in range(5)][-1]
     assert np.linalg.norm(feature(held, "ee") - feature(obs, "ee")) < 0.02
     # Inside the hinged cabinet: the arm would go through its door, so the usual start.
-    inside = np.concatenate([[-0.88, 0.68, 2.65], start[3:]])
+    inside = hand_at([-0.88, 0.68, 2.65])
     obs, info = env.reset(options={"start_obs": inside})
     assert not info["placed"]
     np.testing.assert_allclose(obs, start, atol=1e-6)
     # The batched form: one row each, as pretraining's start_states="uniform" asks.
     batched = make_batched_env(FRANKA_KITCHEN, 2)
     try:
-        starts = torch.as_tensor(np.stack([np.concatenate([goal, start[3:]]), inside]))
+        starts = torch.as_tensor(np.stack([hand_at(goal), inside]))
         got = batched.reset_to(starts.float()).numpy()  # type: ignore[attr-defined]
     finally:
         batched.close()

@@ -8,7 +8,7 @@ another and batch only the networks. Copies are pooled per env because building 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import gymnasium as gym
@@ -19,6 +19,11 @@ EnvFactory = Callable[[], gym.Env[Any, Any]]
 
 _pool: dict[str, list[gym.Env[Any, Any]]] = {}
 _pool_lock = threading.Lock()
+
+
+def _stacked(observations: Iterable[np.ndarray]) -> torch.Tensor:
+    """One observation per env -> (n, obs_dim) float32."""
+    return torch.as_tensor(np.stack(list(observations)), dtype=torch.float32)
 
 
 class LockstepEnvs:
@@ -39,29 +44,20 @@ class LockstepEnvs:
         self.envs += [factory() for _ in range(n_envs - len(self.envs))]
 
     def reset(self) -> torch.Tensor:
-        return torch.as_tensor(
-            np.stack([e.reset(seed=0)[0] for e in self.envs]), dtype=torch.float32
-        )
+        return _stacked(e.reset(seed=0)[0] for e in self.envs)
 
     def reset_to(self, starts: torch.Tensor) -> torch.Tensor:
         """Each env started at its row of ``starts`` (full observations), as far as the env can
         (its ``reset(options={"start_obs": row})``); for envs that declare ``can_reset_to``."""
         rows = starts.detach().cpu().numpy()
-        return torch.as_tensor(
-            np.stack(
-                [
-                    e.reset(seed=0, options={"start_obs": rows[i]})[0]
-                    for i, e in enumerate(self.envs)
-                ]
-            ),
-            dtype=torch.float32,
+        return _stacked(
+            e.reset(seed=0, options={"start_obs": row})[0]
+            for e, row in zip(self.envs, rows, strict=True)
         )
 
     def step(self, action: torch.Tensor) -> torch.Tensor:
         a = action.detach().cpu().numpy()
-        return torch.as_tensor(
-            np.stack([e.step(a[i])[0] for i, e in enumerate(self.envs)]), dtype=torch.float32
-        )
+        return _stacked(e.step(row)[0] for e, row in zip(self.envs, a, strict=True))
 
     def close(self) -> None:
         with _pool_lock:
