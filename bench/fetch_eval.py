@@ -43,6 +43,7 @@ METHODS = (
     "irm_random",
     "imagined",
     "epic+imagined",
+    "imagined_min",
     "env_rollout",
     "env_cem",
     "grid",

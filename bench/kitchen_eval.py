@@ -35,7 +35,15 @@ from trainer.spec import compile_task, parse_task
 
 # Fetch's columns without random search (CEM and GD are the paper's Kitchen rows).
 METHODS = tuple(m for m in FETCH_METHODS if m != "irm_random")
-ZERO_SAMPLE = ("default", "irm_cem", "irm_gd", "imagined", "epic+imagined", "relabel")
+ZERO_SAMPLE = (
+    "default",
+    "irm_cem",
+    "irm_gd",
+    "imagined",
+    "epic+imagined",
+    "imagined_min",
+    "relabel",
+)
 
 
 def _sparse(feature: str, target: list[float], tolerance: float) -> dict[str, Any]:

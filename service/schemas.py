@@ -237,8 +237,9 @@ class SelectRequest(RequestModel):
         description="How candidates are scored. Omitted: the metric the library's manifest "
         "recommends, or 'epic' where it recommends none or its model's held-out error is above "
         "the manifest's threshold (the response's metric_source and metric_note say which). "
-        "'epic' is the paper's method; 'imagined' and 'epic+imagined' need a library with a "
-        "model (409 model_missing otherwise).",
+        "'epic' is the paper's method; 'imagined', 'epic+imagined' and 'imagined_min' (the "
+        "ensemble's least favourable member) need a library with a model (409 model_missing "
+        "otherwise).",
     )
     sampling: SamplingOverrides | None = None
     budget: Budget | None = None

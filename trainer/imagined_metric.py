@@ -1,7 +1,8 @@
 """The model-based metrics of a library: the return a skill earns inside its model.
 
-``imagined``: minus the imagined return. ``epic+imagined``: EPIC's best candidates of each batch
-re-ranked by the imagined return. A library of format 2 stores a dynamics ensemble fitted on
+``imagined``: minus the imagined return (the ensemble members' mean). ``imagined_min``: minus
+its lowest member's, a pessimistic reading where the members disagree. ``epic+imagined``: EPIC's
+best candidates of each batch re-ranked by the imagined return. A library of format 2 stores a dynamics ensemble fitted on
 its pretraining transitions and the env's reset observations (trainer.library): the skill's
 policy acts inside the ensemble. A DADS library without an ensemble imagines with its skill
 dynamics q(s' - s | s, z) alone, which predicts the skill's feature trajectory (DADS's planner).
@@ -122,14 +123,22 @@ def imagination(library: SkillLibrary) -> Imagination:
 
 
 def imagined_loss(
-    library: SkillLibrary, reward: TaskReward, steps: int, start: torch.Tensor | None = None
+    library: SkillLibrary,
+    reward: TaskReward,
+    steps: int,
+    start: torch.Tensor | None = None,
+    worst_member: bool = False,
 ) -> LossFn:
     """loss(z (K, d)) = minus the imagined return over ``steps`` steps (from ``start``, default
-    the env's reset states), so every selection method minimises it."""
+    the env's reset states), so every selection method minimises it: the members' mean, or with
+    ``worst_member`` the lowest member's (``imagined_min``; a single model is its own worst)."""
     imag = imagination(library)
 
     def loss(z: torch.Tensor) -> torch.Tensor:
-        return -imag.returns(reward, steps, z, start).mean
+        imagined = imag.returns(reward, steps, z, start)
+        if worst_member:
+            return -imagined.per_member.min(dim=0).values
+        return -imagined.mean
 
     return loss
 

@@ -36,6 +36,7 @@ from trainer.methods import (
     DEFAULT_METRIC,
     EPIC,
     IMAGINED,
+    IMAGINED_MIN,
     METRICS,
     MODEL_METRICS,
     SEQUENCE_VARIANTS,
@@ -173,6 +174,8 @@ class Matching:
             return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
         if metric in MODEL_METRICS:
             n = steps or self.library.env.horizon
+            if metric == IMAGINED_MIN:
+                return imagined_loss(self.library, reward, n, start, worst_member=True)
             imagined = imagined_loss(self.library, reward, n, start)
             if metric == IMAGINED:
                 return imagined

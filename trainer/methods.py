@@ -31,8 +31,11 @@ IMAGINED = "imagined"
 # EPIC's best candidates of each batch (SHORTLIST_FRACTION of it), re-ranked by imagined return.
 EPIC_IMAGINED = "epic+imagined"
 SHORTLIST_FRACTION = 0.125
+# The imagined return in the ensemble's least favourable member: a skill whose return only some
+# members imagine (the model's error, not the skill) ranks low.
+IMAGINED_MIN = "imagined_min"
 # The metrics that need the library's model (a 409 where it has none).
-MODEL_METRICS: tuple[str, ...] = (IMAGINED, EPIC_IMAGINED)
+MODEL_METRICS: tuple[str, ...] = (IMAGINED, EPIC_IMAGINED, IMAGINED_MIN)
 METRICS: tuple[str, ...] = (EPIC, *ABLATION_METRICS, *MODEL_METRICS)
 DEFAULT_METRIC = EPIC
 SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")

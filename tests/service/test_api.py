@@ -515,6 +515,7 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
 ) -> None:
     from trainer.default_metric import resolve_metric
     from trainer.library import read_manifest
+    from trainer.methods import MODEL_METRICS
 
     path, old_path = imagined_paths
     old_name, name = unique("format1"), unique("imagined")
@@ -522,7 +523,7 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     assert register(client, name, path).status_code == 201
 
     # A library of format 1 serves EPIC only: the model metrics are a 409 naming the fix.
-    for metric in ("imagined", "epic+imagined"):
+    for metric in MODEL_METRICS:
         old = select(client, old_name, metric=metric)
         assert old.status_code == 409 and old.json()["error"]["code"] == "model_missing"
         assert "pretrain it again" in old.json()["error"]["message"]
@@ -562,6 +563,10 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     assert short.status_code == 200 and short.json()["imagined_return"] == pytest.approx(
         -short.json()["loss"], rel=1e-5
     )
+    # The worst member's return is at most the members' mean, which the answer reports.
+    worst = select(client, name, metric="imagined_min", method="random", budget={"n_candidates": 8})
+    assert worst.status_code == 200, worst.text
+    assert -worst.json()["loss"] <= worst.json()["imagined_return"] + 1e-6
     waypoints = {
         "waypoints": [
             {"goal": {"feature": "pos", "target": [40, 0]}, "steps": 20},

@@ -135,3 +135,20 @@ def test_dads_libraries_imagine_with_their_own_skill_dynamics(tiny_dads_library_
     assert float(losses.max()) > float(losses.min())
     out = sel.to_dict()
     assert out["env_samples"] == 0 and out["imagined_std"] is None  # one model: no spread
+
+
+def test_the_worst_member_metric_ranks_by_the_least_favourable_member(
+    tiny_library: SkillLibrary,
+) -> None:
+    m = _matching(tiny_library)
+    task = _task(tiny_library)
+    reward, horizon = task.segments[0].reward, tiny_library.env.horizon
+    cands = torch.rand(64, tiny_library.skill_dim, generator=torch.Generator().manual_seed(0))
+    members = imagination(tiny_library).returns(reward, horizon, cands).per_member  # (E, K)
+    worst = m.loss_fn(reward, "imagined_min")(cands)
+    assert torch.allclose(worst, -members.min(dim=0).values)
+    mean = m.loss_fn(reward, "imagined")(cands)
+    assert bool((worst >= mean - 1e-9).all()) and bool((worst > mean + 1e-6).any())
+    sel = select_for_task(m, task, "random", metric="imagined_min", n_candidates=64)
+    assert sel.metric == "imagined_min" and sel.env_samples == 0
+    assert sel.segments[0].skill == cands[int(worst.argmin())].tolist()

@@ -35,7 +35,7 @@ log = logging.getLogger("skillmatch_client.cli")
 # The server's /select enums, as plain strings (the SDK never imports the server; a test checks
 # these against its OpenAPI document).
 METHODS = ("cem", "random", "gd", "grid")
-METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale", "imagined", "epic+imagined")
+METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale", "imagined", "epic+imagined", "imagined_min")
 VARIANTS = ("offline", "rollout")
 
 
