@@ -316,8 +316,9 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "--methods",
         default=None,
         help="comma-separated: default (the library's recommended selector), irm_cem, ... "
-        "(IRM with EPIC), imagined, epic+imagined, imagined_min, l1, l2, ... (other metrics, by CEM), grid, "
-        "env_rollout, env_cem, random, relabel; default: the main methods and 'default'",
+        "(IRM with EPIC), imagined, epic+imagined, imagined_min, l1, l2, ... (other metrics, "
+        "by CEM), grid, env_rollout, env_cem, random, relabel; default: the main methods and "
+        "'default'",
     )
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--sampling", default=None)

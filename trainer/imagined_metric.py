@@ -2,10 +2,11 @@
 
 ``imagined``: minus the imagined return (the ensemble members' mean). ``imagined_min``: minus
 its lowest member's, a pessimistic reading where the members disagree. ``epic+imagined``: EPIC's
-best candidates of each batch re-ranked by the imagined return. A library of format 2 stores a dynamics ensemble fitted on
-its pretraining transitions and the env's reset observations (trainer.library): the skill's
-policy acts inside the ensemble. A DADS library without an ensemble imagines with its skill
-dynamics q(s' - s | s, z) alone, which predicts the skill's feature trajectory (DADS's planner).
+best candidates of each batch re-ranked by the imagined return. A library of format 2 stores a
+dynamics ensemble fitted on its pretraining transitions and the env's reset observations
+(trainer.library): the skill's policy acts inside the ensemble. A DADS library without an
+ensemble imagines with its skill dynamics q(s' - s | s, z) alone, which predicts the skill's
+feature trajectory (DADS's planner).
 Older libraries cannot serve these metrics: ``MissingModelData`` names what is missing and the fix.
 """
 
