@@ -43,7 +43,6 @@ METHODS = (
     "irm_random",
     "imagined",
     "epic+imagined",
-    "imagined_min",
     "env_rollout",
     "env_cem",
     "grid",

@@ -33,17 +33,12 @@ from trainer.evaluate import TrajectoryCache, evaluate_task
 from trainer.library import load_library
 from trainer.spec import compile_task, parse_task
 
-# Fetch's columns without random search (CEM and GD are the paper's Kitchen rows).
-METHODS = tuple(m for m in FETCH_METHODS if m != "irm_random")
-ZERO_SAMPLE = (
-    "default",
-    "irm_cem",
-    "irm_gd",
-    "imagined",
-    "epic+imagined",
-    "imagined_min",
-    "relabel",
-)
+# Fetch's columns without random search (CEM and GD are the paper's Kitchen rows), and the
+# pessimistic imagined metric tried on Kitchen (docs/decisions.md).
+METHODS = (*(m for m in FETCH_METHODS if m != "irm_random"), "imagined_min")
+# The candidates for "best zero-sample". Not imagined_min: it lost on the dev tasks, so it is
+# reported beside them and never picked as the best after the evaluation tasks are seen.
+ZERO_SAMPLE = ("default", "irm_cem", "irm_gd", "imagined", "epic+imagined", "relabel")
 
 
 def _sparse(feature: str, target: list[float], tolerance: float) -> dict[str, Any]:

@@ -563,10 +563,13 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
     assert short.status_code == 200 and short.json()["imagined_return"] == pytest.approx(
         -short.json()["loss"], rel=1e-5
     )
-    # The worst member's return is at most the members' mean, which the answer reports.
+    # Where the members disagree, the worst member's return is below their mean (which the
+    # answer reports as imagined_return): the loss is not the mean's.
     worst = select(client, name, metric="imagined_min", method="random", budget={"n_candidates": 8})
     assert worst.status_code == 200, worst.text
-    assert -worst.json()["loss"] <= worst.json()["imagined_return"] + 1e-6
+    body = worst.json()
+    assert body["metric"] == "imagined_min" and body["imagined_std"] > 0
+    assert -body["loss"] < body["imagined_return"] - 1e-6
     waypoints = {
         "waypoints": [
             {"goal": {"feature": "pos", "target": [40, 0]}, "steps": 20},
