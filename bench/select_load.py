@@ -217,11 +217,14 @@ def main() -> None:
     lib = args.library_path or default_library_path("planar")
     if not (lib / "manifest.json").is_file():
         raise SystemExit(f"no library at {lib}: pass --library-path or --url")
+    extra_env = dict(_setting(kv) for kv in args.server_env)
     modes = {"on": [True], "off": [False], "both": [False, True] * args.rounds}[args.batching]
     runs: dict[str, list[dict[str, Any]]] = {"off": [], "on": []}
     for batching in modes:
         with tempfile.TemporaryDirectory(prefix="select-load-") as tmp:
-            server = start_server(lib, Path(tmp), args.server_workers, args.shared_socket, batching)
+            server = start_server(
+                lib, Path(tmp), args.server_workers, args.shared_socket, batching, extra_env
+            )
             try:
                 out = asyncio.run(run(args, server.url, server.proc.pid))
             finally:
@@ -232,6 +235,13 @@ def main() -> None:
             print(json.dumps(out), flush=True)
     if args.batching == "both":
         print(json.dumps(summary(runs)), flush=True)
+
+
+def _setting(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise SystemExit(f"--server-env wants KEY=VALUE, got {text!r}")
+    return key, value
 
 
 def summary(runs: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:

@@ -61,11 +61,14 @@ class Settings(BaseSettings):
     # Default: select_batch_max with batching on, else the number of CPUs.
     select_concurrency: int | None = Field(default=None, ge=1)
     # Dynamic batching (trainer.batching): concurrent selections on one library version share
-    # their model rollouts, each batch waiting at most select_batch_window_ms for others and
-    # closing at select_batch_max items. With it on, a process runs select_batch_max selections
-    # at once by default (they must overlap to batch); off, one per CPU.
+    # their model rollouts and searches. A batch closes when every selection in progress is in
+    # a batch, at select_batch_max items, or after select_batch_window_ms at most. With cohorts,
+    # selections that arrive while others compute start together (docs/decisions.md). With it
+    # on, a process runs select_batch_max selections at once by default (they must overlap to
+    # batch); off, one per CPU.
     select_batching: bool = True
-    select_batch_window_ms: float = Field(default=2.0, ge=0.0, le=10_000.0)
+    select_batch_cohorts: bool = True
+    select_batch_window_ms: float = Field(default=100.0, ge=0.0, le=10_000.0)
     select_batch_max: int = Field(default=16, ge=1, le=256)
     # Batches of one kind computed at once (each on one thread); default: the number of CPUs
     # (``serve --workers N`` gives each process its share).

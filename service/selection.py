@@ -122,6 +122,11 @@ def run_selection(
     if session is None:
         with state.sessions() as own:
             return run_selection(state, req, own)
+    with state.batching.on_the_way() if state.batching is not None else nullcontext():
+        return _run_selection(state, req, session)
+
+
+def _run_selection(state: ServiceState, req: SelectRequest, session: Session) -> SelectionRead:
     t0 = time.perf_counter()
     version = registry.resolve(session, req.library)
     name = version.library.name

@@ -116,6 +116,7 @@ class ServiceState:
                 settings.select_batch_max,
                 on_batch=lambda kind, size: metrics.batch_size.labels(kind).observe(size),
                 max_running=settings.resolved_select_batch_parallel,
+                cohorts=settings.select_batch_cohorts,
             )
             if settings.select_batching
             else None,

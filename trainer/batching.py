@@ -9,7 +9,8 @@ harness, tests) it is ``run_batch([item])[0]``; inside ``Hub.session()`` (the se
 request thread) calls with the same key that arrive within a short window, or until the batch
 is full, run as one ``run_batch(items)``, leader/follower style: the first caller waits for the
 others, runs the batch, and hands every caller its own result. Nothing else changes: each
-request still runs its own search with its own seed.
+request still runs its own search with its own seed. ``Hub(cohorts=True)`` also lets requests
+into their sessions in cohorts, so that the requests of one moment reach each batch together.
 
 Errors stay per request: if the batch raises, every item is retried alone, so an item's error
 reaches its own caller only. Cancellation stays per request: the batch stops only when every
@@ -23,6 +24,7 @@ import contextvars
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -48,6 +50,28 @@ class _Batch:
     errors: list[BaseException | None] = field(default_factory=list)
     closed: bool = False
     done: threading.Event = field(default_factory=threading.Event)
+
+
+@dataclass(eq=False)
+class _Cohort:
+    """Requests that enter their sessions together (``Hub(cohorts=True)``)."""
+
+    members: int = 0  # joined and not yet left
+    started: bool = False
+    created: float = field(default_factory=time.monotonic)
+
+
+@dataclass(eq=False)
+class _Ticket:
+    """A request on its way to a session (``Hub.on_the_way``): counted once."""
+
+    hub: Hub
+    counted: bool = True
+
+    def arrived(self) -> None:  # with the hub's lock held
+        if self.counted:
+            self.counted = False
+            self.hub.incoming -= 1
 
 
 @dataclass
@@ -79,12 +103,19 @@ class _Coalescer:
             index = len(batch.items)
             batch.items.append(item)
             batch.tokens.append(cancel.current())
+            hub.joined()
             if len(batch.items) >= hub.max_batch:
                 self._close(batch)
             if leader:
                 self._lead(batch)
-            else:
-                batch.wake.notify()
+        try:
+            return self._finish(batch, index, leader, run_batch)
+        finally:
+            with hub.lock:
+                hub.in_batches -= 1
+
+    def _finish(self, batch: _Batch, index: int, leader: bool, run_batch: BatchFn) -> Any:
+        hub = self.hub
         if leader:
             try:
                 self._run(batch, run_batch)
@@ -106,17 +137,20 @@ class _Coalescer:
         return batch.results[index]
 
     def _lead(self, batch: _Batch) -> None:
-        """Wait (holding the hub's lock) until the batch may run: it is full or every request
-        in a session has joined it, else once fewer than ``max_running`` of this key's batches
-        are computing (what arrives meanwhile joins it, as in a model server's queue) and the
-        window has passed. Alone, a request never waits."""
+        """Wait (holding the hub's lock) until the batch may run: it is full; or fewer than
+        ``max_running`` of this key's batches are computing (what arrives meanwhile joins it,
+        as in a model server's queue) and every request in a session is in a batch, this one
+        or another (nobody else is on the way), or the window has passed. Alone, a request
+        never waits."""
         hub = self.hub
         deadline = time.monotonic() + hub.window_s
-        while not batch.closed and len(batch.items) < hub.active:
+        while not batch.closed:
             if self.running >= hub.max_running:
                 deadline = time.monotonic() + hub.window_s
                 batch.wake.wait()
                 continue
+            if hub.in_batches >= hub.active:  # nobody else is on the way
+                break
             left = deadline - time.monotonic()
             if left <= 0:
                 break
@@ -175,19 +209,27 @@ def _run_batch(run_batch: BatchFn, items: Sequence[Any]) -> Sequence[Any]:
 class Hub:
     """One process's batching: a coalescer per key, and how many requests are in a session.
 
-    ``window_s`` is how long a batch's first caller waits for others; ``max_batch`` closes a
-    batch early. ``active`` (the requests inside ``session()``) lets a lone request skip the
-    wait: a batch closes as soon as every active request has joined it. While ``max_running``
-    batches of a key are being computed (one per core the process may use: each runs on one
-    thread), its next batch keeps filling.
+    ``window_s`` is the longest a batch's first caller waits for others; ``max_batch`` closes a
+    batch early. ``active`` (the requests inside ``session()``) lets a batch close without
+    waiting: as soon as every active request is inside a batch, since then nobody else can
+    join it soon (a lone request never waits). While ``max_running`` batches of a key are being
+    computed (one per core the process may use: each runs on one thread), its next batch keeps
+    filling.
+
+    With ``cohorts``, sessions start in cohorts: while ``max_running`` cohorts are in their
+    sessions, new requests wait at the door and then enter together (at most ``max_batch``),
+    with the requests still on their way (``on_the_way``, at most ``window_s`` more). Without
+    it, requests meet their batches at different stages (one running its search, the next
+    its rollouts) and the batches stay small; a cohort meets every batch together.
     """
 
     def __init__(
         self,
-        window_s: float = 0.002,
+        window_s: float = 0.01,
         max_batch: int = 16,
         on_batch: Callable[[str, int], None] | None = None,
         max_running: int = 1,
+        cohorts: bool = False,
     ) -> None:
         if window_s < 0 or max_batch < 1 or max_running < 1:
             raise ValueError("need window_s >= 0, max_batch >= 1 and max_running >= 1")
@@ -200,12 +242,35 @@ class Hub:
         self.by_kind: dict[str, BatchStats] = {}
         self.on_batch = on_batch  # told each batch's kind and size (the service's metrics)
         self._coalescers: dict[Hashable, _Coalescer] = {}
+        self.in_batches = 0  # active requests inside a coalesce call (waiting or computing)
+        self.cohorts = cohorts
+        self._gate = threading.Condition(self.lock)
+        self._queue: deque[_Cohort] = deque()  # cohorts waiting to start, oldest first
+        self._cohorts_running = 0
+        self._freed_at = 0.0  # when a running cohort last ended
+        self.incoming = 0  # requests on their way to a session (on_the_way)
+
+    def joined(self) -> None:
+        """A request entered a batch (call with the lock held): a leader whose batch waits
+        only for requests that are all in batches now may close it."""
+        self.in_batches += 1
+        self._wake_leaders()
+
+    def _wake_leaders(self) -> None:
+        for c in self._coalescers.values():
+            if c.open is not None:
+                c.open.wake.notify()
 
     @contextmanager
     def session(self) -> Iterator[Hub]:
         """Run the block with this hub active: its ``coalesce`` calls may batch with others'."""
         with self.lock:
-            self.active += 1
+            ticket = _ticket.get()
+            if ticket is not None and ticket.hub is self:
+                ticket.arrived()
+            cohort = self._admit() if self.cohorts else None
+            if cohort is None:
+                self.active += 1
         reset = _current.set(self)
         try:
             yield self
@@ -213,9 +278,74 @@ class Hub:
             _current.reset(reset)
             with self.lock:
                 self.active -= 1
-                for c in self._coalescers.values():  # a leader waiting for this request
-                    if c.open is not None:
-                        c.open.wake.notify()
+                if cohort is not None:
+                    self._leave(cohort)
+                self._wake_leaders()  # a leader may have been waiting for this request
+
+    def _admit(self) -> _Cohort:
+        """Wait (lock held) until this request's cohort starts. A cohort starts once fewer than
+        ``max_running`` are running, with every request that is on its way to a session
+        (``incoming``) or, failing that, after the window: so the requests of one moment run
+        their batches together instead of in a large cohort and a straggler's."""
+        if not self._queue or self._queue[-1].members >= self.max_batch:
+            self._queue.append(_Cohort())
+        cohort = self._queue[-1]
+        cohort.members += 1
+        self._gate.notify_all()  # the head cohort may have been waiting for this request
+        try:
+            while not cohort.started:
+                if cohort is self._queue[0] and self._cohorts_running < self.max_running:
+                    since = max(self._freed_at, cohort.created)
+                    left = since + self.window_s - time.monotonic()
+                    if self.incoming <= 0 or left <= 0:
+                        self._start(cohort)
+                        break
+                    self._gate.wait(min(left, WAIT_POLL_S))
+                else:
+                    self._gate.wait(WAIT_POLL_S)
+                cancel.checkpoint()  # this caller's own deadline or disconnect
+        except BaseException:
+            if cohort.started:  # started as it gave up: counted among the active
+                self.active -= 1
+                self._leave(cohort)
+            else:
+                cohort.members -= 1
+                if not cohort.members:
+                    self._queue.remove(cohort)
+                self._gate.notify_all()
+            raise
+        return cohort
+
+    def _start(self, cohort: _Cohort) -> None:
+        self._queue.remove(cohort)
+        cohort.started = True
+        self._cohorts_running += 1
+        self.active += cohort.members
+        self._gate.notify_all()
+
+    def _leave(self, cohort: _Cohort) -> None:
+        cohort.members -= 1
+        if cohort.members:
+            return
+        self._cohorts_running -= 1
+        self._freed_at = time.monotonic()
+        self._gate.notify_all()
+
+    @contextmanager
+    def on_the_way(self) -> Iterator[None]:
+        """Count the block's request as on its way to a session (its checks and lookups before
+        the search): a cohort about to start waits for it, at most the window."""
+        ticket = _Ticket(self)
+        with self.lock:
+            self.incoming += 1
+        reset = _ticket.set(ticket)
+        try:
+            yield
+        finally:
+            _ticket.reset(reset)
+            with self.lock:
+                ticket.arrived()
+                self._gate.notify_all()
 
     def coalescer(self, key: Hashable) -> _Coalescer:
         with self.lock:
@@ -240,6 +370,9 @@ class Hub:
             self.on_batch(kind, size)
 
 
+_ticket: contextvars.ContextVar[_Ticket | None] = contextvars.ContextVar(
+    "skillmatch_batching_ticket", default=None
+)
 _current: contextvars.ContextVar[Hub | None] = contextvars.ContextVar(
     "skillmatch_batching_hub", default=None
 )

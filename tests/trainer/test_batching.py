@@ -344,3 +344,183 @@ def test_idle_keys_are_forgotten() -> None:
     out = run_together(hub, 6, lambda i: coalesce(("k", i % 3), doubled, i))
     assert out == [2 * i for i in range(6)]
     assert hub._coalescers == {}
+
+
+# --- cohorts (Hub(cohorts=True), the service's default) --------------------------------------
+
+
+def wait_until(condition, timeout: float = 30.0) -> None:
+    deadline = threading.Event()
+    for _ in range(int(timeout / 0.01)):
+        if condition():
+            return
+        deadline.wait(0.01)
+    raise AssertionError("condition not met in time")
+
+
+def in_thread(body) -> tuple[threading.Thread, dict[str, object]]:
+    out: dict[str, object] = {}
+
+    def run() -> None:
+        try:
+            out["value"] = body()
+        except Exception as e:  # noqa: BLE001 - the test looks at it
+            out["error"] = e
+
+    t = threading.Thread(target=run)
+    t.start()
+    return t, out
+
+
+@HANG_GUARD
+def test_requests_that_arrive_while_a_cohort_runs_enter_together() -> None:
+    # An hour's window: only "every request is in a batch" may close a batch here.
+    hub = Hub(window_s=3600.0, max_batch=64, cohorts=True)
+    batches: list[list[int]] = []
+    release = threading.Event()
+
+    def record(items: Sequence[int]) -> list[int]:
+        batches.append(sorted(items))
+        if 0 in items:
+            release.wait(30)
+        return doubled(items)
+
+    def request(i: int):
+        def run() -> int:
+            with hub.session():
+                return coalesce("k", record, i)
+
+        return run
+
+    first, first_out = in_thread(request(0))
+    wait_until(lambda: batches == [[0]])  # its batch is computing
+    later = [in_thread(request(i)) for i in (1, 2, 3)]
+    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 3)
+    assert batches == [[0]]  # the three wait at the door, not in batches of their own
+    release.set()
+    for t, _ in [(first, first_out), *later]:
+        t.join()
+    assert first_out["value"] == 0
+    assert [out["value"] for _, out in later] == [2, 4, 6]
+    assert batches == [[0], [1, 2, 3]]
+
+
+@HANG_GUARD
+def test_a_lone_request_in_a_cohort_never_waits() -> None:
+    hub = Hub(window_s=3600.0, max_batch=64, cohorts=True)
+    with hub.on_the_way(), hub.session():
+        assert coalesce("k", doubled, 21) == 42
+    assert hub.active == 0 and hub.incoming == 0 and not hub._queue
+
+
+@HANG_GUARD
+def test_a_cohort_waits_for_a_request_on_its_way_and_not_for_one_that_failed() -> None:
+    hub = Hub(window_s=3600.0, max_batch=64, cohorts=True)
+    batches: list[list[int]] = []
+
+    def record(items: Sequence[int]) -> list[int]:
+        batches.append(sorted(items))
+        return doubled(items)
+
+    checked, go_on = threading.Event(), threading.Event()
+
+    def slow_checks(i: int, fail: bool):
+        def run() -> int:
+            with hub.on_the_way():
+                checked.set()
+                go_on.wait(30)  # its lookups and checks, before its search
+                if fail:
+                    raise ValueError("a spec error")
+                with hub.session():
+                    return coalesce("k", record, i)
+
+        return run
+
+    slow, slow_out = in_thread(slow_checks(1, fail=False))
+    assert checked.wait(30)
+    quick, quick_out = in_thread(lambda: _one_request(hub, record, 0))
+    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 1)
+    assert batches == []  # the quick one waits for the one on its way
+    go_on.set()
+    for t in (slow, quick):
+        t.join()
+    assert quick_out["value"] == 0 and slow_out["value"] == 2
+    assert batches == [[0, 1]]
+
+    checked.clear()
+    go_on.clear()
+    failing, failing_out = in_thread(slow_checks(5, fail=True))
+    assert checked.wait(30)
+    quick, quick_out = in_thread(lambda: _one_request(hub, record, 3))
+    wait_until(lambda: bool(hub._queue))
+    go_on.set()  # it fails before its session: the cohort goes without it
+    for t in (failing, quick):
+        t.join()
+    assert isinstance(failing_out["error"], ValueError)
+    assert quick_out["value"] == 6 and batches[-1] == [3]
+    assert hub.incoming == 0 and hub.active == 0 and not hub._queue
+
+
+def _one_request(hub: Hub, record, i: int) -> int:
+    with hub.on_the_way(), hub.session():
+        return coalesce("k", record, i)
+
+
+@HANG_GUARD
+def test_a_cohort_of_different_keys_does_not_wait_for_the_window() -> None:
+    """Members whose batches differ (two libraries, two budgets) each close theirs once every
+    member is in one: an hour's window would fail the hang guard."""
+    hub = Hub(window_s=3600.0, max_batch=64, cohorts=True)
+    release = threading.Event()
+
+    def blocking(items: Sequence[int]) -> list[int]:
+        release.wait(30)
+        return doubled(items)
+
+    def request(key: str, i: int, run_batch=doubled):
+        def run() -> int:
+            with hub.session():
+                return coalesce(key, run_batch, i)
+
+        return run
+
+    first, _ = in_thread(request("a", 0, blocking))
+    wait_until(lambda: hub.in_batches == 1)
+    later = [in_thread(request(k, i)) for k, i in (("a", 1), ("b", 2), ("a", 3), ("b", 4))]
+    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 4)
+    release.set()
+    first.join()
+    for t, _ in later:
+        t.join()
+    assert [out["value"] for _, out in later] == [2, 4, 6, 8]
+    assert hub.by_kind["a"].largest == 2 and hub.by_kind["b"].largest == 2
+
+
+@HANG_GUARD
+def test_a_request_waiting_at_the_door_obeys_its_own_cancel_token() -> None:
+    hub = Hub(window_s=3600.0, max_batch=64, cohorts=True)
+    release, started = threading.Event(), threading.Event()
+
+    def slow(items: Sequence[int]) -> list[int]:
+        started.set()
+        release.wait(30)
+        return doubled(items)
+
+    first, first_out = in_thread(lambda: _one_request(hub, slow, 1))
+    assert started.wait(30)
+    token = cancel.CancelToken()
+
+    def waiting() -> int:
+        with cancel.cancellable(token):
+            return _one_request(hub, doubled, 2)
+
+    t, out = in_thread(waiting)
+    wait_until(lambda: bool(hub._queue))
+    token.cancel("client disconnected")
+    t.join()
+    assert isinstance(out["error"], cancel.Cancelled)
+    assert not hub._queue  # it left no empty cohort behind
+    release.set()
+    first.join()
+    assert first_out["value"] == 2
+    assert hub.active == 0 and hub.incoming == 0
