@@ -49,6 +49,7 @@ class _Batch:
     results: list[Any] = field(default_factory=list)
     errors: list[BaseException | None] = field(default_factory=list)
     closed: bool = False
+    leaderless: bool = False  # its leader gave up waiting: a follower takes over
     done: threading.Event = field(default_factory=threading.Event)
 
 
@@ -106,9 +107,10 @@ class _Coalescer:
             hub.joined()
             if len(batch.items) >= hub.max_batch:
                 self._close(batch)
-            if leader:
-                self._lead(batch)
         try:
+            if leader:
+                with hub.lock:
+                    self._lead(batch, index)
             return self._finish(batch, index, leader, run_batch)
         finally:
             with hub.lock:
@@ -116,6 +118,14 @@ class _Coalescer:
 
     def _finish(self, batch: _Batch, index: int, leader: bool, run_batch: BatchFn) -> Any:
         hub = self.hub
+        while not leader and not batch.done.wait(WAIT_POLL_S):
+            with hub.lock:
+                if batch.leaderless:  # its leader's caller has gone
+                    batch.leaderless = False
+                    self._lead(batch, index)
+                    leader = True
+            if not leader:
+                cancel.checkpoint()  # this caller's own deadline or disconnect
         if leader:
             try:
                 self._run(batch, run_batch)
@@ -126,9 +136,6 @@ class _Coalescer:
                         self.open.wake.notify()  # the next batch's leader may go
                     elif not self.running:  # idle: keys (budgets, steps) must not pile up
                         hub.drop(self)
-        else:
-            while not batch.done.wait(WAIT_POLL_S):
-                cancel.checkpoint()  # this caller's own deadline or disconnect
         error = batch.errors[index]
         if isinstance(error, cancel.Cancelled):  # shared by every caller: one copy each
             raise cancel.Cancelled(error.reason, error.elapsed_s) from None
@@ -136,27 +143,43 @@ class _Coalescer:
             raise error
         return batch.results[index]
 
-    def _lead(self, batch: _Batch) -> None:
+    def _lead(self, batch: _Batch, index: int) -> None:
         """Wait (holding the hub's lock) until the batch may run: it is full; or fewer than
         ``max_running`` of this key's batches are computing (what arrives meanwhile joins it,
         as in a model server's queue) and every request in a session is in a batch, this one
         or another (nobody else is on the way), or the window has passed. Alone, a request
-        never waits."""
+        never waits. If the leader's own caller is cancelled meanwhile, it hands the batch to
+        one of its followers and raises ``Cancelled``."""
         hub = self.hub
+        own = batch.tokens[index]
         deadline = time.monotonic() + hub.window_s
         while not batch.closed:
             if self.running >= hub.max_running:
                 deadline = time.monotonic() + hub.window_s
-                batch.wake.wait()
-                continue
-            if hub.in_batches >= hub.active:  # nobody else is on the way
+                batch.wake.wait(WAIT_POLL_S)
+            elif hub.in_batches >= hub.active:  # nobody else is on the way
                 break
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            batch.wake.wait(left)
+            else:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                batch.wake.wait(min(left, WAIT_POLL_S))
+            if own is not None and _tripped(own):
+                self._abdicate(batch)
+                own.check()  # raises
         self._close(batch)
         self.running += 1
+
+    def _abdicate(self, batch: _Batch) -> None:
+        """The leader stops waiting (lock held): a follower leads, or, with none, the batch
+        goes. Its item stays in the batch, whose result nobody reads."""
+        if len(batch.items) > 1:
+            batch.leaderless = True
+            return
+        self._close(batch)
+        batch.done.set()
+        if not self.running:
+            self.hub.drop(self)
 
     def _close(self, batch: _Batch) -> None:
         batch.closed = True
@@ -183,6 +206,14 @@ class _Coalescer:
         finally:
             self.hub.record(self.kind, n)
             batch.done.set()
+
+
+def _tripped(token: cancel.CancelToken) -> bool:
+    try:
+        token.check()
+    except cancel.Cancelled:
+        return True
+    return False
 
 
 def _under(

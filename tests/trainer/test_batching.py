@@ -144,14 +144,53 @@ def test_a_waiting_caller_obeys_its_own_cancel_token() -> None:
     t = threading.Thread(target=leader)
     t.start()
     assert started.wait(30)
-    # This caller joins the next batch, which waits for the running one; its token trips.
+    # This caller leads the next batch, which waits for the running one; its token trips while
+    # it waits (the running batch would hold it for 30 s: the hang guard would fail the test).
     token = cancel.CancelToken()
+    waiting, out = in_thread(lambda: _under_token(hub, token, slow, 2))
+    wait_until(lambda: hub.in_batches == 2)
     token.cancel("client disconnected")
-    with hub.session(), pytest.raises(cancel.Cancelled), cancel.cancellable(token):
-        coalesce("k", slow, 2)
+    waiting.join()
+    assert isinstance(out["error"], cancel.Cancelled)
     release.set()
     t.join()
     assert results["leader"] == 2
+    assert hub._coalescers == {}  # the abandoned batch left nothing behind
+
+
+def _under_token(hub: Hub, token: cancel.CancelToken, run_batch, item: int) -> int:
+    with hub.session(), cancel.cancellable(token):
+        return coalesce("k", run_batch, item)
+
+
+@HANG_GUARD
+def test_a_leader_that_gives_up_hands_its_batch_to_a_follower() -> None:
+    hub = Hub(window_s=3600.0, max_batch=64, max_running=1)
+    release, started = threading.Event(), threading.Event()
+    batches: list[list[int]] = []
+
+    def slow(items: Sequence[int]) -> list[int]:
+        batches.append(sorted(items))
+        started.set()
+        if 1 in items:
+            release.wait(30)
+        return doubled(items)
+
+    first, first_out = in_thread(lambda: _under_token(hub, cancel.CancelToken(), slow, 1))
+    assert started.wait(30)
+    gone = cancel.CancelToken()
+    leader, leader_out = in_thread(lambda: _under_token(hub, gone, slow, 2))
+    wait_until(lambda: hub.in_batches == 2)
+    follower, follower_out = in_thread(lambda: _under_token(hub, cancel.CancelToken(), slow, 3))
+    wait_until(lambda: hub.in_batches == 3)
+    gone.cancel("client disconnected")
+    leader.join()
+    assert isinstance(leader_out["error"], cancel.Cancelled)
+    release.set()
+    for t in (first, follower):
+        t.join()
+    assert first_out["value"] == 2 and follower_out["value"] == 6
+    assert batches == [[1], [2, 3]]  # the follower led the batch its leader left
 
 
 @HANG_GUARD
