@@ -230,6 +230,7 @@ def main() -> None:
             finally:
                 server.stop(timeout=20)
         out["batching"] = batching
+        out["server_env"] = extra_env  # what the variant was, kept with its figures
         runs["on" if batching else "off"].append(out)
         if args.batching != "both":
             print(json.dumps(out), flush=True)
