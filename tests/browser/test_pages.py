@@ -74,8 +74,8 @@ def test_try_a_task_with_an_error_then_without(page: tuple[Page, Watch], site: S
     error = pg.locator("#spec-error")
     expect(error).to_contain_text("unknown feature 'foo'")
     expect(error.locator(".err-span")).to_have_text("foo")
-    underline = error.locator(".err-span").evaluate("e => getComputedStyle(e).textDecorationLine")
-    assert "underline" in underline
+    # Retried: the DOM can answer before the page's stylesheet has been applied.
+    expect(error.locator(".err-span")).to_have_css("text-decoration-line", re.compile("underline"))
     shoot(pg, site, "05-try-spec-error")
 
     form = pg.locator("#try-form")
