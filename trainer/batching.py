@@ -176,8 +176,7 @@ class _Coalescer:
         if len(batch.items) > 1:
             batch.leaderless = True
             return
-        self._close(batch)
-        batch.done.set()
+        self._close(batch)  # nobody else waits on it
         if not self.running:
             self.hub.drop(self)
 
@@ -256,7 +255,7 @@ class Hub:
 
     def __init__(
         self,
-        window_s: float = 0.01,
+        window_s: float = 0.1,
         max_batch: int = 16,
         on_batch: Callable[[str, int], None] | None = None,
         max_running: int = 1,

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.jobs.support import wait_for
 from trainer import cancel
 from trainer.batching import Hub, coalesce
 
@@ -148,7 +149,7 @@ def test_a_waiting_caller_obeys_its_own_cancel_token() -> None:
     # it waits (the running batch would hold it for 30 s: the hang guard would fail the test).
     token = cancel.CancelToken()
     waiting, out = in_thread(lambda: _under_token(hub, token, slow, 2))
-    wait_until(lambda: hub.in_batches == 2)
+    wait_for(lambda: hub.in_batches == 2, 30)
     token.cancel("client disconnected")
     waiting.join()
     assert isinstance(out["error"], cancel.Cancelled)
@@ -180,9 +181,9 @@ def test_a_leader_that_gives_up_hands_its_batch_to_a_follower() -> None:
     assert started.wait(30)
     gone = cancel.CancelToken()
     leader, leader_out = in_thread(lambda: _under_token(hub, gone, slow, 2))
-    wait_until(lambda: hub.in_batches == 2)
+    wait_for(lambda: hub.in_batches == 2, 30)
     follower, follower_out = in_thread(lambda: _under_token(hub, cancel.CancelToken(), slow, 3))
-    wait_until(lambda: hub.in_batches == 3)
+    wait_for(lambda: hub.in_batches == 3, 30)
     gone.cancel("client disconnected")
     leader.join()
     assert isinstance(leader_out["error"], cancel.Cancelled)
@@ -388,15 +389,6 @@ def test_idle_keys_are_forgotten() -> None:
 # --- cohorts (Hub(cohorts=True), the service's default) --------------------------------------
 
 
-def wait_until(condition, timeout: float = 30.0) -> None:
-    deadline = threading.Event()
-    for _ in range(int(timeout / 0.01)):
-        if condition():
-            return
-        deadline.wait(0.01)
-    raise AssertionError("condition not met in time")
-
-
 def in_thread(body) -> tuple[threading.Thread, dict[str, object]]:
     out: dict[str, object] = {}
 
@@ -432,9 +424,9 @@ def test_requests_that_arrive_while_a_cohort_runs_enter_together() -> None:
         return run
 
     first, first_out = in_thread(request(0))
-    wait_until(lambda: batches == [[0]])  # its batch is computing
+    wait_for(lambda: batches == [[0]], 30)  # its batch is computing
     later = [in_thread(request(i)) for i in (1, 2, 3)]
-    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 3)
+    wait_for(lambda: bool(hub._queue) and hub._queue[0].members == 3, 30)
     assert batches == [[0]]  # the three wait at the door, not in batches of their own
     release.set()
     for t, _ in [(first, first_out), *later]:
@@ -478,7 +470,7 @@ def test_a_cohort_waits_for_a_request_on_its_way_and_not_for_one_that_failed() -
     slow, slow_out = in_thread(slow_checks(1, fail=False))
     assert checked.wait(30)
     quick, quick_out = in_thread(lambda: _one_request(hub, record, 0))
-    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 1)
+    wait_for(lambda: bool(hub._queue) and hub._queue[0].members == 1, 30)
     assert batches == []  # the quick one waits for the one on its way
     go_on.set()
     for t in (slow, quick):
@@ -491,7 +483,7 @@ def test_a_cohort_waits_for_a_request_on_its_way_and_not_for_one_that_failed() -
     failing, failing_out = in_thread(slow_checks(5, fail=True))
     assert checked.wait(30)
     quick, quick_out = in_thread(lambda: _one_request(hub, record, 3))
-    wait_until(lambda: bool(hub._queue))
+    wait_for(lambda: bool(hub._queue), 30)
     go_on.set()  # it fails before its session: the cohort goes without it
     for t in (failing, quick):
         t.join()
@@ -524,9 +516,9 @@ def test_a_cohort_of_different_keys_does_not_wait_for_the_window() -> None:
         return run
 
     first, _ = in_thread(request("a", 0, blocking))
-    wait_until(lambda: hub.in_batches == 1)
+    wait_for(lambda: hub.in_batches == 1, 30)
     later = [in_thread(request(k, i)) for k, i in (("a", 1), ("b", 2), ("a", 3), ("b", 4))]
-    wait_until(lambda: bool(hub._queue) and hub._queue[0].members == 4)
+    wait_for(lambda: bool(hub._queue) and hub._queue[0].members == 4, 30)
     release.set()
     first.join()
     for t, _ in later:
@@ -554,7 +546,7 @@ def test_a_request_waiting_at_the_door_obeys_its_own_cancel_token() -> None:
             return _one_request(hub, doubled, 2)
 
     t, out = in_thread(waiting)
-    wait_until(lambda: bool(hub._queue))
+    wait_for(lambda: bool(hub._queue), 30)
     token.cancel("client disconnected")
     t.join()
     assert isinstance(out["error"], cancel.Cancelled)
