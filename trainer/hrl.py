@@ -80,7 +80,9 @@ def train_manager(runner: Runner, cfg: ManagerConfig) -> tuple[list[list[float]]
             u2 = (actor_t(s2) + noise).clamp(0.0, 1.0)
             q2 = torch.min(*(c(torch.cat([s2, u2], 1)).squeeze(1) for c in critics_t))
             target = r + cfg.gamma * (1.0 - done) * q2
-        loss = sum(((c(torch.cat([s, u], 1)).squeeze(1) - target) ** 2).mean() for c in critics)
+        loss = torch.stack(
+            [((c(torch.cat([s, u], 1)).squeeze(1) - target) ** 2).mean() for c in critics]
+        ).sum()
         c_opt.zero_grad()
         loss.backward()
         c_opt.step()
