@@ -10,8 +10,14 @@ from __future__ import annotations
 import argparse
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from service import devserver
+
+if TYPE_CHECKING:
+    from trainer.library import SkillLibrary
+    from trainer.matching import Matching
+    from trainer.spec import CompiledTask
 
 
 def start_server(
@@ -100,3 +106,34 @@ def epic_parser(
     p.add_argument("--kind", default=kind, choices=SAMPLING_KINDS)
     p.add_argument("--seed", type=int, default=0)
     return p
+
+
+def planar_goal_tasks(
+    count: int, seed: int = 0
+) -> tuple[SkillLibrary, Matching, list[CompiledTask]]:
+    """The shipped planar library, its recommended matching context, and ``count`` goal tasks
+    nobody sent before (targets uniform in the arena, from ``seed``), compiled: what the
+    in-process serving benches select on."""
+    import random
+
+    from trainer.assets import default_library_path
+    from trainer.library import load_library
+    from trainer.matching import Matching, sampling_config
+    from trainer.spec import compile_task
+
+    lib = load_library(default_library_path("planar"))
+    matching = Matching.build(lib, sampling_config(lib))
+    rng = random.Random(seed)
+    tasks = [
+        compile_task(
+            {
+                "goal": {
+                    "feature": "pos",
+                    "target": [rng.uniform(-120, 120), rng.uniform(-120, 120)],
+                }
+            },
+            lib.env.matching_schema,
+        )
+        for _ in range(count)
+    ]
+    return lib, matching, tasks

@@ -16,17 +16,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import threading
 import time
 from dataclasses import asdict
 from typing import Any
 
+import _support
 import torch
 
 from trainer.batching import Hub
-from trainer.matching import Matching, TaskSelection, sampling_config, select_for_task
-from trainer.spec import compile_task
+from trainer.matching import Matching, TaskSelection, select_for_task
 
 
 def run(
@@ -59,24 +58,7 @@ def main() -> None:
     ap.add_argument("--window-ms", type=float, default=2.0)
     args = ap.parse_args()
     torch.set_num_threads(1)  # as the service runs (SKILLMATCH_TORCH_THREADS)
-    from trainer.assets import default_library_path
-    from trainer.library import load_library
-
-    lib = load_library(default_library_path("planar"))
-    matching = Matching.build(lib, sampling_config(lib))
-    rng = random.Random(0)
-    tasks = [
-        compile_task(
-            {
-                "goal": {
-                    "feature": "pos",
-                    "target": [rng.uniform(-120, 120), rng.uniform(-120, 120)],
-                }
-            },
-            lib.env.matching_schema,
-        )
-        for _ in range(args.threads * args.per_thread)
-    ]
+    _, matching, tasks = _support.planar_goal_tasks(args.threads * args.per_thread)
     alone = [select_for_task(matching, t, "cem", 0, args.metric) for t in tasks[: args.threads]]
     result: dict[str, Any] = {"bench": "select_batching", "metric": args.metric}
     result.update(threads=args.threads, selections=len(tasks), cpu_count=os.cpu_count())

@@ -18,18 +18,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import statistics
 import time
 from collections.abc import Callable
 from typing import Any
 
+import _support
 import torch
 
 from trainer.batched_search import scorer_of, select_cem_batch
 from trainer.imagined_metric import imagination
-from trainer.matching import Matching, sampling_config
-from trainer.spec import compile_task
 
 
 def cpu_ms(fn: Callable[[], Any], repeats: int) -> float:
@@ -49,26 +47,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
     torch.set_num_threads(1)  # as the service runs (SKILLMATCH_TORCH_THREADS)
-    from trainer.assets import default_library_path
-    from trainer.library import load_library
-
-    lib = load_library(default_library_path("planar"))
-    matching = Matching.build(lib, sampling_config(lib))
-    rng = random.Random(0)
-    rewards = [
-        compile_task(
-            {
-                "goal": {
-                    "feature": "pos",
-                    "target": [rng.uniform(-120, 120), rng.uniform(-120, 120)],
-                }
-            },
-            lib.env.matching_schema,
-        )
-        .segments[0]
-        .reward
-        for _ in range(max(args.batches))
-    ]
+    lib, matching, tasks = _support.planar_goal_tasks(max(args.batches))
+    rewards = [task.segments[0].reward for task in tasks]
     losses = [matching.loss_fn(r, "epic") for r in rewards]
     scorer = scorer_of(losses[0])
     assert scorer is not None, "the EPIC loss of a CIC library scores in batches"
