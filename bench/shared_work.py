@@ -46,8 +46,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 4, 8, 16])
     ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
+    batches = sorted({1, *args.batches})  # B = 1 is the "alone" every ratio divides by
     torch.set_num_threads(1)  # as the service runs (SKILLMATCH_TORCH_THREADS)
-    lib, matching, tasks = _support.planar_goal_tasks(max(args.batches))
+    lib, matching, tasks = _support.planar_goal_tasks(batches[-1])
     rewards = [task.segments[0].reward for task in tasks]
     losses = [matching.loss_fn(r, "epic") for r in rewards]
     scorer = scorer_of(losses[0])
@@ -56,20 +57,19 @@ def main() -> None:
     low, high = lib.support
     imag = imagination(lib)
     steps = [lib.env.horizon]
-    picks = [torch.rand(1, 1, d, generator=torch.Generator().manual_seed(i)) for i in range(64)]
+    unit = torch.rand(batches[-1], 1, d, generator=torch.Generator().manual_seed(0))
+    picks = low + (high - low) * unit  # within the skill support
 
     canonicalisation = cpu_ms(lambda: matching.loss_fn(rewards[0], "epic"), args.repeats)
     by_batch: dict[str, dict[str, float]] = {}
-    for b in args.batches:
+    for b in batches:
         problems = [(losses[i], i) for i in range(b)]
         search = cpu_ms(
             lambda p=problems: select_cem_batch(p, scorer.score_many, d, low, high), args.repeats
         )
-        view = cpu_ms(
-            lambda z=torch.cat(picks[:b]): imag.trajectories(None, z, steps), args.repeats
-        )
+        view = cpu_ms(lambda z=picks[:b]: imag.trajectories(None, z, steps), args.repeats)
         by_batch[str(b)] = {"search_ms": round(search / b, 2), "view_ms": round(view / b, 2)}
-    alone = by_batch[str(min(args.batches))]
+    alone = by_batch["1"]
     result: dict[str, Any] = {
         "bench": "shared_work",
         "library": "planar (shipped)",
