@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 from service import devserver
 
 if TYPE_CHECKING:
-    from trainer.library import SkillLibrary
-    from trainer.matching import Matching
+    from trainer.library.format import SkillLibrary
+    from trainer.selection.matching import Matching
     from trainer.spec import CompiledTask
 
 
@@ -117,8 +117,8 @@ def planar_goal_tasks(
     import random
 
     from trainer.assets import default_library_path
-    from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config
+    from trainer.library.format import load_library
+    from trainer.selection.matching import Matching, sampling_config
     from trainer.spec import compile_task
 
     lib = load_library(default_library_path("planar"))

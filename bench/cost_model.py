@@ -1,4 +1,4 @@
-"""How well the selection cost model (trainer.cost) predicts what a selection costs.
+"""How well the selection cost model (trainer.runtime.cost) predicts what a selection costs.
 
     python bench/cost_model.py                 # the shipped planar and Fetch Reach libraries
     python bench/cost_model.py --envs planar
@@ -7,7 +7,7 @@ In-process, one torch thread. For a fixed list of request shapes (methods, metri
 waypoints, the rollout variant, a new sampling seed that needs a context build), estimates the
 cost, then runs the selection and times it. Prints one JSON line: per case the estimate, the
 measured seconds and their ratio, and the median and range of the ratios. A budget needs the
-estimate within a few x; the deadline (trainer.cancel) bounds what the estimate misses.
+estimate within a few x; the deadline (trainer.common.cancel) bounds what the estimate misses.
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ from typing import Any
 import torch
 
 from trainer.assets import default_library_path
-from trainer.cost import estimate_selection
 from trainer.epic import SamplingConfig
-from trainer.library import SkillLibrary, load_library
-from trainer.matching import Matching, merge_sampling, select_for_task
-from trainer.methods import get_method
+from trainer.library.format import SkillLibrary, load_library
+from trainer.runtime.cost import estimate_selection
+from trainer.selection.matching import Matching, merge_sampling, select_for_task
+from trainer.selection.methods import get_method
 from trainer.spec import compile_task
 from trainer.spec.ast import node_count
 

@@ -34,7 +34,7 @@ from trainer.epic import (
     pearson_distance,
 )
 from trainer.epic.kernel import CICKernelContext
-from trainer.select import select_cem
+from trainer.selection.search import select_cem
 
 
 def main() -> None:

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import torch
 
-from trainer.evaluate import TrajectoryCache, evaluate_task
-from trainer.library import load_library
+from trainer.evaluation.harness import TrajectoryCache, evaluate_task
+from trainer.library.format import load_library
 from trainer.spec import compile_task, parse_task
 
 REACH_REFERENCE = [(1.0, 1.2, 1.0), (0.0, 0.0, 0.5), (1.5, 0.3, 0.45), (1.0, 1.0, 0.5)]

@@ -1,4 +1,4 @@
-"""The paper's Table 3 on our libraries: long-horizon Fetch tasks (trainer.long_horizon).
+"""The paper's Table 3 on our libraries: long-horizon Fetch tasks (trainer.evaluation.long_horizon).
 
     python bench/fetch_seq_eval.py --tasks reach_seq_easy,reach_seq_hard LIB [LIB ...]
     python bench/fetch_seq_eval.py --tasks barrier_easy,barrier_hard,tunnel_easy,tunnel_hard LIB
@@ -25,8 +25,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trainer.library import load_library
-from trainer.long_horizon import SEQUENCE_METHODS, TASKS, evaluate_sequence_task
+from trainer.evaluation.long_horizon import SEQUENCE_METHODS, TASKS, evaluate_sequence_task
+from trainer.library.format import load_library
 
 METHODS = SEQUENCE_METHODS
 

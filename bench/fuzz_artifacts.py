@@ -1,4 +1,4 @@
-"""Fuzz the artifact validator (trainer.artifact_check) with mutated copies of a real library.
+"""Fuzz the artifact validator (trainer.library.check) with mutated copies of a real library.
 
     python bench/fuzz_artifacts.py --seconds 120 --seed 0
 
@@ -26,9 +26,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from trainer.artifact_check import check_library
 from trainer.assets import default_library_path
-from trainer.library import LibraryError
+from trainer.library.check import check_library
+from trainer.library.format import LibraryError
 
 HOSTILE: list[Any] = [
     None, True, -1, 0, -5, 10**30, 2**63, 1.5, -1e308, "abc", "", "x" * 10_000, [], [1, 2],

@@ -2,9 +2,9 @@
 
     python bench/imagined_eval.py trainer/assets/libraries/planar-cic
 
-A dynamics ensemble (trainer.dynamics) is fitted on the library's stored pretraining
+A dynamics ensemble (trainer.models.dynamics) is fitted on the library's stored pretraining
 transitions, with actions recovered as pi(s, z) (the stored replay keeps no actions yet), and CEM
-searches z on the imagined return (trainer.imagine) from the env's reset state: zero env samples.
+searches z on the imagined return (trainer.models.imagine) from the env's reset state: zero env samples.
 Its pick is scored with the evaluation harness's normalisation (100 = best of the 2000-skill
 sweep, 0 = mean random skill) beside IRM CEM, Env Rollout and Relabel from the same harness run.
 Only envs whose observation is the discriminator's input qualify (planar): the replay of the
@@ -21,13 +21,13 @@ import statistics
 import torch
 from planar_eval import GOALS
 
-from trainer.dynamics import DynamicsConfig, fit_dynamics
+from trainer.agents.rollout import episode_returns
 from trainer.envs import make_batched_env
-from trainer.evaluate import TrajectoryCache, evaluate_task, spearman
-from trainer.imagine import imagined_returns
-from trainer.library import load_library
-from trainer.rollout import episode_returns
-from trainer.select import select_cem
+from trainer.evaluation.harness import TrajectoryCache, evaluate_task, spearman
+from trainer.library.format import load_library
+from trainer.models.dynamics import DynamicsConfig, fit_dynamics
+from trainer.models.imagine import imagined_returns
+from trainer.selection.search import select_cem
 from trainer.spec import compile_task
 
 # The dev goals of bench/planar_eval.py (never the evaluation goals).

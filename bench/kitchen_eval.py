@@ -29,8 +29,8 @@ from fetch_eval import METHODS as FETCH_METHODS
 from fetch_eval import mean_se, read_lines
 
 from trainer.envs.kitchen import COMPLETION_RADIUS, KITCHEN_TASKS
-from trainer.evaluate import TrajectoryCache, evaluate_task
-from trainer.library import load_library
+from trainer.evaluation.harness import TrajectoryCache, evaluate_task
+from trainer.library.format import load_library
 from trainer.spec import compile_task, parse_task
 
 # Fetch's columns without random search (CEM and GD are the paper's Kitchen rows), and the

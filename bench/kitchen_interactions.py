@@ -15,8 +15,8 @@ import json
 
 import torch
 
-from trainer.library import load_library
-from trainer.rollout import rollout_skills
+from trainer.agents.rollout import rollout_skills
+from trainer.library.format import load_library
 
 THRESHOLDS = {"kettle": 0.05, "slide": 0.02, "hinge": 0.1, "light": 0.1, "microwave": 0.1}
 

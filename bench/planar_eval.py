@@ -16,8 +16,8 @@ import statistics
 
 import torch
 
-from trainer.evaluate import DEFAULT_METHODS, evaluate_task
-from trainer.library import load_library
+from trainer.evaluation.harness import DEFAULT_METHODS, evaluate_task
+from trainer.library.format import load_library
 from trainer.spec import compile_task, parse_task
 
 GOALS = {

@@ -15,9 +15,9 @@ import logging
 
 import torch
 
-from trainer.library import SkillLibrary, load_library
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.rollout import episode_returns, rollout_sequence
+from trainer.agents.rollout import episode_returns, rollout_sequence
+from trainer.library.format import SkillLibrary, load_library
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import CompiledTask, compile_task, parse_task
 
 SEGMENT_STEPS = 100

@@ -2,9 +2,9 @@
 
     python bench/select_batching.py [--threads 16] [--per-thread 10] [--metric epic]
 
-The service's selection calls (``trainer.matching.select_for_task``) on the shipped planar
+The service's selection calls (``trainer.selection.matching.select_for_task``) on the shipped planar
 library's recommended context, with no HTTP or database around them, so the figures isolate
-what batching (``trainer.batching``) changes: each of --threads threads runs --per-thread
+what batching (``trainer.runtime.batching``) changes: each of --threads threads runs --per-thread
 selections of goal tasks nobody sent before, first with no hub (every request alone), then in
 a ``Hub`` session as the service runs them. Prints one JSON line: selections per second, the
 process CPU per selection, the batch sizes by kind, and how many of the first --threads tasks
@@ -24,8 +24,8 @@ from typing import Any
 import _support
 import torch
 
-from trainer.batching import Hub
-from trainer.matching import Matching, TaskSelection, select_for_task
+from trainer.runtime.batching import Hub
+from trainer.selection.matching import Matching, TaskSelection, select_for_task
 
 
 def run(

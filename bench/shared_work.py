@@ -26,8 +26,8 @@ from typing import Any
 import _support
 import torch
 
-from trainer.batched_search import scorer_of, select_cem_batch
-from trainer.imagined_metric import imagination
+from trainer.selection.batched_search import scorer_of, select_cem_batch
+from trainer.selection.imagined_metric import imagination
 
 
 def cpu_ms(fn: Callable[[], Any], repeats: int) -> float:

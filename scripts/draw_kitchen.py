@@ -32,10 +32,10 @@ HANDLES = {
 
 
 def rollout(library: Path, task_name: str, metric: str | None) -> dict:
-    from trainer.default_metric import resolve_metric
-    from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config, select_for_task
-    from trainer.rollout import episode_returns, rollout_skills
+    from trainer.agents.rollout import episode_returns, rollout_skills
+    from trainer.library.format import load_library
+    from trainer.selection.default_metric import resolve_metric
+    from trainer.selection.matching import Matching, sampling_config, select_for_task
     from trainer.spec import compile_task, parse_task
 
     lib = load_library(library)

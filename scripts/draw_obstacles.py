@@ -26,9 +26,9 @@ from trainer.envs.fetch_obstacles import BLOCK_HALF, LAYOUTS, Layout  # noqa: E4
 
 def picked_path(layout: Layout, library: Path) -> list[np.ndarray]:
     """Block xy per push of each segment of the imagined metric's pick for the Hard task."""
-    from trainer.library import load_library
-    from trainer.long_horizon import TASKS, Runner, start_obs
-    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.evaluation.long_horizon import TASKS, Runner, start_obs
+    from trainer.library.format import load_library
+    from trainer.selection.matching import Matching, sampling_config, select_for_task
 
     lib = load_library(library)
     runner = Runner(TASKS[f"{layout.name}_hard"], lib)

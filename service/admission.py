@@ -3,7 +3,7 @@ cancellation when the client goes away.
 
 At most ``select_concurrency`` run at once (worker threads); at most ``select_queue`` more wait
 for a slot, and a request beyond that gets 429 with Retry-After at once. Every request runs
-under a ``trainer.cancel.CancelToken`` whose deadline (``select_timeout_s``) counts from its
+under a ``trainer.common.cancel.CancelToken`` whose deadline (``select_timeout_s``) counts from its
 arrival, queueing included: the search and rollout loops check it, so the work itself stops
 and the client gets 504. A client that disconnects cancels its token the same way.
 """
@@ -22,7 +22,7 @@ from starlette.requests import Request
 
 from service.errors import ServiceError
 from service.metrics import Metrics
-from trainer.cancel import Cancelled, CancelToken, cancellable
+from trainer.common.cancel import Cancelled, CancelToken, cancellable
 
 log = logging.getLogger(__name__)
 

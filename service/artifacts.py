@@ -46,8 +46,8 @@ from typing import Any
 from service.cache import LRUCache
 from service.errors import ArtifactCorrupted, Invalid, ServiceError
 from service.object_store import ObjectStore
-from trainer.artifact_check import check_library
-from trainer.library import MANIFEST, LibraryError, SkillLibrary, verify_library
+from trainer.library.check import check_library
+from trainer.library.format import MANIFEST, LibraryError, SkillLibrary, verify_library
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ def identity(path: Path) -> Identity:
 
 def check_stored_library(path: Path) -> tuple[dict[str, Any], str]:
     """``ArtifactStore.put``'s ``check`` for library versions: the strict checks and one load
-    (``trainer.artifact_check``); ``Invalid`` (422, naming the file and field) when refused."""
+    (``trainer.library.check``); ``Invalid`` (422, naming the file and field) when refused."""
     try:
         checked = check_library(path)
     except LibraryError as e:
@@ -420,7 +420,7 @@ class _Entry:
 
 
 class LibraryLoader:
-    """Loads stored libraries, checked (``trainer.artifact_check``) and cached by digest; a
+    """Loads stored libraries, checked (``trainer.library.check``) and cached by digest; a
     version that fails is cached too, so every later call is a 409 at once."""
 
     def __init__(

@@ -60,7 +60,7 @@ class Settings(BaseSettings):
     # Selections / landscapes computed at once (CPU-bound); others wait their turn.
     # Default: select_batch_max with batching on, else the number of CPUs.
     select_concurrency: int | None = Field(default=None, ge=1)
-    # Dynamic batching (trainer.batching): concurrent selections on one library version share
+    # Dynamic batching (trainer.runtime.batching): concurrent selections on one library version share
     # their model rollouts and searches. A batch closes when every selection in progress is in
     # a batch, at select_batch_max items, or after select_batch_window_ms at most. With cohorts,
     # selections that arrive while others compute start together (docs/decisions.md). With it
@@ -73,7 +73,7 @@ class Settings(BaseSettings):
     # Batches of one kind computed at once (each on one thread); default: the number of CPUs
     # (``serve --workers N`` gives each process its share).
     select_batch_parallel: int | None = Field(default=None, ge=1, le=256)
-    # Bounded cost per selection: refused (422) when its estimate (trainer.cost) is above
+    # Bounded cost per selection: refused (422) when its estimate (trainer.runtime.cost) is above
     # select_max_cost_s; stopped (504) when it runs past select_timeout_s from its arrival
     # (queueing included); 429 when select_queue requests already wait for a CPU slot.
     select_max_cost_s: float = Field(default=20.0, gt=0.0, le=3600.0)

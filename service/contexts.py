@@ -1,6 +1,6 @@
 """Matching contexts in the service: the sampling a request may ask for, the context of
 (library version, sampling) from memory, the artifact store's stored contexts
-(trainer.context_store) or a build, and the warm-up that prepares a new version's recommended
+(trainer.runtime.context_store) or a build, and the warm-up that prepares a new version's recommended
 context before its first /select."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from typing import Any
 
 from service.errors import Invalid
 from service.state import CachedMatching, ServiceState
-from trainer.context_store import load_or_build
 from trainer.epic import SamplingConfig
-from trainer.library import REPLAY, SkillLibrary
-from trainer.matching import check_offsets_available, check_skill_reward, merge_sampling
+from trainer.library.format import REPLAY, SkillLibrary
+from trainer.runtime.context_store import load_or_build
+from trainer.selection.matching import check_offsets_available, check_skill_reward, merge_sampling
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ def matching_for(
     state: ServiceState, digest: str, library: SkillLibrary, sampling: SamplingConfig
 ) -> tuple[CachedMatching, bool]:
     """The cached matching context for (library version, sampling config): in memory, else
-    loaded from the artifact store's contexts (trainer.context_store), else built and stored."""
+    loaded from the artifact store's contexts (trainer.runtime.context_store), else built and stored."""
     return state.matchings.get_or_create(
         (digest, sampling.key()),
         lambda: CachedMatching.wrap(

@@ -3,7 +3,7 @@
 An **upload** is a tar archive, plain or gzip, as the request body. It is streamed into a
 locked staging directory of the artifact store (``ArtifactStore.staging``) under
 ``max_upload_bytes``, extracted there by ``service.archive`` (regular files only, capped),
-checked (``trainer.artifact_check``: the schema, every tensor, one load), and only then
+checked (``trainer.library.check``: the schema, every tensor, one load), and only then
 renamed into place and recorded. Any refusal leaves nothing: the staging directory is removed,
 and a sweep (``ArtifactStore.cleanup``) removes what killed writers left behind.
 
@@ -33,8 +33,8 @@ from service.config import Settings
 from service.errors import Invalid, ServiceError
 from service.schemas import VersionCreate, VersionCreated
 from service.state import ServiceState
-from trainer.artifact_files import MAX_MANIFEST_BYTES, parse_json
-from trainer.library import MANIFEST, LibraryError
+from trainer.library.files import MAX_MANIFEST_BYTES, parse_json
+from trainer.library.format import MANIFEST, LibraryError
 
 log = logging.getLogger(__name__)
 

@@ -63,7 +63,7 @@ class Metrics:
         self.batch_size = Histogram(
             "skillmatch_select_batch_items",
             "Items per batched model or network call across concurrent selections "
-            "(trainer.batching; 1: ran alone), by kind (cem, cic-loss, dads-canonical, imagine)",
+            "(trainer.runtime.batching; 1: ran alone), by kind (cem, cic-loss, dads-canonical, imagine)",
             ["kind"],
             buckets=(1, 2, 4, 8, 16, 32, 64),
             registry=r,

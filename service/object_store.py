@@ -37,7 +37,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from service.errors import ServiceError
-from trainer.library import MANIFEST
+from trainer.library.format import MANIFEST
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ import io
 
 import torch
 
-from trainer.select import LossFn
+from trainer.selection.search import LossFn
 
 
 def landscape_png(

@@ -377,7 +377,7 @@ def register_version(
     """Register the library directory ``artifact_dir`` (a path this process trusts: the
     shipped default, a job's output) as the next version of ``name``.
 
-    Checks it as every registration is checked (``trainer.artifact_check``: the schema, every
+    Checks it as every registration is checked (``trainer.library.check``: the schema, every
     tensor, one load; ``Invalid`` naming the file and field), copies it into the
     content-addressed store (atomic), then commits the version row (``record_version``).
     Requests never reach this with a path of theirs: see ``service.intake``. ``store``

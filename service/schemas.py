@@ -8,7 +8,13 @@ from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from trainer.envs import SCENES
-from trainer.methods import DEFAULT_METHOD, METHOD_NAMES, METRICS, SEQUENCE_VARIANTS, budget_params
+from trainer.selection.methods import (
+    DEFAULT_METHOD,
+    METHOD_NAMES,
+    METRICS,
+    SEQUENCE_VARIANTS,
+    budget_params,
+)
 
 T = TypeVar("T")
 
@@ -161,7 +167,7 @@ class SamplingOverrides(RequestModel):
 
 
 def _budget_model() -> type[BaseModel]:
-    """The search budget of every registered selection method (trainer.methods): each field
+    """The search budget of every registered selection method (trainer.selection.methods): each field
     optional, bounded as the registry says, described by the methods that take it."""
     fields: dict[str, Any] = {}
     for name, (p, methods) in budget_params().items():

@@ -24,14 +24,14 @@ from service.jsonsafe import json_safe
 from service.pagination import Keyset, aware_datetime, paginate
 from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
 from service.state import ServiceState
-from trainer.cost import CostEstimate, estimate_selection
-from trainer.default_metric import MetricChoice, resolve_metric
 from trainer.envs import scene_segment_steps, scene_start
 from trainer.epic import DegenerateReward, SamplingConfig
-from trainer.imagined_metric import MissingModelData
-from trainer.library import SkillLibrary
-from trainer.matching import TaskSelection, segment_loss_fn, select_for_task
-from trainer.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
+from trainer.library.format import SkillLibrary
+from trainer.runtime.cost import CostEstimate, estimate_selection
+from trainer.selection.default_metric import MetricChoice, resolve_metric
+from trainer.selection.imagined_metric import MissingModelData
+from trainer.selection.matching import TaskSelection, segment_loss_fn, select_for_task
+from trainer.selection.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
 from trainer.spec import CompiledTask, SpecError, compile_task
 from trainer.spec.ast import node_count
 from trainer.spec.compiler import CompiledSegment
@@ -86,7 +86,7 @@ def check_cost(
     budget: Mapping[str, Any],
     variant: str | None,
 ) -> CostEstimate:
-    """The selection's estimated cost (trainer.cost), or a 422 when it is above the budget."""
+    """The selection's estimated cost (trainer.runtime.cost), or a 422 when it is above the budget."""
     estimate = estimate_selection(
         library,
         method=method,

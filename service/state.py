@@ -16,9 +16,9 @@ from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.metrics import Metrics
 from service.object_store import remote_store
-from trainer.batching import Hub
-from trainer.matching import Matching
-from trainer.methods import DEFAULT_METRIC, MODEL_METRICS
+from trainer.runtime.batching import Hub
+from trainer.selection.matching import Matching
+from trainer.selection.methods import DEFAULT_METRIC, MODEL_METRICS
 
 TASK_CACHE_SIZE = 256
 CONTEXTS_DIR = "contexts"
@@ -80,7 +80,7 @@ class ServiceState:
     # Gates CPU-bound requests (service.admission; set in the app's lifespan: it needs the
     # event loop).
     admission: Any = None
-    # Dynamic batching across concurrent selections (trainer.batching); None when turned off.
+    # Dynamic batching across concurrent selections (trainer.runtime.batching); None when turned off.
     batching: Hub | None = None
 
     @classmethod
@@ -124,7 +124,7 @@ class ServiceState:
 
     @property
     def context_root(self) -> Path:
-        """Where matching contexts are stored (trainer.context_store): the configured
+        """Where matching contexts are stored (trainer.runtime.context_store): the configured
         directory, else beside the artifacts."""
         return self.settings.context_dir or self.store.root / CONTEXTS_DIR
 

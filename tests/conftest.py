@@ -39,8 +39,8 @@ def library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     shipped = default_library_path("planar")
     if (shipped / "manifest.json").is_file():
         return shipped
-    from trainer.pretrain_cic import CICConfig
-    from trainer.train_library import train_library
+    from trainer.pipelines.train_library import train_library
+    from trainer.pretrain.cic import CICConfig
 
     out = tmp_path_factory.mktemp("service-lib") / "planar-small"
     path, _ = train_library(CICConfig(steps=12000, learning_starts=2048), out)
@@ -81,8 +81,8 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     transitions and a dynamics model), trained once per run for every package (a few
     seconds): tests.trainer.conftest.TINY at seed 0."""
     from tests.trainer.conftest import TINY
-    from trainer.pretrain_cic import CICConfig
-    from trainer.train_library import train_library
+    from trainer.pipelines.train_library import train_library
+    from trainer.pretrain.cic import CICConfig
 
     return built_once(
         tmp_path_factory,
@@ -95,7 +95,7 @@ def train_tiny_mujoco(cfg: Any, out: Path, error_skills: int = 4) -> Path:
     """``train_library(cfg, out)`` for a tiny MuJoCo run: writing a library measures its model's
     error on fresh env rollouts of 32 skills (for the manifest; no test reads it), which on
     MuJoCo is most of a tiny run. ``error_skills`` still run that path end to end."""
-    import trainer.train_library as train_library_module
+    import trainer.pipelines.train_library as train_library_module
 
     with pytest.MonkeyPatch.context() as mp:
         err = partial(train_library_module.rollout_error, n_skills=error_skills)
@@ -107,7 +107,7 @@ def train_tiny_mujoco(cfg: Any, out: Path, error_skills: int = 4) -> Path:
 def tiny_kitchen_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny-budget CIC library on Franka Kitchen (real MuJoCo, 48 env steps, with transitions
     and a dynamics model), built once per run for the trainer's and the service's tests."""
-    from trainer.train_library import make_config
+    from trainer.pipelines.train_library import make_config
 
     cfg = make_config(
         "cic",

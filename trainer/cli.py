@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from trainer.methods import DEFAULT_METHOD, METHOD_NAMES, METHODS, SEQUENCE_VARIANTS
+from trainer.selection.methods import DEFAULT_METHOD, METHOD_NAMES, METHODS, SEQUENCE_VARIANTS
 
 log = logging.getLogger("skillmatch")
 
@@ -44,7 +44,7 @@ def parse_settings(items: list[str]) -> dict[str, Any]:
 def cmd_pretrain(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from trainer.train_library import make_config, train_library
+    from trainer.pipelines.train_library import make_config, train_library
 
     named = {
         "skill_dim": args.skill_dim,
@@ -86,8 +86,8 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 def cmd_fit_dynamics(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from trainer.fit_model import fit_library_model
-    from trainer.library import LibraryError, read_manifest
+    from trainer.library.format import LibraryError, read_manifest
+    from trainer.pipelines.fit_model import fit_library_model
 
     bars: list[tqdm[Any]] = []  # made at the first progress point: none for a refusal
 
@@ -149,15 +149,15 @@ def context_cache_dir() -> Path | None:
 
 
 def cmd_select(args: argparse.Namespace) -> int:
-    from trainer.default_metric import resolve_metric
-    from trainer.library import load_library
-    from trainer.matching import sampling_config, select_for_task
-    from trainer.methods import get_method
+    from trainer.library.format import load_library
+    from trainer.selection.default_metric import resolve_metric
+    from trainer.selection.matching import sampling_config, select_for_task
+    from trainer.selection.methods import get_method
 
     lib = load_library(args.library)
     task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
     sampling = json.loads(args.sampling) if args.sampling else None
-    from trainer.context_store import load_or_build
+    from trainer.runtime.context_store import load_or_build
 
     matching = load_or_build(
         context_cache_dir(), lib, sampling_config(lib, sampling, seed=args.seed)
@@ -200,8 +200,8 @@ def cmd_select(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from trainer.evaluate import DEFAULT_METHODS, evaluate_task
-    from trainer.library import load_library
+    from trainer.evaluation.harness import DEFAULT_METHODS, evaluate_task
+    from trainer.library.format import load_library
 
     lib = load_library(args.library)
     task = _load_task(lib.env.matching_schema, read_task_arg(args.task))
@@ -344,7 +344,7 @@ def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     )
     if not args.verbose:  # httpx logs every request at INFO: noise before our own messages
         logging.getLogger("httpx").setLevel(logging.WARNING)
-    from trainer.library import LibraryError
+    from trainer.library.format import LibraryError
 
     try:
         return int(args.func(args))

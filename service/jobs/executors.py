@@ -22,8 +22,8 @@ from typing import Any, Protocol
 from service.config import Settings
 from service.jobs.params import Resources, SweepMember
 from service.jobs.runner import JobContext
-from trainer.pretrain import PretrainConfig
-from trainer.train_library import train_library
+from trainer.pipelines.train_library import train_library
+from trainer.pretrain.loop import PretrainConfig
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamics
 from service.jobs.runner import JobContext, JobFailed
 from service.jobs.work import evaluate_work, finetune_work, fit_dynamics_work
 from service.registry import RegisteredVersion
-from trainer.library import LibraryError, read_manifest, verify_library
+from trainer.library.format import LibraryError, read_manifest, verify_library
 
 log = logging.getLogger(__name__)
 

@@ -22,13 +22,13 @@ from service.schemas import (
     Scene,
 )
 from trainer.envs import DEFAULT_ENV, ENV_SPECS
-from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS
-from trainer.fit_model import DEFAULT_STEPS as DEFAULT_DYNAMICS_STEPS
-from trainer.long_horizon import SEQUENCE_METHODS
-from trainer.methods import METHODS
-from trainer.pretrain import PretrainConfig
-from trainer.pretrain_cic import CICConfig
-from trainer.train_library import make_config
+from trainer.evaluation.harness import ALL_METHODS, DEFAULT_METHODS
+from trainer.evaluation.long_horizon import SEQUENCE_METHODS
+from trainer.pipelines.fit_model import DEFAULT_STEPS as DEFAULT_DYNAMICS_STEPS
+from trainer.pipelines.train_library import make_config
+from trainer.pretrain.cic import CICConfig
+from trainer.pretrain.loop import PretrainConfig
+from trainer.selection.methods import METHODS
 
 MAX_PRETRAIN_STEPS = 5_000_000
 MAX_FINETUNE_STEPS = 1_000_000
@@ -40,7 +40,7 @@ MAX_DYNAMICS_STEPS = 50_000  # per ensemble member, as pretraining's dynamics_st
 if TYPE_CHECKING:
     EvalMethod = str
 else:
-    # single tasks: trainer.evaluate's; waypoint tasks: trainer.long_horizon's
+    # single tasks: trainer.evaluation.harness's; waypoint tasks: trainer.evaluation.long_horizon's
     EvalMethod = Literal[tuple(dict.fromkeys((*ALL_METHODS, *SEQUENCE_METHODS)))]
 Seed = Annotated[int, Field(ge=0, le=MAX_INT)]
 LibraryRefStr = Annotated[
@@ -69,8 +69,8 @@ PIN = "library_version"  # the library version the submit step pinned (stored, n
 
 
 class PretrainHyperparameters(RequestModel):
-    """Overrides of the pretraining config, ``trainer.pretrain_cic.CICConfig`` or
-    ``trainer.pretrain_dads.DADSConfig`` (the CIC-only fields are refused for DADS). Defaults:
+    """Overrides of the pretraining config, ``trainer.pretrain.cic.CICConfig`` or
+    ``trainer.pretrain.dads.DADSConfig`` (the CIC-only fields are refused for DADS). Defaults:
     the env's and the config's, except ``log_every`` = 50 updates, so progress, metrics and
     cancel are seen often."""
 
@@ -182,7 +182,7 @@ class PretrainParams(RequestModel):
         default=None,
         ge=1,
         le=MAX_SKILL_DIM,
-        description="Default: the env's (trainer.train_library).",
+        description="Default: the env's (trainer.pipelines.train_library).",
     )
     steps: int | None = Field(
         default=None,
@@ -329,7 +329,7 @@ class PretrainParams(RequestModel):
 
 
 class FinetuneHyperparameters(RequestModel):
-    """Overrides of ``trainer.finetune.FinetuneConfig``."""
+    """Overrides of ``trainer.evaluation.finetune.FinetuneConfig``."""
 
     n_envs: int | None = Field(default=None, ge=1, le=1024)
     batch_size: int | None = Field(default=None, ge=2, le=4096)
@@ -424,7 +424,7 @@ class FinetuneParams(RequestModel):
 
 
 class EvalBudgetBody(RequestModel):
-    """Overrides of ``trainer.evaluate.EvalBudget`` (bounded)."""
+    """Overrides of ``trainer.evaluation.harness.EvalBudget`` (bounded)."""
 
     oracle_skills: int | None = Field(default=None, ge=10, le=20_000)
     spearman_skills: int | None = Field(default=None, ge=10, le=5_000)
@@ -433,7 +433,7 @@ class EvalBudgetBody(RequestModel):
     env_cem_samples: int | None = Field(default=None, ge=2, le=1_000)
     env_cem_elites: int | None = Field(default=None, ge=1, le=1_000)
     gd_steps: int | None = Field(default=None, ge=1, le=int(METHODS["gd"].param("steps").le))
-    # Waypoint tasks (trainer.long_horizon): the random floor, the oracle's greedy search, HRL.
+    # Waypoint tasks (trainer.evaluation.long_horizon): the random floor, the oracle's greedy search, HRL.
     random_sequences: int | None = Field(default=None, ge=2, le=1_000)
     oracle_per_segment: int | None = Field(default=None, ge=1, le=1_000)
     hrl_episodes: int | None = Field(default=None, ge=1, le=2_000)
@@ -483,7 +483,7 @@ class EvaluateParams(RequestModel):
 
     @property
     def is_waypoints(self) -> bool:
-        """A waypoint task: evaluated by ``trainer.long_horizon``, not ``trainer.evaluate``."""
+        """A waypoint task: evaluated by ``trainer.evaluation.long_horizon``, not ``trainer.evaluation.harness``."""
         return "waypoints" in self.task
 
 
@@ -491,7 +491,7 @@ class EvaluateParams(RequestModel):
 
 
 class FitDynamicsParams(RequestModel):
-    """Fit a new dynamics model for a CIC library of format 2 (``trainer.fit_model``) and
+    """Fit a new dynamics model for a CIC library of format 2 (``trainer.pipelines.fit_model``) and
     register it as a new version: same skills, new model, its parent in the lineage."""
 
     model_config = ConfigDict(

@@ -28,7 +28,7 @@ from service.jobs.kinds import (
 )
 from service.jobs.params import PretrainParams, SweepMember
 from service.jobs.runner import JobContext
-from trainer.library import read_manifest
+from trainer.library.format import read_manifest
 
 
 def _is_sweep(params: dict[str, Any]) -> bool:

@@ -28,10 +28,10 @@ from service.errors import ServiceError
 from service.jobs.executors import OnDone, Progress, Run, RunDone, Work
 from service.jobs.params import Resources
 from service.jobs.runner import JobContext, JobFailed
-from trainer.library import MANIFEST, read_manifest
-from trainer.pretrain import PretrainConfig
+from trainer.library.format import MANIFEST, read_manifest
+from trainer.pipelines.train_library import train_library
+from trainer.pretrain.loop import PretrainConfig
 from trainer.spec import SpecError
-from trainer.train_library import train_library
 
 log = logging.getLogger(__name__)
 

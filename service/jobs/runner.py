@@ -33,7 +33,7 @@ from service.jobs.models import CANCELED, FAILED, SUCCEEDED
 from service.jobs.queue import CancelRequested, Claimed, LeaseLost
 from service.jobs.schemas import JOB_KINDS, JobError
 from service.state import ServiceState
-from trainer.library import LibraryError
+from trainer.library.format import LibraryError
 from trainer.spec import SpecError
 
 log = logging.getLogger(__name__)

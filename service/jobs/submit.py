@@ -24,11 +24,11 @@ from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import compile_checked
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.evaluate import ALL_METHODS
-from trainer.fit_model import CannotFitModel, check_fittable
-from trainer.library import manifest_has_model
-from trainer.long_horizon import SEQUENCE_METHODS, task_env_factory
-from trainer.methods import DEFAULT_METHOD, MODEL_METRICS
+from trainer.evaluation.harness import ALL_METHODS
+from trainer.evaluation.long_horizon import SEQUENCE_METHODS, task_env_factory
+from trainer.library.format import manifest_has_model
+from trainer.pipelines.fit_model import CannotFitModel, check_fittable
+from trainer.selection.methods import DEFAULT_METHOD, MODEL_METRICS
 from trainer.spec import CompiledTask
 
 ANONYMOUS = "anonymous"
@@ -148,7 +148,7 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
 
 
 def _check_sequence_evaluation(p: EvaluateParams, env: str, params: dict[str, Any]) -> None:
-    """A waypoint task for an evaluate job (trainer.long_horizon): its env can be evaluated
+    """A waypoint task for an evaluate job (trainer.evaluation.long_horizon): its env can be evaluated
     there, its methods are the sequence methods (default: all of them)."""
     compile_checked(p.task, _env(env).matching_schema)
     try:

@@ -16,14 +16,14 @@ from service.jobs.executors import Reporter
 from service.jobs.params import EvaluateParams, FinetuneParams, FitDynamicsParams
 from service.jobs.runner import JobFailed
 from service.jsonsafe import json_safe
-from trainer.default_metric import resolve_metric
-from trainer.evaluate import EvalBudget, evaluate_task
-from trainer.finetune import FinetuneConfig, finetune, write_finetuned
-from trainer.fit_model import CannotFitModel, fit_library_model
-from trainer.library import SkillLibrary, load_library
-from trainer.long_horizon import SeqTask, evaluate_sequence_task, task_env_factory
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import DEFAULT_METHOD, get_method
+from trainer.evaluation.finetune import FinetuneConfig, finetune, write_finetuned
+from trainer.evaluation.harness import EvalBudget, evaluate_task
+from trainer.evaluation.long_horizon import SeqTask, evaluate_sequence_task, task_env_factory
+from trainer.library.format import SkillLibrary, load_library
+from trainer.pipelines.fit_model import CannotFitModel, fit_library_model
+from trainer.selection.default_metric import resolve_metric
+from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.selection.methods import DEFAULT_METHOD, get_method
 from trainer.spec import CompiledTask, compile_task
 
 CURVE_POINTS = 20  # default finetune eval points
@@ -92,7 +92,7 @@ def finetune_work(
 def evaluate_work(
     library: Path, payload: dict[str, Any], rep: Reporter, out: Path
 ) -> dict[str, Any]:
-    """The evaluation harness on one task (``trainer.evaluate``); no artifact."""
+    """The evaluation harness on one task (``trainer.evaluation.harness``); no artifact."""
     params = EvaluateParams.model_validate(payload["params"])
     lib = load_library(library)
     if params.is_waypoints:

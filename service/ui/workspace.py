@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import torch
 
+from trainer.agents.rollout import rollout_sequence
 from trainer.envs import EnvSpec
-from trainer.imagined_metric import MissingModelData, imagination
-from trainer.library import SkillLibrary
-from trainer.rollout import rollout_sequence
+from trainer.library.format import SkillLibrary
+from trainer.selection.imagined_metric import MissingModelData, imagination
 
 ATLAS_SKILLS = 12
 MAX_POINTS = 4000  # stored transitions drawn in an atlas without a model

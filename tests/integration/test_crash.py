@@ -25,7 +25,7 @@ from tests.service.support import (
     migrated,
     upload,
 )
-from trainer.library import REPLAY
+from trainer.library.format import REPLAY
 
 TASK = {"reward": "-dist(pos, [40, 40])"}
 BLOB_MB = 32

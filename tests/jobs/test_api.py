@@ -14,8 +14,8 @@ import torch
 
 from tests.jobs.support import FAST_FT, GOAL, all_events, pretrain_body, wait_for, wait_terminal
 from tests.service.support import TOKEN, Databases, LiveServer, assert_error, fresh_live_server
-from trainer.library import load_library
-from trainer.rollout import episode_returns, rollout_skills
+from trainer.agents.rollout import episode_returns, rollout_skills
+from trainer.library.format import load_library
 from trainer.spec import compile_task
 
 OTHER_TOKEN = "another-token-9876543210"

@@ -18,7 +18,7 @@ from tests.service.support import (
     library_tar,
     upload,
 )
-from trainer.library import DYNAMICS
+from trainer.library.format import DYNAMICS
 
 LIB = "planar-default"  # the tiny CIC library (format 2, with transitions and a model)
 STEPS = 40  # per ensemble member: about a second

@@ -15,9 +15,9 @@ from service.jobs.params import (
     PretrainHyperparameters,
 )
 from service.jobs.schemas import JobCreate
-from trainer.evaluate import EvalBudget
-from trainer.finetune import FinetuneConfig
-from trainer.pretrain_cic import CICConfig
+from trainer.evaluation.finetune import FinetuneConfig
+from trainer.evaluation.harness import EvalBudget
+from trainer.pretrain.cic import CICConfig
 
 
 @pytest.mark.parametrize(

@@ -455,7 +455,7 @@ def test_a_version_missing_from_the_directory(
 def planar_dads_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny planar DADS library with a dynamics ensemble, trained once for both backends (its
     model is fitted briefly: it still recommends the imagined metric, as a longer fit does)."""
-    from trainer.train_library import make_config, train_library
+    from trainer.pipelines.train_library import make_config, train_library
 
     cfg = make_config(
         "dads",
@@ -502,7 +502,7 @@ def test_dads_and_fetch_libraries_select_through_the_same_api(
 def imagined_paths(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A tiny CIC library with a model and its format-1 copy, made once for both backends."""
     from tests.trainer.conftest import TINY, format1_copy
-    from trainer.train_library import make_config, train_library
+    from trainer.pipelines.train_library import make_config, train_library
 
     cfg = make_config("cic", "planar", **{**TINY, "steps": 2048})
     tmp = tmp_path_factory.mktemp("imagined")
@@ -513,9 +513,9 @@ def imagined_paths(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path
 def test_imagined_metric_needs_a_model_and_chains_waypoints(
     client: httpx.Client, imagined_paths: tuple[Path, Path]
 ) -> None:
-    from trainer.default_metric import resolve_metric
-    from trainer.library import read_manifest
-    from trainer.methods import MODEL_METRICS
+    from trainer.library.format import read_manifest
+    from trainer.selection.default_metric import resolve_metric
+    from trainer.selection.methods import MODEL_METRICS
 
     path, old_path = imagined_paths
     old_name, name = unique("format1"), unique("imagined")

@@ -35,7 +35,7 @@ from tests.service.support import (
     library_tar,
     upload,
 )
-from trainer.library import DISCRIMINATOR, POLICY, REPLAY
+from trainer.library.format import DISCRIMINATOR, POLICY, REPLAY
 
 Edit = Callable[[dict[str, Any]], None]
 

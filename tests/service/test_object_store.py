@@ -24,8 +24,8 @@ from service.errors import ArtifactCorrupted
 from service.object_store import ArtifactStoreUnavailable, ObjectStore, remote_store
 from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
 from tests.service.support import ROOT, library_variant, migrated
-from trainer.library import MANIFEST, read_manifest
-from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.library.format import MANIFEST, read_manifest
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task, parse_task
 
 

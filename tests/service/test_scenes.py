@@ -14,7 +14,7 @@ from tests.conftest import built_once, train_tiny_mujoco
 from tests.jobs.support import wait_terminal
 from tests.service.support import LiveServer, live_server, migrated
 from trainer.envs import SCENES, scene_start
-from trainer.train_library import make_config
+from trainer.pipelines.train_library import make_config
 
 TINY_PUSH = dict(
     n_envs=4, batch_size=32, buffer_size=2_000, hidden=32, log_every=10, dynamics_steps=20

@@ -18,7 +18,7 @@ from service.pagination import decode_cursor, encode_cursor
 from service.registry import Ref, check_alias, parse_ref
 from service.schemas import Budget
 from service.selection import check_budget
-from trainer.library import REPLAY
+from trainer.library.format import REPLAY
 
 
 @pytest.mark.parametrize(

@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 
 from trainer.epic import SamplingConfig
-from trainer.evaluate import EvalBudget
-from trainer.library import SkillLibrary, load_library
-from trainer.train_library import train_library
+from trainer.evaluation.harness import EvalBudget
+from trainer.library.format import SkillLibrary, load_library
+from trainer.pipelines.train_library import train_library
 
 TINY = dict(
     steps=6_400,
@@ -61,7 +61,7 @@ def format1_copy(src: Path, out: Path) -> Path:
     """The library at ``src`` as format 1 wrote it: no transitions, no model, no recommendation."""
     from safetensors.torch import load_file
 
-    from trainer.library import DISCRIMINATOR, POLICY, REPLAY, read_manifest, write_artifact
+    from trainer.library.format import DISCRIMINATOR, POLICY, REPLAY, read_manifest, write_artifact
 
     manifest, _ = read_manifest(src)
     for key in ("dynamics", "selection", "files"):
@@ -83,7 +83,7 @@ def tiny_dads_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real (tiny-budget) DADS library of format 2 without an ensemble: it imagines with its
     skill dynamics alone."""
     from tests.conftest import built_once
-    from trainer.pretrain_dads import DADSConfig
+    from trainer.pretrain.dads import DADSConfig
 
     cfg = DADSConfig(seed=0, **{**TINY, "steps": 12_800, "dynamics_steps": 0})
     return built_once(

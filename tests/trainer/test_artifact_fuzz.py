@@ -15,9 +15,9 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trainer.artifact_check import check_library
 from trainer.assets import default_library_path
-from trainer.library import LibraryError
+from trainer.library.check import check_library
+from trainer.library.format import LibraryError
 
 BASE = default_library_path("planar")
 MANIFEST = json.loads((BASE / "manifest.json").read_text())

@@ -1,4 +1,4 @@
-"""Dynamic batching (trainer.batching): concurrent calls share one batch, each keeps its own
+"""Dynamic batching (trainer.runtime.batching): concurrent calls share one batch, each keeps its own
 result, error and cancellation; a selection gives the same answer batched or not."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from tests.jobs.support import wait_for
-from trainer import cancel
-from trainer.batching import Hub, coalesce
+from trainer.common import cancel
+from trainer.runtime.batching import Hub, coalesce
 
 HANG_GUARD = pytest.mark.timeout(60)
 
@@ -238,8 +238,8 @@ def test_a_batch_stops_only_when_all_its_callers_are_cancelled() -> None:
 def test_concurrent_imagined_selections_batch_and_pick_what_they_pick_alone(
     library_path: Path,
 ) -> None:
-    from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.library.format import load_library
+    from trainer.selection.matching import Matching, sampling_config, select_for_task
     from trainer.spec import compile_task
 
     lib = load_library(library_path)
@@ -295,8 +295,8 @@ def test_dads_scoring_batches_across_tasks_with_the_alone_numbers() -> None:
 
 @HANG_GUARD
 def test_cic_scoring_batches_across_tasks(library_path: Path) -> None:
-    from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config
+    from trainer.library.format import load_library
+    from trainer.selection.matching import Matching, sampling_config
     from trainer.spec import compile_task
 
     lib = load_library(library_path)
@@ -325,8 +325,8 @@ def test_cic_scoring_batches_across_tasks(library_path: Path) -> None:
 
 
 def test_batched_cem_searches_each_problem_as_alone() -> None:
-    from trainer.batched_search import select_cem_batch
-    from trainer.select import select_cem
+    from trainer.selection.batched_search import select_cem_batch
+    from trainer.selection.search import select_cem
 
     targets = [
         torch.tensor([0.2, 0.7, 0.5]),
@@ -354,8 +354,8 @@ def test_batched_cem_searches_each_problem_as_alone() -> None:
 
 @HANG_GUARD
 def test_concurrent_epic_selections_search_as_one(library_path: Path) -> None:
-    from trainer.library import load_library
-    from trainer.matching import Matching, sampling_config, select_for_task
+    from trainer.library.format import load_library
+    from trainer.selection.matching import Matching, sampling_config, select_for_task
     from trainer.spec import compile_task
 
     lib = load_library(library_path)

@@ -1,4 +1,4 @@
-"""Cooperative cancellation (trainer.cancel), the selection cost model (trainer.cost), and the
+"""Cooperative cancellation (trainer.common.cancel), the selection cost model (trainer.runtime.cost), and the
 imagined waypoint chain keeping one start set per member."""
 
 from __future__ import annotations
@@ -11,13 +11,13 @@ import pytest
 import torch
 
 from trainer import cli
-from trainer.cancel import Cancelled, CancelToken, cancellable, checkpoint
-from trainer.cost import estimate_selection
-from trainer.imagine import imagine_states
-from trainer.imagined_metric import imagination
-from trainer.library import SkillLibrary
-from trainer.methods import get_method
-from trainer.select import select_cem
+from trainer.common.cancel import Cancelled, CancelToken, cancellable, checkpoint
+from trainer.library.format import SkillLibrary
+from trainer.models.imagine import imagine_states
+from trainer.runtime.cost import estimate_selection
+from trainer.selection.imagined_metric import imagination
+from trainer.selection.methods import get_method
+from trainer.selection.search import select_cem
 
 
 def test_checkpoint_is_a_no_op_outside_a_token() -> None:

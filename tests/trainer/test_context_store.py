@@ -1,4 +1,4 @@
-"""Matching contexts stored on disk (trainer.context_store): what is loaded scores exactly
+"""Matching contexts stored on disk (trainer.runtime.context_store): what is loaded scores exactly
 like what was built, and a file that is stale, corrupted or for something else is rebuilt."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.context_store import context_path, load_context, load_or_build, save_context
 from trainer.epic import SamplingConfig
-from trainer.library import SkillLibrary, load_library
-from trainer.matching import Matching, merge_sampling
+from trainer.library.format import SkillLibrary, load_library
+from trainer.runtime.context_store import context_path, load_context, load_or_build, save_context
+from trainer.selection.matching import Matching, merge_sampling
 from trainer.spec import compile_task
 
 GOAL = {"goal": {"feature": "pos", "target": [30.0, -20.0]}}

@@ -1,4 +1,4 @@
-"""Which metric a library serves by default (trainer.default_metric)."""
+"""Which metric a library serves by default (trainer.selection.default_metric)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from trainer.default_metric import MAX_MODEL_ERROR, resolve_metric, selection_entry
-from trainer.library import load_library
-from trainer.methods import get_method
+from trainer.library.format import load_library
+from trainer.selection.default_metric import MAX_MODEL_ERROR, resolve_metric, selection_entry
+from trainer.selection.methods import get_method
 
 
 def _manifest(metric: str, error: float | None, limit: float = MAX_MODEL_ERROR) -> dict:

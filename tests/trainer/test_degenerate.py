@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import trainer.matching as matching_module
+import trainer.selection.matching as matching_module
 from trainer.epic import (
     CICMatchingContext,
     DegenerateReward,
@@ -22,8 +22,8 @@ from trainer.epic import (
     rho_to_distance,
 )
 from trainer.epic.degenerate import check_canonical, check_pairs, check_values
-from trainer.library import SkillLibrary, load_library
-from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.library.format import SkillLibrary, load_library
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task
 
 from .test_epic import HIGH, LOW, make_disc, r_goal, small_cfg

@@ -1,4 +1,4 @@
-"""The learned dynamics model and imagined returns (trainer.dynamics, trainer.imagine)."""
+"""The learned dynamics model and imagined returns (trainer.models.dynamics, trainer.models.imagine)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor
-from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, fit_dynamics, multi_step_rmse
+from trainer.agents.rollout import episode_returns, rollout_sequence, rollout_skills
 from trainer.envs import PLANAR
 from trainer.envs.planar import planar_step
-from trainer.imagine import imagine_states, imagined_returns
-from trainer.library import SkillLibrary
-from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
+from trainer.library.format import SkillLibrary
+from trainer.models.dynamics import DynamicsConfig, DynamicsEnsemble, fit_dynamics, multi_step_rmse
+from trainer.models.imagine import imagine_states, imagined_returns
 from trainer.spec import compile_task
 
 
@@ -130,7 +130,7 @@ def test_bad_inputs_are_refused() -> None:
 
 def test_skill_dynamics_imagine_their_most_likely_component() -> None:
     from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
-    from trainer.imagine import imagine_skill_features, skill_dynamics_r2
+    from trainer.models.imagine import imagine_skill_features, skill_dynamics_r2
 
     dyn = SkillDynamics(DynamicsShape(2, 3, hidden=8, components=2), -torch.ones(2), torch.ones(2))
     dyn.set_delta_scale(torch.tensor([0.5, 2.0]))
@@ -154,7 +154,7 @@ def test_skill_dynamics_imagine_their_most_likely_component() -> None:
 def test_the_multi_step_error_is_zero_for_an_exact_model_and_recorded_at_pretraining(
     tiny_library: SkillLibrary,
 ) -> None:
-    from trainer.imagine import rollout_error
+    from trainer.models.imagine import rollout_error
 
     exact = rollout_error(ExactPlanar(), tiny_library.actor, tiny_library.env, n_skills=4)
     assert exact["endpoint_rmse"] == exact["path_rmse"] == 0.0

@@ -11,9 +11,9 @@ import torch
 
 from trainer.assets import default_library_path, shipped_libraries
 from trainer.envs import DEFAULT_ENV, ENV_SPECS, FETCH_PUSH, FETCH_REACH, PLANAR, feature_table
-from trainer.evaluate import EvalBudget
-from trainer.replay import ReplayBuffer
-from trainer.train_library import make_config, recommended_matching
+from trainer.evaluation.harness import EvalBudget
+from trainer.pipelines.train_library import make_config, recommended_matching
+from trainer.pretrain.replay import ReplayBuffer
 
 ROOT = Path(__file__).resolve().parents[2]
 GENERATED = "<!-- Generated from the env specs by `python -m trainer.envs`"
@@ -138,7 +138,7 @@ def test_replay_buffer_is_a_ring_of_named_fields() -> None:
 
 
 def test_the_reservoir_keeps_a_uniform_sample_of_the_whole_stream() -> None:
-    from trainer.replay import Reservoir
+    from trainer.pretrain.replay import Reservoir
 
     res = Reservoir(1000, {"t": ()}, seed=0)
     for start in range(0, 20_000, 32):

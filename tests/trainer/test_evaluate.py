@@ -9,12 +9,12 @@ from typing import Any
 import pytest
 import torch
 
+from trainer.agents.rollout import episode_returns, rollout_sequence, rollout_skills
 from trainer.epic import CICMatchingContext
 from trainer.epic.kernel import CICKernelContext
-from trainer.evaluate import EvalBudget, evaluate_task, spearman
-from trainer.library import SkillLibrary
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.rollout import episode_returns, rollout_sequence, rollout_skills
+from trainer.evaluation.harness import EvalBudget, evaluate_task, spearman
+from trainer.library.format import SkillLibrary
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task, parse_task
 
 from .conftest import run_cli

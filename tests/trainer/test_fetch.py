@@ -16,6 +16,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from tests.conftest import train_tiny_mujoco
+from trainer.agents.rollout import episode_returns, rollout_skills
 from trainer.envs import (
     FETCH_PUSH,
     FETCH_REACH,
@@ -24,12 +25,11 @@ from trainer.envs import (
     make_batched_env,
 )
 from trainer.envs.fetch import BLOCK_START, PUSH_X, push_direction
-from trainer.evaluate import evaluate_task
-from trainer.library import load_library
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.rollout import episode_returns, rollout_skills
+from trainer.evaluation.harness import evaluate_task
+from trainer.library.format import load_library
+from trainer.pipelines.train_library import make_config, recommended_matching
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task, parse_task
-from trainer.train_library import make_config, recommended_matching
 
 from .conftest import TINY_EVAL
 

@@ -1,4 +1,4 @@
-"""Finetuning a skill on a task reward (trainer.finetune), tiny budgets."""
+"""Finetuning a skill on a task reward (trainer.evaluation.finetune), tiny budgets."""
 
 from __future__ import annotations
 
@@ -7,9 +7,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.finetune import FinetuneConfig, eval_return, finetune, load_finetuned, write_finetuned
-from trainer.library import LibraryError, LibraryIntegrityError, SkillLibrary
-from trainer.rollout import episode_returns, rollout_skills
+from trainer.agents.rollout import episode_returns, rollout_skills
+from trainer.evaluation.finetune import (
+    FinetuneConfig,
+    eval_return,
+    finetune,
+    load_finetuned,
+    write_finetuned,
+)
+from trainer.library.format import LibraryError, LibraryIntegrityError, SkillLibrary
 from trainer.spec import CompiledReward, compile_task
 
 GOAL = {"goal": {"feature": "pos", "target": [60, 60]}}

@@ -10,15 +10,15 @@ import torch
 from safetensors.torch import load_file
 
 from trainer import cli
-from trainer.default_metric import selection_entry
-from trainer.fit_model import (
+from trainer.library.format import DYNAMICS, TRANSITIONS, LibraryError, load_library
+from trainer.pipelines.fit_model import (
     FIT,
     TRANSITIONS_MISSING,
     CannotFitModel,
     check_fittable,
     fit_library_model,
 )
-from trainer.library import DYNAMICS, TRANSITIONS, LibraryError, load_library
+from trainer.selection.default_metric import selection_entry
 
 STEPS = 40  # per member: the fit takes well under a second
 
@@ -81,7 +81,7 @@ def test_format_1_libraries_are_refused(old_library_path: Path, tmp_path: Path) 
 def test_a_dads_library_gets_an_ensemble_beside_its_skill_dynamics(
     tiny_dads_library_path: Path, tmp_path: Path
 ) -> None:
-    from trainer.imagined_metric import imagination
+    from trainer.selection.imagined_metric import imagination
 
     before = load_library(tiny_dads_library_path)
     assert before.dynamics is None and imagination(before).by_skill_dynamics

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.evaluate import evaluate_task
-from trainer.imagined_metric import MissingModelData, imagination
-from trainer.library import SkillLibrary, load_library
-from trainer.matching import Matching, sampling_config, segment_loss_fn, select_for_task
+from trainer.evaluation.harness import evaluate_task
+from trainer.library.format import SkillLibrary, load_library
+from trainer.selection.imagined_metric import MissingModelData, imagination
+from trainer.selection.matching import Matching, sampling_config, segment_loss_fn, select_for_task
 from trainer.spec import compile_task
 
 from .conftest import TINY_EVAL

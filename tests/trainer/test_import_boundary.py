@@ -36,7 +36,7 @@ def test_no_module_in_trainer_imports_service() -> None:
 
 def test_importing_trainer_does_not_load_service() -> None:
     code = (
-        "import sys, trainer.cli, trainer.evaluate, trainer.matching, trainer.library; "
+        "import sys, trainer.cli, trainer.evaluation.harness, trainer.selection.matching, trainer.library.format; "
         "sys.exit(any(m == 'service' or m.startswith('service.') for m in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0

@@ -15,8 +15,8 @@ from gymnasium.utils.env_checker import check_env
 
 from trainer.envs import ENV_SPECS, FRANKA_KITCHEN, FrankaKitchenEnv, kitchen, make_batched_env
 from trainer.envs.kitchen import EE_HIGH, EE_LOW, KITCHEN_TASKS, TASK_GOALS
-from trainer.evaluate import evaluate_task
-from trainer.library import load_library
+from trainer.evaluation.harness import evaluate_task
+from trainer.library.format import load_library
 from trainer.spec import compile_task, parse_task
 
 from .conftest import TINY_EVAL

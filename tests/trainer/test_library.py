@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.library import (
+from trainer.library.format import (
     DISCRIMINATOR,
     DYNAMICS,
     MANIFEST,
@@ -106,7 +106,7 @@ def test_writes_are_atomic_and_versions_immutable(tiny_library_path: Path, tmp_p
     def explode(*a: object, **k: object) -> None:
         raise Boom
 
-    import trainer.library as library_mod
+    import trainer.library.format as library_mod
 
     orig = library_mod.json.dump
     library_mod.json.dump = explode  # type: ignore[assignment]
@@ -126,9 +126,9 @@ def test_weights_are_safetensors_not_pickle(tiny_library_path: Path) -> None:
 
 
 def test_pretraining_keeps_model_data_and_fits_a_dynamics_model(tiny_library) -> None:  # noqa: ANN001
-    from trainer.dynamics import DynamicsEnsemble
-    from trainer.library import FORMAT_VERSION
-    from trainer.pretrain import PretrainConfig
+    from trainer.library.format import FORMAT_VERSION
+    from trainer.models.dynamics import DynamicsEnsemble
+    from trainer.pretrain.loop import PretrainConfig
 
     lib, m = tiny_library, tiny_library.manifest
     assert m["format_version"] == FORMAT_VERSION == 2 and {TRANSITIONS, DYNAMICS} <= set(m["files"])
@@ -147,7 +147,7 @@ def test_pretraining_keeps_model_data_and_fits_a_dynamics_model(tiny_library) ->
 
 
 def test_format_1_libraries_still_load_without_model_data(old_library_path: Path) -> None:
-    from trainer.library import load_library
+    from trainer.library.format import load_library
 
     lib = load_library(old_library_path)
     assert lib.manifest["format_version"] == 1 and lib.transitions == {} and lib.dynamics is None
@@ -156,8 +156,8 @@ def test_format_1_libraries_still_load_without_model_data(old_library_path: Path
 
 def test_the_shipped_planar_library_carries_a_trusted_model() -> None:
     from trainer.assets import default_library_path
-    from trainer.default_metric import resolve_metric
-    from trainer.library import load_library
+    from trainer.library.format import load_library
+    from trainer.selection.default_metric import resolve_metric
 
     lib = load_library(default_library_path("planar"))
     assert lib.manifest["format_version"] == 2 and lib.has_model

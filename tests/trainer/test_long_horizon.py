@@ -1,4 +1,4 @@
-"""The long-horizon harness (trainer.long_horizon) on the shipped Fetch Reach library, with
+"""The long-horizon harness (trainer.evaluation.long_horizon) on the shipped Fetch Reach library, with
 tiny budgets: Env Seq rolls its candidates out from the exact current state and spends what it
 says; the zero-sample methods spend none; the scores are normalised between random and the
 oracle. And a task's start state reaches the model metrics (not EPIC)."""
@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from trainer.assets import default_library_path
-from trainer.library import load_library
-from trainer.long_horizon import TASKS, Runner, evaluate_sequence_task
-from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.evaluation.long_horizon import TASKS, Runner, evaluate_sequence_task
+from trainer.library.format import load_library
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task
 
 
@@ -81,7 +81,7 @@ def test_the_start_state_reaches_the_model_metrics_only(tiny_library_path: Path)
 
 
 def test_hrl_manager_trains_within_its_budget(reach_lib) -> None:  # noqa: ANN001
-    from trainer.hrl import ManagerConfig, train_manager
+    from trainer.evaluation.hrl import ManagerConfig, train_manager
 
     runner = Runner(TASKS["reach_seq_easy"], reach_lib)
     chosen, figures = train_manager(runner, ManagerConfig(env_steps=500, warmup_episodes=2))

@@ -10,9 +10,16 @@ import pytest
 import torch
 
 from trainer.epic import ABLATION_METRICS
-from trainer.evaluate import ALL_METHODS, DEFAULT_METHODS, IRM
-from trainer.methods import METHOD_NAMES, METHODS, METRICS, BudgetError, budget_params, get_method
-from trainer.select import select
+from trainer.evaluation.harness import ALL_METHODS, DEFAULT_METHODS, IRM
+from trainer.selection.methods import (
+    METHOD_NAMES,
+    METHODS,
+    METRICS,
+    BudgetError,
+    budget_params,
+    get_method,
+)
+from trainer.selection.search import select
 
 
 def _bowl(z: torch.Tensor) -> torch.Tensor:
@@ -74,18 +81,18 @@ def test_everything_else_derives_from_the_registry() -> None:
     fin = FinetuneParams.model_json_schema()["properties"]["method"]["anyOf"][0]
     assert tuple(fin["enum"]) == METHOD_NAMES
     ev = EvaluateParams.model_json_schema()["properties"]["methods"]["items"]
-    from trainer.long_horizon import SEQUENCE_METHODS
+    from trainer.evaluation.long_horizon import SEQUENCE_METHODS
 
     assert set(ev["enum"]) == set(ALL_METHODS) | set(SEQUENCE_METHODS)  # single, waypoint tasks
 
 
 def test_the_registry_imports_no_torch() -> None:
-    code = "import sys, trainer.methods; assert 'torch' not in sys.modules"
+    code = "import sys, trainer.selection.methods; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_metrics_and_eval_budget_come_from_the_entry() -> None:
-    from trainer.evaluate import EvalBudget
+    from trainer.evaluation.harness import EvalBudget
 
     with pytest.raises(ValueError, match="cannot score metric 'imagined'"):
         METHODS["gd"].check_metric("imagined")  # not differentiated through the model
@@ -108,7 +115,7 @@ def test_model_metrics_default_to_the_model_budget() -> None:
 def test_methods_sharing_a_budget_keyword_must_agree(monkeypatch: pytest.MonkeyPatch) -> None:
     import dataclasses
 
-    import trainer.methods as tm
+    import trainer.selection.methods as tm
 
     clash = dataclasses.replace(
         METHODS["grid"], name="grid2", budget=(tm.BudgetParam("n_points", int, ge=1, le=3),)

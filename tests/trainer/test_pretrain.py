@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from trainer.pretrain_cic import CICConfig, pretrain_cic
-from trainer.pretrain_dads import DADSConfig, pretrain_dads
-from trainer.train_library import make_config
+from trainer.pipelines.train_library import make_config
+from trainer.pretrain.cic import CICConfig, pretrain_cic
+from trainer.pretrain.dads import DADSConfig, pretrain_dads
 
 from .conftest import TINY, run_cli
 
@@ -82,7 +82,7 @@ def test_updates_per_iter_sets_the_replay_ratio() -> None:
 
 def test_contrastive_logit_pays_nothing_for_what_every_skill_does() -> None:
     from trainer.envs import PLANAR
-    from trainer.pretrain_cic import CICObjective
+    from trainer.pretrain.cic import CICObjective
 
     gen = torch.Generator().manual_seed(0)
     obj = CICObjective(CICConfig(logit_reward="contrastive", apt_weight=0.0), PLANAR)
@@ -189,8 +189,8 @@ def test_cli_pretrain_set_refuses_bad_settings(
 
 
 def test_next_state_discriminator_ignores_the_first_state_and_round_trips(tmp_path: Path) -> None:
-    from trainer.library import load_library
-    from trainer.train_library import train_library
+    from trainer.library.format import load_library
+    from trainer.pipelines.train_library import train_library
 
     cfg = CICConfig(seed=0, disc_inputs="next", **{**TINY, "steps": 2_048})
     path, result = train_library(cfg, tmp_path / "lib")
@@ -210,7 +210,7 @@ def test_next_state_discriminator_ignores_the_first_state_and_round_trips(tmp_pa
 
 def test_grouped_exploration_pays_a_small_rare_motion_like_a_large_common_one() -> None:
     from trainer.envs import FRANKA_KITCHEN
-    from trainer.pretrain_cic import GroupedAPT
+    from trainer.pretrain.cic import GroupedAPT
 
     spec = FRANKA_KITCHEN
     apt = GroupedAPT(spec, k=4)
@@ -228,7 +228,7 @@ def test_grouped_exploration_pays_a_small_rare_motion_like_a_large_common_one() 
     # Over the discriminator's input as one box, the same switch turn is worth far less than
     # a kettle knock: the reason for the groups.
     from trainer.agents.nets import BoxNormalizer
-    from trainer.pretrain_cic import RunningMean, apt_reward
+    from trainer.pretrain.cic import RunningMean, apt_reward
 
     flat_box = BoxNormalizer(*spec.disc_bounds())
     flat = apt_reward(flat_box(spec.disc_state(obs)), 4, RunningMean())
@@ -237,7 +237,7 @@ def test_grouped_exploration_pays_a_small_rare_motion_like_a_large_common_one() 
 
 def test_grouped_exploration_needs_the_full_observation() -> None:
     from trainer.envs import FRANKA_KITCHEN
-    from trainer.pretrain_cic import CICObjective
+    from trainer.pretrain.cic import CICObjective
 
     obj = CICObjective(CICConfig(skill_dim=2), FRANKA_KITCHEN)
     s = torch.zeros(32, FRANKA_KITCHEN.disc_dim)

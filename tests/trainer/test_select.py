@@ -7,8 +7,8 @@ import torch
 
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
-from trainer.methods import METHODS
-from trainer.select import (
+from trainer.selection.methods import METHODS
+from trainer.selection.search import (
     select,
     select_cem,
     select_gd,
@@ -220,7 +220,7 @@ def test_cem_on_cic_fast_path() -> None:
 
 def test_gd_on_a_constant_task_reward_returns_without_error() -> None:
     """A reward that ignores the state has rho = 0 for every skill; GD must not crash on it."""
-    from trainer.select import select_gd
+    from trainer.selection.search import select_gd
 
     torch.manual_seed(0)
     low, high = torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0])

@@ -12,7 +12,7 @@ import torch
 
 from service.ui import charts, workspace
 from trainer.envs import FETCH_PUSH, FETCH_REACH, FRANKA_KITCHEN, PLANAR
-from trainer.library import SkillLibrary, load_library
+from trainer.library.format import SkillLibrary, load_library
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

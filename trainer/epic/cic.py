@@ -19,9 +19,7 @@ from typing import Any, Literal, Protocol, cast
 import torch
 from torch import Tensor
 
-from trainer import cancel
-from trainer.batched_search import Scorer, owner
-from trainer.batching import coalesce
+from trainer.common import cancel
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import (
     _EPS64,
@@ -32,8 +30,10 @@ from trainer.epic.distance import (
     rho_to_distance,
 )
 from trainer.epic.sampling import EpicSamples
-from trainer.methods import ABLATION_METRICS
-from trainer.select import LossFn
+from trainer.runtime.batching import coalesce
+from trainer.selection.batched_search import Scorer, owner
+from trainer.selection.methods import ABLATION_METRICS
+from trainer.selection.search import LossFn
 
 logger = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ class TaskMatcher:
     def loss(self, z: Tensor) -> Tensor:
         """EPIC distance per candidate, (K,) float64; differentiable in z. Without a gradient,
         the candidates of concurrent requests on the same context are scored in one pass where
-        the service batches (trainer.batching)."""
+        the service batches (trainer.runtime.batching)."""
         if torch.is_grad_enabled() and z.requires_grad:  # GD: its own graph
             return _loss_batch([(self, z)])[0]
         with torch.no_grad():
@@ -101,7 +101,7 @@ class TaskMatcher:
 
     def scorer(self) -> Scorer:
         """How batched searches score this matcher's candidates with other tasks' on the same
-        context (trainer.batched_search)."""
+        context (trainer.selection.batched_search)."""
         return Scorer(self.batch_key, _score_many)
 
 

@@ -1,4 +1,4 @@
-"""The interface shared by the matching contexts, so callers (trainer.matching) can swap them.
+"""The interface shared by the matching contexts, so callers (trainer.selection.matching) can swap them.
 
 A context holds a skill discriminator's z-independent work on fixed EPIC samples, and builds, per
 external reward, a matcher whose ``loss`` scores candidate skills. Three satisfy it:
@@ -31,7 +31,7 @@ class Matcher(Protocol):
 
 
 class MatchingContext(Protocol):
-    """What trainer.matching needs from a context (all three contexts satisfy it)."""
+    """What trainer.selection.matching needs from a context (all three contexts satisfy it)."""
 
     @property
     def samples(self) -> EpicSamples:

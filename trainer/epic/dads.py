@@ -37,15 +37,15 @@ import torch
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from trainer import cancel
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
-from trainer.batched_search import Scorer, owner
-from trainer.batching import coalesce
+from trainer.common import cancel
 from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
 from trainer.epic.context import CanonicalisingContext
 from trainer.epic.distance import RewardFn, batched_pearson_rho, pairs_reward, rho_to_distance
 from trainer.epic.sampling import EpicSamples
-from trainer.select import LossFn
+from trainer.runtime.batching import coalesce
+from trainer.selection.batched_search import Scorer, owner
+from trainer.selection.search import LossFn
 
 logger = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ class DADSTaskMatcher:
         """Clipped Pearson correlation per candidate, (K,) float64 (0 for a constant vector).
         Without a gradient, C(r_int) of concurrent requests' candidates on the same context
         (it does not depend on the task) is computed in one pass where the service batches
-        (trainer.batching)."""
+        (trainer.runtime.batching)."""
         if torch.is_grad_enabled() and torch.as_tensor(z).requires_grad:
             return batched_pearson_rho(self.ctx.canonical_intrinsic(z), self.c_ext)
         z = torch.atleast_2d(torch.as_tensor(z))
@@ -134,7 +134,7 @@ class DADSTaskMatcher:
 
     def scorer(self) -> Scorer:
         """How batched searches score this matcher's candidates with other tasks' on the same
-        context (trainer.batched_search): C(r_int) of all of them in one pass."""
+        context (trainer.selection.batched_search): C(r_int) of all of them in one pass."""
         return Scorer(("dads-canonical", id(self.ctx)), _score_many)
 
 

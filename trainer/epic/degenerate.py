@@ -2,7 +2,7 @@
 
 A NaN or infinite reward makes every Pearson correlation NaN, and a constant one makes it 0 for
 every candidate: either way every skill "matches" alike, and the pick says nothing. Selection
-(``trainer.matching.select_for_task``) refuses such a reward once per task, before any search,
+(``trainer.selection.matching.select_for_task``) refuses such a reward once per task, before any search,
 with a :class:`DegenerateReward` that says which case it is and on how many states; the low
 level (``batched_pearson_rho``, the matchers) keeps its conventions (constant: rho 0, NaN:
 distance +inf).

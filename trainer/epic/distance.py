@@ -28,7 +28,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from trainer import cancel
+from trainer.common import cancel
 from trainer.epic.sampling import EpicSamples
 
 RewardFn = Callable[[Tensor, Tensor], Tensor]

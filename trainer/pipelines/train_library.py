@@ -10,14 +10,14 @@ import torch
 
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.default_metric import selection_entry
-from trainer.dynamics import DynamicsConfig, DynamicsEnsemble, dynamics_entry, fit_dynamics
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.imagine import rollout_error, skill_dynamics_r2
-from trainer.library import write_library
-from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn
-from trainer.pretrain_cic import CICConfig, pretrain_cic
-from trainer.pretrain_dads import DADSConfig, pretrain_dads
+from trainer.library.format import write_library
+from trainer.models.dynamics import DynamicsConfig, DynamicsEnsemble, dynamics_entry, fit_dynamics
+from trainer.models.imagine import rollout_error, skill_dynamics_r2
+from trainer.pretrain.cic import CICConfig, pretrain_cic
+from trainer.pretrain.dads import DADSConfig, pretrain_dads
+from trainer.pretrain.loop import PretrainConfig, PretrainResult, ProgressFn
+from trainer.selection.default_metric import selection_entry
 
 CONFIGS: dict[str, type[PretrainConfig]] = {"cic": CICConfig, "dads": DADSConfig}
 

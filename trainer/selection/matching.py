@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.batched_search import search
+from trainer.agents.rollout import rollout_sequence
 from trainer.epic import (
     MAX_KERNEL_PAIRS,
     CICKernelContext,
@@ -28,9 +28,10 @@ from trainer.epic import (
     make_samples,
 )
 from trainer.epic.degenerate import DegenerateReward, check_loss, check_pairs, checked_matcher
-from trainer.imagined_metric import imagination, imagined_loss, shortlist_loss
-from trainer.library import SkillLibrary
-from trainer.methods import (
+from trainer.library.format import SkillLibrary
+from trainer.selection.batched_search import search
+from trainer.selection.imagined_metric import imagination, imagined_loss, shortlist_loss
+from trainer.selection.methods import (
     ABLATION_METRICS,
     DEFAULT_METHOD,
     DEFAULT_METRIC,
@@ -42,8 +43,7 @@ from trainer.methods import (
     SEQUENCE_VARIANTS,
     get_method,
 )
-from trainer.rollout import rollout_sequence
-from trainer.select import (
+from trainer.selection.search import (
     LossFn,
     SelectionResult,
     latter_half,

@@ -25,8 +25,8 @@ from safetensors.torch import load_file, save_file
 from trainer.agents.actor_critic import PolicyShape, SkillActor
 from trainer.agents.cic_discriminator import CICDiscriminator, DiscriminatorShape
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
-from trainer.dynamics import DynamicsEnsemble, EnsembleShape
 from trainer.envs import EnvSpec, get_env_spec
+from trainer.models.dynamics import DynamicsEnsemble, EnsembleShape
 
 # 2: optional transitions.safetensors (model data) and dynamics.safetensors (a fitted model).
 FORMAT_VERSION = 2
@@ -36,7 +36,7 @@ POLICY = "policy.safetensors"
 DISCRIMINATOR = "discriminator.safetensors"
 REPLAY = "replay.safetensors"  # optional: a sample of pretraining transitions (Relabel baseline)
 # Optional: a uniform sample of the run's full transitions (obs, action, next_obs, skill, first)
-# plus reset observations, and the dynamics ensemble fitted on them (trainer.dynamics).
+# plus reset observations, and the dynamics ensemble fitted on them (trainer.models.dynamics).
 TRANSITIONS = "transitions.safetensors"
 DYNAMICS = "dynamics.safetensors"
 
@@ -102,7 +102,7 @@ class SkillLibrary:
 
     @property
     def has_model(self) -> bool:
-        """Whether it can serve the imagined metric (trainer.imagined_metric)."""
+        """Whether it can serve the imagined metric (trainer.selection.imagined_metric)."""
         return manifest_has_model(self.manifest)
 
     @property
@@ -282,7 +282,7 @@ def build_library(
     path: str | os.PathLike[str], manifest: dict[str, Any], digest: str
 ) -> SkillLibrary:
     """The networks and tensors of a verified library (``load_library`` after the checksums;
-    ``trainer.artifact_check`` calls it after its own checks so the bytes are hashed once)."""
+    ``trainer.library.check`` calls it after its own checks so the bytes are hashed once)."""
     try:
         env = get_env_spec(manifest["env"])
     except (KeyError, TypeError, ValueError) as e:

@@ -22,7 +22,7 @@ Methods, each returning one skill per segment:
 - ``env_seq`` (the paper's Env Seq): per segment, N = 10 / n_segments random skills rolled out
   in the task env from the current state (MuJoCo state restored exactly), the best committed.
 - ``hrl`` (the paper's HRL): a TD3 manager over the skill space acting once per segment
-  (``trainer.hrl``), randomly initialised, trained for ``hrl_episodes`` episodes of the task
+  (``trainer.evaluation.hrl``), randomly initialised, trained for ``hrl_episodes`` episodes of the task
   in the real env (its env steps are reported), scored by its greedy sequence.
 - ``random``: one random skill per segment (the mean over many sequences is the floor).
 - The oracle, for normalisation: ``env_seq`` with ``oracle_per_segment`` candidates per
@@ -44,8 +44,8 @@ import torch
 from trainer.envs import FETCH_PUSH, FETCH_REACH
 from trainer.envs.fetch import FetchPushPrimitivesEnv, FetchReachEnv, _FetchBase
 from trainer.envs.fetch_obstacles import LAYOUTS, FetchPushObstaclesEnv, scene_start
-from trainer.library import SkillLibrary
-from trainer.matching import Matching, sampling_config, select_for_task
+from trainer.library.format import SkillLibrary
+from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import CompiledTask, compile_task
 
 REACH_STEPS = 25
@@ -267,7 +267,7 @@ def evaluate_sequence_task(
                 skills = runner.greedy(per, torch.Generator().manual_seed(100 + seed))
                 picked = runner.env_steps - before
             elif method == "hrl":
-                from trainer.hrl import ManagerConfig, train_manager
+                from trainer.evaluation.hrl import ManagerConfig, train_manager
 
                 budget = hrl_episodes * runner.task_steps
                 skills, _ = train_manager(runner, ManagerConfig(env_steps=budget, seed=seed))

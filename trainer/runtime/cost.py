@@ -1,7 +1,7 @@
 """What a selection will cost, estimated from what it will compute, before any of it runs.
 
 A service refuses a request whose estimate is above its budget (so one request cannot tie a
-server up for minutes) and stops a running one at its deadline (trainer.cancel) when the
+server up for minutes) and stops a running one at its deadline (trainer.common.cancel) when the
 estimate was wrong. The estimate counts the work: reward evaluations to canonicalise each task
 segment (times the expression's size), EPIC candidates scored against the Pearson samples,
 imagined rollouts (candidates x steps x model members x start states, in network FLOPs plus
@@ -20,8 +20,8 @@ from typing import Any
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.library import SkillLibrary
-from trainer.methods import EPIC_IMAGINED, MODEL_METRICS, SHORTLIST_FRACTION, get_method
+from trainer.library.format import SkillLibrary
+from trainer.selection.methods import EPIC_IMAGINED, MODEL_METRICS, SHORTLIST_FRACTION, get_method
 
 # Unit costs in seconds (measured; see the module doc).
 EVAL_NODE_S = 3e-9  # one reward evaluation, per AST node of its expression (at least 4)
@@ -70,7 +70,7 @@ def _mlp_flops(sizes: Sequence[int]) -> int:
 def imagined_s(lib: SkillLibrary, candidates: float, steps: int, batches: int) -> float:
     """Rollouts of ``candidates`` skills for ``steps`` steps in ``batches`` sequential calls."""
     reset = lib.transitions.get("reset_obs")
-    # The imagination starts from the distinct reset states (trainer.imagined_metric).
+    # The imagination starts from the distinct reset states (trainer.selection.imagined_metric).
     starts = 1 if reset is None else max(1, int(torch.unique(reset, dim=0).shape[0]))
     a = lib.actor.shape
     if lib.dynamics is not None:

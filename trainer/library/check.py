@@ -25,7 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from torch import nn
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor
-from trainer.artifact_files import (
+from trainer.envs import ENV_SPECS, EnvSpec
+from trainer.library.files import (
     MAX_MANIFEST_BYTES,
     ArtifactInvalid,
     TensorInfo,
@@ -34,10 +35,7 @@ from trainer.artifact_files import (
     read_safetensors_header,
     regular,
 )
-from trainer.default_metric import resolve_metric
-from trainer.dynamics import DynamicsEnsemble, EnsembleShape
-from trainer.envs import ENV_SPECS, EnvSpec
-from trainer.library import (
+from trainer.library.format import (
     ALGOS,
     DISCRIMINATOR,
     DYNAMICS,
@@ -51,8 +49,10 @@ from trainer.library import (
     build_library,
     sha256_file,
 )
-from trainer.matching import sampling_config
-from trainer.methods import METRICS
+from trainer.models.dynamics import DynamicsEnsemble, EnsembleShape
+from trainer.selection.default_metric import resolve_metric
+from trainer.selection.matching import sampling_config
+from trainer.selection.methods import METRICS
 
 # Far above every trained library (hidden 64-256, skill_dim 2-16); a network at the cap is
 # ~4 MB a layer, so one version can never make /select allocate gigabytes.
@@ -111,7 +111,7 @@ class DADSNet(_Strict):  # trainer.agents.dads_dynamics.DynamicsShape
     fixed_std: Positive | None = None
 
 
-class EnsembleNet(_Strict):  # trainer.dynamics.EnsembleShape (from_dict needs every field)
+class EnsembleNet(_Strict):  # trainer.models.dynamics.EnsembleShape (from_dict needs every field)
     obs_dim: Dim
     action_dim: Dim
     hidden: Hidden

@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import torch
 
-from trainer import cancel
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.dynamics import Dynamics, DynamicsEnsemble, delta_r2
+from trainer.agents.rollout import rollout_skills
+from trainer.common import cancel
 from trainer.envs import EnvSpec, TaskReward
-from trainer.rollout import rollout_skills
+from trainer.models.dynamics import Dynamics, DynamicsEnsemble, delta_r2
 
 
 @dataclass
@@ -42,7 +42,7 @@ def imagine_states(
     ``start_obs`` is (S, o), the same for every member, or (E, S, o), each member's own (where
     its imagination of an earlier segment ended: members stay separate hypotheses, and the
     number of start states does not grow along a chain). ``skills`` is (K, n_segments, d):
-    segment k runs skills[:, k] for steps[k] steps, as in ``trainer.rollout.rollout_sequence``;
+    segment k runs skills[:, k] for steps[k] steps, as in ``trainer.agents.rollout.rollout_sequence``;
     segment k starts where segment k - 1 ended.
     """
     if skills.dim() != 3 or skills.shape[1] != len(steps):

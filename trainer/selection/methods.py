@@ -5,7 +5,7 @@ bounds; the defaults are the function's own keyword defaults), which matching me
 score and whether it draws environment samples. The CLI, the evaluation harness, the service's
 request schemas, its budget checks and the job schemas all derive from ``METHODS``. To add a
 method: write its search function (``loss_fn, skill_dim, low, high, seed, **budget`` ->
-``SelectionResult``, like those in ``trainer.select``) and add one ``SelectionMethod`` here.
+``SelectionResult``, like those in ``trainer.selection.search``) and add one ``SelectionMethod`` here.
 
 This module imports no torch: the search functions are named by dotted path and imported on
 first use, so argument parsers can offer the method names without loading the science stack.
@@ -20,13 +20,13 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from trainer.select import SelectionResult
+    from trainer.selection.search import SelectionResult
 
 # What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
 # (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
 EPIC = "epic"
 ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
-# The return the skill earns inside the library's learned dynamics model (trainer.imagine).
+# The return the skill earns inside the library's learned dynamics model (trainer.models.imagine).
 IMAGINED = "imagined"
 # EPIC's best candidates of each batch (SHORTLIST_FRACTION of it), re-ranked by imagined return.
 EPIC_IMAGINED = "epic+imagined"
@@ -101,7 +101,7 @@ class SelectionMethod:
     # The default budget under a model metric, where every candidate costs an imagined rollout
     # of the whole horizon (MODEL_METRICS); a request's own budget overrides it.
     model_budget: Mapping[str, Any] = field(default_factory=dict)
-    # What one search computes, for the cost model (trainer.cost), from its full budget: loss
+    # What one search computes, for the cost model (trainer.runtime.cost), from its full budget: loss
     # evaluations (candidates) and the sequential loss calls they come in.
     evaluations: Callable[[Mapping[str, Any]], int] = lambda b: 1
     loss_calls: Callable[[Mapping[str, Any]], int] = lambda b: 1
@@ -186,7 +186,7 @@ def _gd_evals(b: Mapping[str, Any]) -> None:
 _REGISTERED: tuple[SelectionMethod, ...] = (
     SelectionMethod(
         "cem",
-        "trainer.select:select_cem",
+        "trainer.selection.search:select_cem",
         (
             BudgetParam("iterations", int, ge=1, le=50),
             BudgetParam("samples", int, ge=2, le=20_000),
@@ -201,7 +201,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
     ),
     SelectionMethod(
         "random",
-        "trainer.select:select_random",
+        "trainer.selection.search:select_random",
         (BudgetParam("n_candidates", int, ge=1, le=100_000),),
         "the best of n uniform candidates (5000; under a model metric 160)",
         model_budget={"n_candidates": 160},
@@ -209,7 +209,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
     ),
     SelectionMethod(
         "gd",
-        "trainer.select:select_gd",
+        "trainer.selection.search:select_gd",
         (
             BudgetParam("steps", int, ge=1, le=5_000),
             BudgetParam("lr", float, gt=0.0, le=1.0),
@@ -225,7 +225,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
     ),
     SelectionMethod(
         "grid",
-        "trainer.select:select_grid",
+        "trainer.selection.search:select_grid",
         (BudgetParam("n_points", int, ge=2, le=10_000),),
         "the URLB sweep along the diagonal of the support",
         in_default_eval=False,

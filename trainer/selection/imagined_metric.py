@@ -4,7 +4,7 @@
 its lowest member's, a pessimistic reading where the members disagree. ``epic+imagined``: EPIC's
 best candidates of each batch re-ranked by the imagined return. A library of format 2 stores a
 dynamics ensemble fitted on its pretraining transitions and the env's reset observations
-(trainer.library): the skill's policy acts inside the ensemble. A DADS library without an
+(trainer.library.format): the skill's policy acts inside the ensemble. A DADS library without an
 ensemble imagines with its skill dynamics q(s' - s | s, z) alone, which predicts the skill's
 feature trajectory (DADS's planner).
 Older libraries cannot serve these metrics: ``MissingModelData`` names what is missing and the fix.
@@ -20,11 +20,16 @@ from dataclasses import dataclass
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
-from trainer.batching import coalesce
 from trainer.envs import TaskReward
-from trainer.imagine import ImaginedReturns, imagine_skill_features, imagine_states, score_states
-from trainer.library import SkillLibrary
-from trainer.methods import SHORTLIST_FRACTION
+from trainer.library.format import SkillLibrary
+from trainer.models.imagine import (
+    ImaginedReturns,
+    imagine_skill_features,
+    imagine_states,
+    score_states,
+)
+from trainer.runtime.batching import coalesce
+from trainer.selection.methods import SHORTLIST_FRACTION
 
 LossFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -58,7 +63,7 @@ class Imagination:
     ) -> torch.Tensor:
         """(E, K, S, sum(steps) + 1, state dim) for skills (K, segments, d) from ``start``
         (None: the env's reset states). From the reset states, concurrent requests' rollouts
-        on the same library run as one batch where the service batches (trainer.batching):
+        on the same library run as one batch where the service batches (trainer.runtime.batching):
         the candidates of every request go through the model together."""
         if start is not None:
             return self._trajectories(start, skills, steps)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from trainer.library import MANIFEST, LibraryError
+from trainer.library.format import MANIFEST, LibraryError
 
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_HEADER_BYTES = 1 << 24  # safetensors' own reader stops at 100 MB

@@ -1,13 +1,13 @@
 """Concurrent searches as one: the CEM searches of several requests on one matching context,
-run in lock step by one thread (trainer.batching).
+run in lock step by one thread (trainer.runtime.batching).
 
 The searches stay separate problems (each its own task, seed and candidates, each its own
 result); only the arithmetic is shared: at every iteration the candidates of all of them are
 scored in one pass (``Scorer.score_many``) and the CEM updates run as (B, ...) tensor
-operations. A request alone runs ``trainer.select.select_cem`` itself, with the same numbers as
+operations. A request alone runs ``trainer.selection.search.select_cem`` itself, with the same numbers as
 without batching. A loss that offers no ``Scorer`` (the imagined metric, a rollout-variant
 segment) searches on its own thread as before; its model rollouts still batch where they run
-(``trainer.imagined_metric``).
+(``trainer.selection.imagined_metric``).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from trainer import cancel
-from trainer.batching import coalesce
-from trainer.select import (
+from trainer.common import cancel
+from trainer.runtime.batching import coalesce
+from trainer.selection.search import (
     Bound,
     LossFn,
     SelectionResult,
@@ -64,7 +64,7 @@ def search(
     seed: int = 0,
     **budget: Any,
 ) -> SelectionResult:
-    """``trainer.select.select``, joined with concurrent CEM searches on the same context where
+    """``trainer.selection.search.select``, joined with concurrent CEM searches on the same context where
     a batching hub is active (see the module doc)."""
     scorer = scorer_of(loss_fn) if method == "cem" else None
     if scorer is None:

@@ -27,7 +27,7 @@ from torch import nn
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
 from trainer.envs import DEFAULT_ENV, EnvSpec, get_env_spec, make_batched_env
-from trainer.replay import ReplayBuffer, Reservoir
+from trainer.pretrain.replay import ReplayBuffer, Reservoir
 
 log = logging.getLogger(__name__)
 

@@ -35,8 +35,9 @@ import torch.nn.functional as F
 from safetensors.torch import load_file
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
+from trainer.agents.rollout import TaskReward, episode_returns, make_batched_env, rollout_skills
 from trainer.envs import EnvSpec, get_env_spec
-from trainer.library import (
+from trainer.library.format import (
     FORMAT_VERSION,
     POLICY,
     LibraryError,
@@ -45,8 +46,7 @@ from trainer.library import (
     verify_library,
     write_artifact,
 )
-from trainer.replay import ReplayBuffer
-from trainer.rollout import TaskReward, episode_returns, make_batched_env, rollout_skills
+from trainer.pretrain.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
 

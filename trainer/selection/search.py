@@ -17,8 +17,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from trainer import cancel
-from trainer.methods import get_method
+from trainer.common import cancel
+from trainer.selection.methods import get_method
 
 logger = logging.getLogger(__name__)
 
@@ -224,7 +224,7 @@ def select(
     seed: Seed = 0,
     **budget: Any,
 ) -> SelectionResult:
-    """Run one registered selection method (trainer.methods) by name; ``budget`` goes to it."""
+    """Run one registered selection method (trainer.selection.methods) by name; ``budget`` goes to it."""
     return get_method(method).search(loss_fn, skill_dim, low, high, seed, **budget)
 
 

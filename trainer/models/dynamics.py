@@ -1,7 +1,7 @@
 """A learned dynamics model: an ensemble of small MLPs predicting Δobs from (obs, action).
 
 Fitted on a library's stored pretraining transitions, it lets a selection roll a skill's policy
-out with no environment samples (``trainer.imagine``). Members differ by their initialisation and
+out with no environment samples (``trainer.models.imagine``). Members differ by their initialisation and
 by the order they see the data; their disagreement is the model's uncertainty. Inputs are
 normalised by the env's observation box, targets by the per-dimension spread of Δobs, so one
 learning rate serves envs whose units differ by orders of magnitude (planar: tens; Fetch: cm).
@@ -162,7 +162,7 @@ class FitReport:
     n_holdout: int
     wall_s: float
     # R^2 of the change of the features task rewards see (the discriminator's), where given:
-    # the model error a library's metric recommendation is judged by (trainer.default_metric).
+    # the model error a library's metric recommendation is judged by (trainer.selection.default_metric).
     feature_r2: float | None = None
 
     @property
@@ -178,7 +178,7 @@ def dynamics_entry(
 ) -> dict[str, Any]:
     """The manifest's ``dynamics`` entry of a fitted model: its fit config, held-out one-step
     errors and, where measured, its multi-step error on fresh rollouts
-    (``trainer.imagine.rollout_error``)."""
+    (``trainer.models.imagine.rollout_error``)."""
     entry: dict[str, Any] = {"config": asdict(cfg), "held_out": report.to_dict()}
     if multi_step is not None:
         entry["multi_step"] = dict(multi_step)

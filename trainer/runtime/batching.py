@@ -14,7 +14,7 @@ into their sessions in cohorts, so that the requests of one moment reach each ba
 
 Errors stay per request: if the batch raises, every item is retried alone, so an item's error
 reaches its own caller only. Cancellation stays per request: the batch stops only when every
-caller in it has been cancelled (trainer.cancel.all_of), and a waiting caller whose own token
+caller in it has been cancelled (trainer.common.cancel.all_of), and a waiting caller whose own token
 trips (deadline, client gone) stops waiting at once.
 """
 
@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from trainer import cancel
+from trainer.common import cancel
 
 log = logging.getLogger(__name__)
 

@@ -2,11 +2,11 @@
 
 A CIC library of format 2 keeps a uniform sample of its pretraining transitions
 (``transitions.safetensors``), and the dynamics ensemble fitted on them at the end of pretraining
-(``trainer.train_library``) serves the imagined metrics. ``fit_library_model`` fits that ensemble
+(``trainer.pipelines.train_library``) serves the imagined metrics. ``fit_library_model`` fits that ensemble
 again, with another budget or seed, without pretraining again. The new version has the parent's
 policy, discriminator, replay and transitions tensors unchanged; the new model with its fit
 config and held-out errors (manifest ``dynamics``); the metric recommendation they imply
-(``selection``, ``trainer.default_metric``); and its parent (``parent``: the parent's digest,
+(``selection``, ``trainer.selection.default_metric``); and its parent (``parent``: the parent's digest,
 ``"fit": "dynamics"``). Everything else in the manifest is carried over.
 
 A DADS library gets an ensemble the same way (its skill dynamics can imagine alone, but the
@@ -22,10 +22,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from trainer.default_metric import selection_entry
-from trainer.dynamics import DynamicsConfig, FitProgressFn, FitReport, dynamics_entry, fit_dynamics
-from trainer.imagine import rollout_error
-from trainer.library import (
+from trainer.library.format import (
     DYNAMICS,
     FORMAT_VERSION,
     TRANSITIONS,
@@ -35,6 +32,15 @@ from trainer.library import (
     read_tensors,
     write_artifact,
 )
+from trainer.models.dynamics import (
+    DynamicsConfig,
+    FitProgressFn,
+    FitReport,
+    dynamics_entry,
+    fit_dynamics,
+)
+from trainer.models.imagine import rollout_error
+from trainer.selection.default_metric import selection_entry
 
 DEFAULT_STEPS = 2_000  # gradient steps per member, as pretraining's dynamics_steps
 FIT = "dynamics"  # what a derived version fitted anew (its manifest's parent.fit)
@@ -83,7 +89,7 @@ def fit_library_model(
     """Fit a new dynamics ensemble on the transitions of the library at ``src`` and write the
     new version to ``out`` (atomically; it must not exist). ``steps``: gradient steps per
     member; ``seed``: of the fit (default: the library's own seed); ``progress(step, total)``
-    as in ``trainer.dynamics.fit_dynamics`` (False stops it: ``InterruptedError``).
+    as in ``trainer.models.dynamics.fit_dynamics`` (False stops it: ``InterruptedError``).
 
     Returns the new version's path and the model's held-out errors. Raises ``CannotFitModel``
     (a ``ValueError``) for a DADS library or one without transitions, ``LibraryError`` for a

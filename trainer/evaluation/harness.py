@@ -25,12 +25,12 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from trainer.default_metric import resolve_metric
-from trainer.library import SkillLibrary
-from trainer.matching import Matching, sampling_config, select_for_task
-from trainer.methods import EPIC, IMAGINED, METHODS, METRICS, get_method
-from trainer.rollout import episode_returns, rollout_skills
-from trainer.select import select_cem
+from trainer.agents.rollout import episode_returns, rollout_skills
+from trainer.library.format import SkillLibrary
+from trainer.selection.default_metric import resolve_metric
+from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.selection.methods import EPIC, IMAGINED, METHODS, METRICS, get_method
+from trainer.selection.search import select_cem
 
 if TYPE_CHECKING:
     from trainer.spec import CompiledTask
@@ -45,7 +45,7 @@ OTHER_METRICS = {m: m for m in METRICS if m != EPIC}
 # Baselines: the grid sweep, Env Rollout and Env CEM roll skills out; Random picks one blind.
 BASELINES = ("grid", "env_rollout", "env_cem", "random")
 # The library's recommended selector: CEM on the metric its manifest recommends
-# (trainer.default_metric), EPIC where it recommends none or its model is not trusted.
+# (trainer.selection.default_metric), EPIC where it recommends none or its model is not trusted.
 DEFAULT = "default"
 _IRM_DEFAULT = tuple(m.eval_name for m in METHODS.values() if m.in_default_eval)
 # The order of the table (kept as it was before the registry: default IRM rows first).
@@ -69,7 +69,7 @@ class EvalBudget:
     env_cem_samples: int = 50
     env_cem_elites: int = 10
     gd_steps: int = 500
-    # Waypoint tasks (trainer.long_horizon): the random floor's sequences, the oracle's
+    # Waypoint tasks (trainer.evaluation.long_horizon): the random floor's sequences, the oracle's
     # candidates per segment, the HRL manager's training episodes.
     random_sequences: int = 20
     oracle_per_segment: int = 20

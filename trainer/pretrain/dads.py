@@ -4,7 +4,7 @@ The skill-dynamics model is a mixture of Gaussians over the one-step change of t
 discriminator features; the RL reward is DADS's
     log q(Δ | s, z) − log (1/L) Σ_l q(Δ | s, z_l),   z_l ~ U[0, 1]^d,
 which rewards transitions this skill predicts well and other skills do not. The original uses
-SAC; we keep the shared TD3 learner (``trainer.pretrain``), so CIC and DADS differ only in the
+SAC; we keep the shared TD3 learner (``trainer.pretrain.loop``), so CIC and DADS differ only in the
 objective. For matching, r_int = log q(s' − s | s, z) (``SkillDynamics.reward``).
 """
 
@@ -16,7 +16,7 @@ import torch
 
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.envs import EnvSpec
-from trainer.pretrain import PretrainConfig, PretrainResult, ProgressFn, run_pretraining
+from trainer.pretrain.loop import PretrainConfig, PretrainResult, ProgressFn, run_pretraining
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Matching contexts kept on disk: built once per (library digest, sampling), then loaded.
 
-A matching context (trainer.matching.Matching) is a pure function of the library's bytes and the
+A matching context (trainer.selection.matching.Matching) is a pure function of the library's bytes and the
 sampling config, and building one costs seconds (every Pearson state against every canonical
 state through the discriminator). So it is stored as safetensors under
 ``<root>/<digest>/<sampling key>.safetensors`` with a JSON sidecar holding the file's sha256 and
@@ -28,8 +28,8 @@ from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.epic import SamplingConfig
 from trainer.epic.cic import CICMatchingContext
 from trainer.epic.dads import DADSMatchingContext
-from trainer.library import SkillLibrary
-from trainer.matching import Matching
+from trainer.library.format import SkillLibrary
+from trainer.selection.matching import Matching
 
 log = logging.getLogger(__name__)
 

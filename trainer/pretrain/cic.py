@@ -5,7 +5,7 @@ positive logit. The entropy is over the discriminator's input, or, where the env
 exploration groups, one term per group of the full observation (Kitchen: the hand and each
 object apart). Without the logit term every skill ends in the same place and the
 discriminator stays at chance (measured), so both weights default to 1. The TD3 loop
-itself is ``trainer.pretrain.run_pretraining``.
+itself is ``trainer.pretrain.loop.run_pretraining``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from trainer.agents.cic_discriminator import (
 )
 from trainer.agents.nets import BoxNormalizer
 from trainer.envs import EnvSpec
-from trainer.pretrain import (
+from trainer.pretrain.loop import (
     PairMode,
     PretrainConfig,
     PretrainResult,

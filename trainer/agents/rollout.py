@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import torch
 
-from trainer import cancel
 from trainer.agents.actor_critic import SkillActor
+from trainer.common import cancel
 from trainer.envs import EnvSpec, TaskReward, make_batched_env
 
 __all__ = [
