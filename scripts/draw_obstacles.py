@@ -26,7 +26,7 @@ from trainer.envs.fetch_obstacles import BLOCK_HALF, LAYOUTS, Layout  # noqa: E4
 
 def picked_path(layout: Layout, library: Path) -> list[np.ndarray]:
     """Block xy per push of each segment of the imagined metric's pick for the Hard task."""
-    from trainer.evaluation.long_horizon import TASKS, Runner, start_obs
+    from trainer.evaluation.seq_tasks import TASKS, Runner, start_obs
     from trainer.library.format import load_library
     from trainer.selection.matching import Matching, sampling_config, select_for_task
 

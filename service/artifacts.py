@@ -5,17 +5,11 @@ directory inside the store (copied, or extracted from an upload), fsynced, verif
 renamed into place (atomic on POSIX), so a crash mid-write leaves only a ``.tmp-*`` directory
 that is never visible as a version.
 
-Each staging directory holds ``.lock``, exclusively flock-ed by its writer from before the
-directory gets its ``.tmp-`` name until it is renamed or removed. So ``cleanup`` (at start-up,
-and after a failed registration) removes a ``.tmp-*`` directory at once when it can take that
-lock (its writer is gone, whichever process on whichever host sharing the store it was) and
-never while a writer holds it; only directories without a lock (written by older versions)
-wait for the age threshold.
+Staging directories, their locks and their clean-up: ``service.staging``.
 
-Loaded libraries are cached by digest; every access re-checks the files' identity (size,
-mtime, ctime, inode) and checks them again when it changed, so an artifact corrupted while the
-server runs is reported for that version only. A version that fails to load is remembered
-the same way and answered with a 409 at once. ``verify`` caches its result likewise.
+``verify`` caches its result by the files' identity (size, mtime, ctime, inode) and checks
+them again when it changed, so an artifact corrupted while the server runs is reported for that
+version only; the loaded libraries are cached likewise (``service.library_loader``).
 
 With a remote (``service.object_store.ObjectStore``, ``SKILLMATCH_ARTIFACT_URL``) the directory
 is this process's read-through cache of the object storage, which is the source of truth:
@@ -29,11 +23,9 @@ only then rename it into the cache: a bad download is a 409 for that version, re
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
 import re
-import shutil
 import threading
 import time
 import uuid
@@ -46,16 +38,20 @@ from typing import Any
 from service.cache import LRUCache
 from service.errors import ArtifactCorrupted, Invalid, ServiceError
 from service.object_store import ObjectStore
+from service.staging import (
+    STALE_TMP_S,
+    Staging,
+    copy_file,
+    fsync_dir,
+    open_staging,
+    remove_abandoned,
+)
 from trainer.library.check import check_library
-from trainer.library.format import MANIFEST, LibraryError, SkillLibrary, verify_library
+from trainer.library.format import MANIFEST, LibraryError, verify_library
 
 log = logging.getLogger(__name__)
 
 DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
-TMP_PREFIX = ".tmp-"
-NEW_PREFIX = ".new-"  # a staging dir before its lock is held (only a crash leaves one)
-LOCK = ".lock"
-STALE_TMP_S = 3600.0
 VERIFY_CACHE_SIZE = 256
 FETCH_RETRY_S = 30.0  # a version that could not be fetched is not asked for again before this
 
@@ -63,21 +59,6 @@ FETCH_RETRY_S = 30.0  # a version that could not be fetched is not asked for aga
 # entry, (name, size, mtime_ns, ctime_ns, inode). None: the directory is gone.
 Identity = tuple[int, tuple[tuple[str, int, int, int, int], ...]] | None
 Check = Callable[[Path], tuple[dict[str, Any], str]]
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _copy_file(src: Path, dst: Path) -> None:
-    with src.open("rb") as fi, dst.open("wb") as fo:
-        shutil.copyfileobj(fi, fo, 1 << 20)
-        fo.flush()
-        os.fsync(fo.fileno())
 
 
 def identity(path: Path) -> Identity:
@@ -110,27 +91,6 @@ class StoredArtifact:
     path: Path
     manifest: dict[str, Any]
     size_bytes: int
-
-
-@dataclass
-class Staging:
-    """A private directory in the store being written; ``fd`` holds the flock on its lock
-    until ``close``, which removes the directory unless it was committed."""
-
-    path: Path
-    fd: int
-    committed: bool = False
-    closed: bool = False
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        try:
-            if not self.committed:
-                shutil.rmtree(self.path, ignore_errors=True)  # while still holding the lock
-        finally:
-            os.close(self.fd)
 
 
 class ArtifactStore:
@@ -171,20 +131,7 @@ class ArtifactStore:
 
     def open_staging(self) -> Staging:
         """A new staging directory, locked (``Staging.close`` removes it unless committed)."""
-        uid = uuid.uuid4().hex
-        born, path = self.root / f"{NEW_PREFIX}{uid}", self.root / f"{TMP_PREFIX}{uid}"
-        born.mkdir()
-        fd = -1
-        try:
-            fd = os.open(born / LOCK, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            os.rename(born, path)  # visible to cleanup only once its lock is held
-        except BaseException:
-            shutil.rmtree(born, ignore_errors=True)
-            if fd >= 0:
-                os.close(fd)
-            raise
-        return Staging(path, fd)
+        return open_staging(self.root)
 
     @contextmanager
     def staging(self) -> Iterator[Staging]:
@@ -220,8 +167,8 @@ class ArtifactStore:
             return self._publish(StoredArtifact(digest, dest, manifest, _size(dest, manifest)))
         with self.staging() as st:
             for name in [MANIFEST, *manifest["files"]]:
-                _copy_file(src / name, st.path / name)
-            _fsync_dir(st.path)
+                copy_file(src / name, st.path / name)
+            fsync_dir(st.path)
             try:
                 manifest, copied = (check or verify_library)(st.path)
             except LibraryError as e:
@@ -265,7 +212,7 @@ class ArtifactStore:
             aside = self.root / f".corrupt-{digest}-{uuid.uuid4().hex[:8]}"
             log.warning("artifact %s is corrupted; replacing it with a good copy", digest[:12])
             os.rename(dest, aside)
-        os.unlink(st.path / LOCK)  # not part of the artifact; cleanup sees a fresh dir now
+        st.drop_lock_file()
         if before_rename is not None:
             before_rename(st.path)
         try:
@@ -276,7 +223,7 @@ class ArtifactStore:
                 raise
             return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
         st.committed = True
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
         return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
 
     def _intact(self, digest: str) -> bool:
@@ -311,7 +258,7 @@ class ArtifactStore:
         with self.staging() as st:
             if not self.remote.download(digest, st.path):
                 raise corrupted(digest, f"it is missing from {self.remote.url}")
-            _fsync_dir(st.path)
+            fsync_dir(st.path)
             problem = None
             try:
                 manifest, actual = verify_library(st.path)
@@ -361,42 +308,13 @@ class ArtifactStore:
         free, after ``max_age_s`` when they have none (older versions, or a crash between
         ``mkdir`` and taking the lock). Safe while other processes write to the store. With a
         remote, also the temporary keys of its publishes not written to for ``max_age_s``."""
-        removed = 0
-        now = time.time()
-        for p in list(self.root.iterdir()):
-            try:
-                if p.name.startswith(TMP_PREFIX) and p.is_dir() and not p.is_symlink():
-                    removed += self._remove_if_abandoned(p, now - p.stat().st_mtime >= max_age_s)
-                elif p.name.startswith(NEW_PREFIX) and now - p.stat().st_mtime >= max_age_s:
-                    shutil.rmtree(p, ignore_errors=True)
-                    removed += 1
-            except FileNotFoundError:
-                continue  # its writer finished meanwhile
+        removed = remove_abandoned(self.root, max_age_s)
         if removed:
             log.info("removed %d abandoned artifact staging directories", removed)
         if self.remote is not None:
             with suppress(ServiceError):  # logged; the next clean-up tries again
                 removed += self.remote.cleanup(max_age_s)
         return removed
-
-    @staticmethod
-    def _remove_if_abandoned(p: Path, stale: bool) -> int:
-        try:
-            fd = os.open(p / LOCK, os.O_RDWR | os.O_NOFOLLOW)
-        except FileNotFoundError:
-            if stale:
-                shutil.rmtree(p, ignore_errors=True)
-                return 1
-            return 0
-        try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return 0  # its writer is alive
-            shutil.rmtree(p, ignore_errors=True)  # while holding the lock
-            return 1
-        finally:
-            os.close(fd)
 
 
 def _size(path: Path, manifest: dict[str, Any]) -> int:
@@ -407,55 +325,3 @@ def corrupted(digest: str, message: str) -> ArtifactCorrupted:
     return ArtifactCorrupted(
         f"the artifact of this library version cannot be used: {message}", detail={"digest": digest}
     )
-
-
-@dataclass
-class _Entry:
-    """A load of one version: the library, or why it cannot be used, and the files' identity
-    it was made from."""
-
-    identity: Identity
-    library: SkillLibrary | None = None
-    error: str | None = None
-
-
-class LibraryLoader:
-    """Loads stored libraries, checked (``trainer.library.check``) and cached by digest; a
-    version that fails is cached too, so every later call is a 409 at once."""
-
-    def __init__(
-        self,
-        store: ArtifactStore,
-        maxsize: int,
-        on_hit: Callable[[], None] | None = None,
-        on_miss: Callable[[], None] | None = None,
-    ) -> None:
-        self.store = store
-        self._cache: LRUCache[str, _Entry] = LRUCache(maxsize, on_hit, on_miss)
-
-    def get(self, digest: str) -> SkillLibrary:
-        path = self.store.path(digest)
-        ident = identity(path)
-        if ident is None and (failed := self.store.fetch_error(digest)) is not None:
-            raise failed
-        cached = self._cache.get(digest)
-        if cached is not None and cached.identity != ident:
-            self._cache.discard(digest)  # changed on disk: check it again
-
-        def load() -> _Entry:
-            try:
-                checked = check_library(path)
-            except LibraryError as e:
-                log.warning("library version %s cannot be loaded: %s", digest[:12], e.reason)
-                return _Entry(ident, error=e.reason)
-            except Exception as e:  # noqa: BLE001 - whatever it is, it is this version's fault
-                log.exception("library version %s cannot be loaded", digest[:12])
-                return _Entry(ident, error=f"it cannot be loaded ({type(e).__name__})")
-            if checked.digest != digest:
-                return _Entry(ident, error="its manifest.json was replaced")
-            return _Entry(ident, library=checked.library)
-
-        entry, _ = self._cache.get_or_create(digest, load)
-        if entry.library is None:
-            raise corrupted(digest, entry.error or "it cannot be loaded")
-        return entry.library

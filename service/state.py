@@ -10,10 +10,11 @@ import torch
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.artifacts import ArtifactStore, LibraryLoader
+from service.artifacts import ArtifactStore
 from service.cache import LRUCache
 from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker
+from service.library_loader import LibraryLoader
 from service.metrics import Metrics
 from service.object_store import remote_store
 from trainer.runtime.batching import Hub

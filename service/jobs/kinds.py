@@ -32,7 +32,8 @@ from sqlalchemy.orm import Session
 from service import registry
 from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
-from service.jobs.executors import Work, executor_for
+from service.jobs.execution import Work
+from service.jobs.executors import executor_for
 from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams, Resources
 from service.jobs.runner import JobContext, JobFailed
 from service.jobs.work import evaluate_work, finetune_work, fit_dynamics_work

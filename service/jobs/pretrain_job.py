@@ -16,7 +16,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from service.jobs.executors import Run, RunDone, executor_for
+from service.jobs.execution import Run, RunDone
+from service.jobs.executors import executor_for
 from service.jobs.kinds import (
     JOB_LOG_EVERY,
     finished_artifact,

@@ -14,9 +14,7 @@ registration of a pretrain job) is ``UPDATE ... WHERE id = ? AND lease_token = ?
 taken over) and the write is dropped (``LeaseLost``). The reaper clears the token when it
 re-queues a job, so a worker that was merely slow can never write over its successor.
 
-Reaping: a running job whose ``heartbeat_at`` is older than the lease is re-queued while
-``attempt < max_attempts``, else failed with ``lease_expired``; if a cancel had been requested
-it ends canceled. Any worker runs the reaper before it claims.
+Reaping (re-queueing or ending the jobs whose lease expired): ``service.jobs.reaper``.
 
 Times are the workers' and servers' clocks (UTC); their skew must stay well below the lease.
 """
@@ -26,9 +24,8 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
-import logging
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,8 +40,6 @@ from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, TE
 from service.jobs.reads import get_job
 from service.jobs.schemas import JobError
 from service.jsonsafe import json_safe
-
-log = logging.getLogger(__name__)
 
 Sessions = sessionmaker[Session]
 
@@ -68,7 +63,7 @@ class Claimed:
     worker_id: str
 
 
-def _update(
+def update_jobs(
     session: Session,
     where: Sequence[ColumnElement[bool]],
     values: Mapping[str, Any],
@@ -167,7 +162,7 @@ def request_cancel(session: Session, job_id: str) -> Job:
     """Queued: canceled now. Running: flagged; the worker sees it at its next heartbeat and
     ends the job canceled. Already canceled: unchanged. Succeeded or failed: 409."""
     now = utcnow()
-    done = _update(
+    done = update_jobs(
         session,
         (Job.id == job_id, Job.status == QUEUED),
         dict(
@@ -183,7 +178,7 @@ def request_cancel(session: Session, job_id: str) -> Job:
         append(session, job_id, done.attempt, [log_event("canceled before it ran")], now)
         session.commit()
         return get_job(session, job_id)
-    flagged = _update(
+    flagged = update_jobs(
         session,
         (Job.id == job_id, Job.status == RUNNING, Job.cancel_requested.is_(False)),
         dict(cancel_requested=True, updated_at=now),
@@ -240,7 +235,7 @@ def claim(sessions: Sessions, worker_id: str) -> Claimed | None:
             where: ColumnElement[bool] = Job.id == job_id
         else:
             where = Job.id == oldest.scalar_subquery()
-        row = _update(s, (where, Job.status == QUEUED), values, *cols).one_or_none()
+        row = update_jobs(s, (where, Job.status == QUEUED), values, *cols).one_or_none()
         if row is None:
             s.rollback()
             return None
@@ -263,7 +258,7 @@ def _try_fenced_update(
     lease token, still running) and ``only_if`` holds; the ``returning`` columns (default: the
     id) of the updated row, or None when it did not match."""
     fenced = (Job.id == c.id, Job.lease_token == c.lease_token, Job.status == RUNNING, *only_if)
-    return _update(session, fenced, values, *(returning or (Job.id,))).one_or_none()
+    return update_jobs(session, fenced, values, *(returning or (Job.id,))).one_or_none()
 
 
 def _fenced_update(
@@ -371,68 +366,3 @@ def retry_or_fail(
             return QUEUED
     finish(sessions, c, FAILED, error=error, events=events)
     return FAILED
-
-
-def reap(sessions: Sessions, lease_seconds: float) -> list[tuple[str, str]]:
-    """Expire stale leases; returns (job id, new status) for every job it changed."""
-    now = utcnow()
-    cutoff = now - dt.timedelta(seconds=lease_seconds)
-    stale = (Job.status == RUNNING, Job.heartbeat_at < cutoff)
-    no_attempts_left = (
-        f"the worker stopped heartbeating (lease of {lease_seconds:g} s expired) "
-        "and no attempts are left"
-    )
-    with sessions() as s:
-        if s.scalar(select(Job.id).where(*stale).limit(1)) is None:
-            return []
-        s.rollback()
-
-        def expire(
-            only_if: Sequence[ColumnElement[bool]],
-            status: str,
-            message: Callable[[Row[Any]], str],
-            level: str,
-            **values: Any,
-        ) -> list[tuple[str, str]]:
-            """Give the stale jobs that match ``only_if`` the status ``status`` and each a
-            log line; the UPDATEs run in turn, each on the stale rows the last one left."""
-            rows = _update(
-                s,
-                (*stale, *only_if),
-                dict(status=status, lease_token=None, updated_at=now, **values),
-                Job.id,
-                Job.attempt,
-                Job.worker_id,
-            ).all()
-            for r in rows:
-                append(s, r.id, r.attempt, [log_event(message(r), level=level)], now)
-            return [(r.id, status) for r in rows]
-
-        out = expire(
-            (Job.cancel_requested.is_(True),),
-            CANCELED,
-            lambda r: "the worker stopped heartbeating after a cancel request; canceled",
-            "warning",
-            finished_at=now,
-        )
-        out += expire(
-            (Job.attempt < Job.max_attempts,),
-            QUEUED,
-            lambda r: (
-                f"attempt {r.attempt} lost its lease (no heartbeat from {r.worker_id} for "
-                f"{lease_seconds:g} s); re-queued"
-            ),
-            "warning",
-        )
-        out += expire(
-            (),
-            FAILED,
-            lambda r: no_attempts_left,
-            "error",
-            finished_at=now,
-            error={"code": "lease_expired", "message": no_attempts_left},
-        )
-        s.commit()
-    for job_id, status in out:
-        log.warning("reaped job %s: %s", job_id, status)
-    return out

@@ -25,7 +25,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from service.errors import ServiceError
-from service.jobs.executors import OnDone, Progress, Run, RunDone, Work
+from service.jobs.execution import OnDone, Progress, Run, RunDone, Work
 from service.jobs.params import Resources
 from service.jobs.runner import JobContext, JobFailed
 from trainer.library.format import MANIFEST, read_manifest

@@ -16,6 +16,7 @@ Outcomes of the body:
 
 from __future__ import annotations
 
+import importlib
 import logging
 import threading
 from collections.abc import Callable, Mapping
@@ -31,7 +32,7 @@ from service.jobs import queue
 from service.jobs.events import Event, log_event, metric_event
 from service.jobs.models import CANCELED, FAILED, SUCCEEDED
 from service.jobs.queue import CancelRequested, Claimed, LeaseLost
-from service.jobs.schemas import JOB_KINDS, JobError
+from service.jobs.schemas import JOB_KINDS, JobError, JobKindSpec
 from service.state import ServiceState
 from trainer.library.format import LibraryError
 from trainer.spec import SpecError
@@ -180,9 +181,16 @@ class _Heartbeat(threading.Thread):
 JobBody = Callable[[JobContext], dict[str, Any]]
 
 
+def load_body(kind: JobKindSpec) -> JobBody:
+    """The worker function of ``kind`` (its ``body``, ``"module:function"``), imported."""
+    module, _, name = kind.body.partition(":")
+    body: JobBody = getattr(importlib.import_module(module), name)
+    return body
+
+
 def job_bodies() -> dict[str, JobBody]:
     """The body of every job kind (``JOB_KINDS``), imported."""
-    return {name: kind.load_body() for name, kind in JOB_KINDS.items()}
+    return {name: load_body(kind) for name, kind in JOB_KINDS.items()}
 
 
 def _pathless(e: Exception) -> str:

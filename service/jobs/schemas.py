@@ -5,7 +5,6 @@ job read models. Each kind's parameters: ``service.jobs.params``.
 from __future__ import annotations
 
 import datetime as dt
-import importlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, cast
 
@@ -19,9 +18,6 @@ from service.jobs.params import (
     PretrainParams,
     RequestModel,
 )
-
-if TYPE_CHECKING:
-    from service.jobs.runner import JobBody
 
 MAX_ATTEMPTS = 10
 
@@ -40,8 +36,9 @@ class JobKindSpec:
 
     ``params``: the kind's parameters (validated, with limits; the first of its JSON-schema
     ``examples`` is the kind's example request). ``body``: the worker function that runs it
-    (``JobContext -> result dict``, see ``service.jobs.kinds``), as ``"module:function"``,
-    imported on first use so the API's schemas do not load the training code. ``summary``:
+    (``JobContext -> result dict``, see ``service.jobs.kinds``), as ``"module:function"``;
+    the worker imports it (``service.jobs.runner.load_body``), so the API's schemas do not
+    load the training code. ``summary``:
     the title of its example. To add a kind: write its params model (``service.jobs.params``)
     and its body, add one entry here, and any submit-time checks to
     ``service.jobs.submit.prepare_params``.
@@ -63,11 +60,6 @@ class JobKindSpec:
         extra = self.params.model_config.get("json_schema_extra")
         examples = extra.get("examples") if isinstance(extra, dict) else None
         return cast(dict[str, Any], examples[0]) if isinstance(examples, list) and examples else {}
-
-    def load_body(self) -> JobBody:
-        module, _, name = self.body.partition(":")
-        body: JobBody = getattr(importlib.import_module(module), name)
-        return body
 
 
 JOB_KINDS: dict[str, JobKindSpec] = {

@@ -25,7 +25,8 @@ from service.jobs.schemas import JobCreate, JobRead
 from service.selection import compile_checked
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.evaluation.harness import ALL_METHODS
-from trainer.evaluation.long_horizon import SEQUENCE_METHODS, task_env_factory
+from trainer.evaluation.long_horizon import SEQUENCE_METHODS
+from trainer.evaluation.seq_tasks import task_env_factory
 from trainer.library.format import manifest_has_model
 from trainer.pipelines.fit_model import CannotFitModel, check_fittable
 from trainer.selection.methods import DEFAULT_METHOD, MODEL_METRICS

@@ -12,13 +12,14 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from service.jobs.executors import Reporter
+from service.jobs.execution import Reporter
 from service.jobs.params import EvaluateParams, FinetuneParams, FitDynamicsParams
 from service.jobs.runner import JobFailed
 from service.jsonsafe import json_safe
 from trainer.evaluation.finetune import FinetuneConfig, finetune, write_finetuned
 from trainer.evaluation.harness import EvalBudget, evaluate_task
-from trainer.evaluation.long_horizon import SeqTask, evaluate_sequence_task, task_env_factory
+from trainer.evaluation.long_horizon import evaluate_sequence_task
+from trainer.evaluation.seq_tasks import SeqTask, task_env_factory
 from trainer.library.format import SkillLibrary, load_library
 from trainer.pipelines.fit_model import CannotFitModel, fit_library_model
 from trainer.selection.default_metric import resolve_metric

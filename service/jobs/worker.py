@@ -22,7 +22,7 @@ from types import FrameType
 import torch
 from sqlalchemy.exc import SQLAlchemyError
 
-from service.jobs import queue
+from service.jobs import queue, reaper
 from service.jobs.runner import SHUTDOWN, JobBody, JobContext, job_bodies, run_job
 from service.state import ServiceState
 
@@ -66,7 +66,7 @@ class Worker:
     def run_once(self) -> str | None:
         """Reap, then claim and run one job; returns its outcome, or None when idle."""
         sessions = self.state.sessions
-        queue.reap(sessions, self.state.settings.lease_seconds)
+        reaper.reap(sessions, self.state.settings.lease_seconds)
         if self._stop.is_set():
             return None
         claimed = queue.claim(sessions, self.worker_id)

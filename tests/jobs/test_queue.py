@@ -14,7 +14,7 @@ from sqlalchemy import func, select, update
 
 from service.config import Settings
 from service.db.models import LibraryVersion
-from service.jobs import kinds, pretrain_job, queue, reads
+from service.jobs import kinds, pretrain_job, queue, reads, reaper
 from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, Job, JobEvent
 from service.jobs.queue import LeaseLost
 from service.jobs.runner import LEASE_LOST, JobContext, JobStopped, run_job
@@ -123,7 +123,7 @@ def test_fencing_a_zombie_cannot_write_after_its_lease_is_reaped(state: ServiceS
     assert zombie is not None
     assert queue.heartbeat(state.sessions, zombie, (10, 100)) is False
     expire(state, job_id)
-    assert queue.reap(state.sessions, LEASE) == [(job_id, QUEUED)]
+    assert reaper.reap(state.sessions, LEASE) == [(job_id, QUEUED)]
     successor = queue.claim(state.sessions, "successor")
     assert successor is not None and successor.attempt == 2
     for write in (
@@ -153,7 +153,7 @@ def test_reaper_fails_when_attempts_are_used_and_cancels_if_asked(state: Service
     c = queue.claim(state.sessions, "w")
     assert c is not None and c.id == one
     expire(state, one)
-    assert queue.reap(state.sessions, LEASE) == [(one, FAILED)]
+    assert reaper.reap(state.sessions, LEASE) == [(one, FAILED)]
     r = row(state, one)
     assert r.status == FAILED and r.error is not None and r.error["code"] == "lease_expired"
     assert r.finished_at is not None and r.lease_token is None
@@ -165,8 +165,8 @@ def test_reaper_fails_when_attempts_are_used_and_cancels_if_asked(state: Service
         assert queue.request_cancel(s, two).cancel_requested
     assert queue.heartbeat(state.sessions, c) is True  # the worker sees it at its heartbeat
     expire(state, two)  # ... but dies before acting on it
-    assert queue.reap(state.sessions, LEASE) == [(two, CANCELED)]
-    assert queue.reap(state.sessions, LEASE) == []  # nothing stale any more
+    assert reaper.reap(state.sessions, LEASE) == [(two, CANCELED)]
+    assert reaper.reap(state.sessions, LEASE) == []  # nothing stale any more
 
 
 def test_cancel_queued_is_immediate_and_finished_is_a_conflict(state: ServiceState) -> None:

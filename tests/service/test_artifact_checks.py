@@ -22,9 +22,10 @@ import httpx
 import pytest
 from safetensors.torch import load_file, save
 
-from service import artifacts
-from service.artifacts import ArtifactStore, LibraryLoader
+from service import artifacts, library_loader
+from service.artifacts import ArtifactStore
 from service.errors import ArtifactCorrupted
+from service.library_loader import LibraryLoader
 from tests.service.support import (
     ROOT,
     Databases,
@@ -250,7 +251,7 @@ def test_a_failed_load_is_cached_until_the_files_change(library_path: Path, tmp_
     digest = sha((lib / "manifest.json").read_bytes())
     shutil.copytree(lib, st.path(digest))
     calls: list[Path] = []
-    real = artifacts.check_library
+    real = library_loader.check_library
 
     def counting(path: Any) -> Any:
         calls.append(Path(path))
@@ -258,7 +259,7 @@ def test_a_failed_load_is_cached_until_the_files_change(library_path: Path, tmp_
 
     loader = LibraryLoader(st, 4)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(artifacts, "check_library", counting)
+        mp.setattr(library_loader, "check_library", counting)
         for _ in range(3):
             with pytest.raises(ArtifactCorrupted, match="truncated"):
                 loader.get(digest)

@@ -17,11 +17,13 @@ import pytest
 from sqlalchemy import func, select
 
 from service import object_store, registry
-from service.artifacts import STALE_TMP_S, ArtifactStore, LibraryLoader
+from service.artifacts import ArtifactStore
 from service.db.engine import make_engine, make_sessionmaker
 from service.db.models import LibraryVersion
 from service.errors import ArtifactCorrupted
+from service.library_loader import LibraryLoader
 from service.object_store import ArtifactStoreUnavailable, ObjectStore, remote_store
+from service.staging import STALE_TMP_S
 from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
 from tests.service.support import ROOT, library_variant, migrated
 from trainer.library.format import MANIFEST, read_manifest

@@ -12,7 +12,8 @@ import torch
 
 from tests.jobs.support import wait_for
 from trainer.common import cancel
-from trainer.runtime.batching import Hub, coalesce
+from trainer.common.batch import coalesce
+from trainer.runtime.batching import Hub
 
 HANG_GUARD = pytest.mark.timeout(60)
 

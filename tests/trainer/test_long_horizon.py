@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from trainer.assets import default_library_path
-from trainer.evaluation.long_horizon import TASKS, Runner, evaluate_sequence_task
+from trainer.evaluation.long_horizon import evaluate_sequence_task
+from trainer.evaluation.seq_tasks import TASKS, Runner
 from trainer.library.format import load_library
 from trainer.selection.matching import Matching, sampling_config, select_for_task
 from trainer.spec import compile_task

@@ -128,12 +128,17 @@ def test_make_config_refuses_unknown_and_mistyped_hyperparameters() -> None:
         make_config("cic", "planar", temprature=0.1)
     with pytest.raises(ValueError, match="unknown dads hyperparameters"):
         make_config("dads", "planar", apt_weight=0.0)  # CIC only
-    with pytest.raises(ValueError, match="hyperparameter steps must be int, got 1.5"):
+    with pytest.raises(ValueError, match=r"hyperparameter steps: .*valid integer \(got 1.5\)"):
         make_config("cic", "planar", steps=1.5)
-    with pytest.raises(ValueError, match="hyperparameter temperature must be float, got 'low'"):
+    with pytest.raises(
+        ValueError, match=r"hyperparameter temperature: .*valid number \(got 'low'\)"
+    ):
         make_config("cic", "planar", temperature="low")
-    with pytest.raises(ValueError, match="hyperparameter logit_reward must be str"):
+    with pytest.raises(ValueError, match="hyperparameter logit_reward: Input should be 'positive'"):
         make_config("cic", "planar", logit_reward=True)
+    # the bounds are the trainer's own (trainer.common.config): the service derives them
+    with pytest.raises(ValueError, match="hyperparameter steps: .*less than or equal to 5000000"):
+        make_config("cic", "planar", steps=10**9)
 
 
 def _pretrain_cli(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
@@ -177,7 +182,14 @@ def test_cli_pretrain_set_reaches_the_library(tmp_path: Path) -> None:
         (["--set", "temprature=0.1"], "unknown cic hyperparameters ['temprature']"),
         (["--set", "seed=4"], "set --seed with its own flag, not --set"),
         (["--set", "temperature"], "expected KEY=VALUE"),
-        (["--set", "hidden=wide"], "hyperparameter hidden must be int, got 'wide'"),
+        (
+            ["--set", "hidden=wide"],
+            "hyperparameter hidden: Input should be a valid integer (got 'wide')",
+        ),
+        (
+            ["--set", "hidden=2"],
+            "hyperparameter hidden: Input should be greater than or equal to 4",
+        ),
     ],
 )
 def test_cli_pretrain_set_refuses_bad_settings(

@@ -3,17 +3,14 @@
 ``sampling`` draws the EPIC samples, ``distance`` canonicalises rewards and compares them by
 Pearson distance, ``cic`` is the CIC closed form, ``kernel`` the vmf skill reward, ``dads`` the
 DADS skill dynamics; ``context`` is the interface the three matching contexts share.
+
+Pure math: imports only ``trainer.common`` (its cancellation and batchable-call seams, which do
+nothing unless the runtime installed them) and ``trainer.agents`` (the networks it embeds
+skills with). Never the searches, the metric registry, the runtime or the service.
 """
 
-from trainer.epic.cic import (
-    ABLATION_METRICS,
-    AblationMatcher,
-    AblationMetric,
-    CICLike,
-    CICMatchingContext,
-    TaskMatcher,
-)
-from trainer.epic.context import Matcher, MatchingContext
+from trainer.epic.cic import AblationMatcher, CICLike, CICMatchingContext, TaskMatcher
+from trainer.epic.context import ABLATION_METRICS, AblationMetric, Matcher, MatchingContext
 from trainer.epic.dads import DADSMatchingContext
 from trainer.epic.degenerate import DegenerateReward
 from trainer.epic.distance import (

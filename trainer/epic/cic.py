@@ -14,13 +14,15 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol, cast
+from typing import Any, Protocol, cast
 
 import torch
 from torch import Tensor
 
 from trainer.common import cancel
-from trainer.epic.context import CanonicalisingContext
+from trainer.common.batch import coalesce
+from trainer.common.losses import LossFn, Scorer, owner
+from trainer.epic.context import ABLATION_METRICS, AblationMetric, CanonicalisingContext
 from trainer.epic.distance import (
     _EPS64,
     DEFAULT_MAX_PAIRS,
@@ -30,14 +32,8 @@ from trainer.epic.distance import (
     rho_to_distance,
 )
 from trainer.epic.sampling import EpicSamples
-from trainer.runtime.batching import coalesce
-from trainer.selection.batched_search import Scorer, owner
-from trainer.selection.methods import ABLATION_METRICS
-from trainer.selection.search import LossFn
 
 logger = logging.getLogger(__name__)
-
-AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
 
 
 class CICLike(Protocol):

@@ -10,7 +10,7 @@ trainer.epic.dads). All three subclass ``CanonicalisingContext``, which gives th
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Generic, Protocol, TypeVar
+from typing import Generic, Literal, Protocol, TypeVar
 
 import torch
 from torch import Tensor
@@ -18,8 +18,10 @@ from torch import Tensor
 from trainer.epic.distance import RewardFn, canonicalize
 from trainer.epic.sampling import EpicSamples
 
-if TYPE_CHECKING:  # trainer.epic.cic builds on this module
-    from trainer.epic.cic import AblationMetric
+# The paper's matching-metric ablations: direct L1/L2 on the Pearson pairs, with or without a
+# fitted scale (no canonicalisation).
+AblationMetric = Literal["l1", "l2", "l1_scale", "l2_scale"]
+ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
 
 
 class Matcher(Protocol):

@@ -39,13 +39,12 @@ from torch.utils.checkpoint import checkpoint
 
 from trainer.agents.dads_dynamics import MixtureParams, SkillDynamics, mixture_log_prob
 from trainer.common import cancel
-from trainer.epic.cic import AblationMatcher, AblationMetric, param_dtype
-from trainer.epic.context import CanonicalisingContext
+from trainer.common.batch import coalesce
+from trainer.common.losses import LossFn, Scorer, owner
+from trainer.epic.cic import AblationMatcher, param_dtype
+from trainer.epic.context import AblationMetric, CanonicalisingContext
 from trainer.epic.distance import RewardFn, batched_pearson_rho, pairs_reward, rho_to_distance
 from trainer.epic.sampling import EpicSamples
-from trainer.runtime.batching import coalesce
-from trainer.selection.batched_search import Scorer, owner
-from trainer.selection.search import LossFn
 
 logger = logging.getLogger(__name__)
 

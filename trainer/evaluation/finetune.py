@@ -36,6 +36,14 @@ from safetensors.torch import load_file
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
 from trainer.agents.rollout import TaskReward, episode_returns, make_batched_env, rollout_skills
+from trainer.common.config import (
+    MAX_BATCH,
+    MAX_BUFFER,
+    MAX_ENVS,
+    MAX_FINETUNE_STEPS,
+    MAX_HIDDEN,
+    knob,
+)
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.library.format import (
     FORMAT_VERSION,
@@ -57,30 +65,51 @@ FinetuneProgressFn = Callable[[int, int, dict[str, float]], bool]
 
 @dataclass
 class FinetuneConfig:
-    steps: int = 100_000  # env steps, summed over the parallel envs
-    seed: int = 0
-    n_envs: int = 16
-    batch_size: int = 256
-    lr: float = 1e-4
-    critic_lr: float | None = None  # default: lr
-    gamma: float = 0.99
-    tau: float = 0.01
-    expl_std: float = 0.1
-    target_noise: float = 0.2
-    target_noise_clip: float = 0.5
-    policy_delay: int = 1  # actor (and target) update every k critic updates
-    # Critic-only updates before the actor moves: an untrained critic's action gradient is
-    # noise, and following it first destroys a good starting skill.
-    critic_warmup: int = 500
+    """Each field's bounds and help: ``trainer.common.config.knob`` (checked on a job's
+    overrides, ``service.jobs.params``)."""
+
+    steps: int = knob(
+        100_000, ge=1, le=MAX_FINETUNE_STEPS, doc="env steps, summed over the parallel envs"
+    )
+    seed: int = knob(0, doc="the run's seed")
+    n_envs: int = knob(16, ge=1, le=MAX_ENVS, doc="parallel envs")
+    batch_size: int = knob(256, ge=2, le=MAX_BATCH, doc="transitions per gradient update")
+    lr: float = knob(1e-4, gt=0.0, le=1.0, doc="learning rate of the actor (and of the critic)")
+    critic_lr: float | None = knob(
+        None, gt=0.0, le=1.0, doc="learning rate of the critic (default: lr)"
+    )
+    gamma: float = knob(0.99, ge=0.0, le=1.0, doc="discount")
+    tau: float = knob(0.01, gt=0.0, le=1.0, doc="target networks' soft-update rate")
+    expl_std: float = knob(0.1, ge=0.0, le=10.0, doc="exploration noise std")
+    target_noise: float = knob(0.2, ge=0.0, le=10.0, doc="TD3 target-policy smoothing noise std")
+    target_noise_clip: float = knob(0.5, ge=0.0, le=10.0, doc="clip of the target-policy noise")
+    policy_delay: int = knob(
+        1, ge=1, le=100, doc="actor (and target) update every k critic updates"
+    )
+    # An untrained critic's action gradient is noise, and following it first destroys a good
+    # starting skill.
+    critic_warmup: int = knob(
+        500, ge=0, le=MAX_FINETUNE_STEPS, doc="critic-only updates before the actor moves"
+    )
     # Keep the actor near the skill it started from (TD3+BC style): the actor loss is
     # -Q / mean|Q| + bc_weight * |pi(s) - pi_0(s)|^2 on the replayed states. 0: plain TD3.
-    bc_weight: float = 0.0
-    eval_every: int = 10_000  # env steps between learning-curve points
-    hidden: int = 256  # critic width (the actor keeps the library's shape)
-    learning_starts: int = 2_048  # env steps collected before the first update
-    buffer_size: int = 200_000
-    reward_scale: float | None = None  # None: mean |r| of the first learning_starts steps
-    threads: int = 1
+    bc_weight: float = knob(0.0, ge=0.0, le=100.0, doc="pull toward the starting skill (TD3+BC)")
+    eval_every: int = knob(
+        10_000, ge=1, le=MAX_FINETUNE_STEPS, doc="env steps between learning-curve points"
+    )
+    # (the actor keeps the library's shape)
+    hidden: int = knob(256, ge=4, le=MAX_HIDDEN, doc="critic width")
+    learning_starts: int = knob(
+        2_048, ge=1, le=MAX_FINETUNE_STEPS, doc="env steps collected before the first update"
+    )
+    buffer_size: int = knob(200_000, ge=64, le=MAX_BUFFER, doc="transitions the replay keeps")
+    reward_scale: float | None = knob(
+        None,
+        gt=0.0,
+        le=1e9,
+        doc="rewards are divided by it (None: mean |r| of the first learning_starts steps)",
+    )
+    threads: int = knob(1, doc="torch threads")
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.n_envs < 1 or self.batch_size < 1 or self.eval_every < 1:

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from trainer.agents.nets import mlp
-from trainer.evaluation.long_horizon import Runner
+from trainer.evaluation.seq_tasks import Runner
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ import torch
 
 from trainer.agents.actor_critic import SkillActor
 from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.common.config import check_overrides
 from trainer.envs import EnvSpec, get_env_spec
 from trainer.library.format import write_library
 from trainer.models.dynamics import DynamicsConfig, DynamicsEnsemble, dynamics_entry, fit_dynamics
@@ -27,40 +28,18 @@ DADS_SAMPLES = {"n_pearson": 256, "n_canonical": 32}
 
 def make_config(algo: str, env: str, **overrides: Any) -> PretrainConfig:
     """The config for (algo, env): the env's defaults (``EnvSpec.pretrain_defaults``), then
-    explicit overrides (None = default)."""
+    explicit overrides (None = default), checked against the config's declaration (names,
+    types and bounds: ``trainer.common.config.check_overrides``)."""
     if algo not in CONFIGS:
         raise ValueError(f"unknown algo {algo!r}; known: {', '.join(CONFIGS)}")
     spec = get_env_spec(env)
     cls = CONFIGS[algo]
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "env"}
     given = {k: v for k, v in overrides.items() if v is not None}
-    unknown = sorted(set(given) - set(fields))
-    if unknown:
-        raise ValueError(
-            f"unknown {algo} hyperparameters {unknown}; valid: {', '.join(sorted(fields))}"
-        )
-    for name, value in given.items():
-        _check_type(name, value, fields[name].default)
+    checked = check_overrides(cls, given, what=f"{algo} hyperparameters", exclude=("env",))
     # An env default that the algorithm does not have (apt_weight for DADS) does not apply.
-    defaults = {k: v for k, v in spec.pretrain_defaults.items() if k in fields}
-    return cls(env=env, **{**defaults, **given})
-
-
-def _check_type(name: str, value: Any, default: Any) -> None:
-    """Overrides from the CLI arrive as parsed JSON: a number where a number goes, and so on."""
-    if default is None or default is dataclasses.MISSING:  # optional: no type to hold it to
-        return
-    number = not isinstance(value, bool)  # JSON true is no number
-    if isinstance(default, bool):
-        ok = isinstance(value, bool)
-    elif isinstance(default, int):
-        ok = number and isinstance(value, int)
-    elif isinstance(default, float):  # an int is a fine float
-        ok = number and isinstance(value, (int, float))
-    else:
-        ok = isinstance(value, type(default))
-    if not ok:
-        raise ValueError(f"hyperparameter {name} must be {type(default).__name__}, got {value!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    defaults = {k: v for k, v in spec.pretrain_defaults.items() if k in names}
+    return cls(env=env, **{**defaults, **checked})
 
 
 def recommended_matching(cfg: PretrainConfig) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from trainer.agents.cic_discriminator import (
     check_disc_inputs,
 )
 from trainer.agents.nets import BoxNormalizer
+from trainer.common.config import knob
 from trainer.envs import EnvSpec
 from trainer.pretrain.loop import (
     PairMode,
@@ -53,20 +54,31 @@ AptOver = Literal["groups", "disc"]
 
 @dataclass
 class CICConfig(PretrainConfig):
-    embed: int = 64
-    temperature: float = 0.5
-    knn_k: int = 16
-    apt_weight: float = 1.0
-    logit_weight: float = 1.0
+    embed: int = knob(64, ge=2, le=512, doc="width of the discriminator's embedding")
+    temperature: float = knob(
+        0.5, gt=0.0, le=100.0, doc="temperature of the discriminator's contrastive logits"
+    )
+    knn_k: int = knob(16, ge=1, le=256, doc="neighbours of the kNN particle entropy (APT)")
+    apt_weight: float = knob(1.0, ge=0.0, le=1e3, doc="weight of the entropy (APT) reward")
+    logit_weight: float = knob(1.0, ge=0.0, le=1e3, doc="weight of the discriminator reward")
     # "positive": the skill's own logit <g, h(z)>/T. "contrastive": that logit minus the
     # log-mean-exp of the logits of the batch's other skills, i.e. log q(z|s,s') - log p(z):
     # a transition every skill makes (a corner) earns nothing.
-    logit_reward: LogitReward = "positive"
-    # What the discriminator sees: the pair (s, s'), or only the state reached s'.
-    disc_inputs: DiscInputs = "pair"
-    # What the entropy term is over: "groups", the env's exploration groups where it names any
-    # (EnvSpec.explore_groups), else the discriminator's input; "disc", always the latter.
-    apt_over: AptOver = "groups"
+    logit_reward: LogitReward = knob(
+        "positive",
+        doc="the discriminator reward: the skill's own logit (positive), or "
+        "log q(z|s,s') - log p(z) (contrastive)",
+    )
+    disc_inputs: DiscInputs = knob(
+        "pair", doc="what the CIC discriminator sees: (s, s') or only s'"
+    )
+    # "groups": the env's exploration groups where it names any (EnvSpec.explore_groups), else
+    # the discriminator's input; "disc", always the latter.
+    apt_over: AptOver = knob(
+        "groups",
+        doc="what CIC's entropy term is over: the env's exploration groups "
+        "(Kitchen: the hand and each object) or the discriminator's input",
+    )
 
     algo = "cic"
 

@@ -15,15 +15,19 @@ from dataclasses import dataclass
 import torch
 
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
+from trainer.common.config import knob
 from trainer.envs import EnvSpec
 from trainer.pretrain.loop import PretrainConfig, PretrainResult, ProgressFn, run_pretraining
 
 
 @dataclass
 class DADSConfig(PretrainConfig):
-    components: int = 4
-    n_prior: int = 64  # L alternative skills in the reward's denominator
-    fixed_std: float | None = None  # None: learned std per component
+    # (the library check refuses more than 64 components: trainer.library.check)
+    components: int = knob(4, ge=1, le=64, doc="Gaussians of the skill-dynamics mixture")
+    n_prior: int = knob(64, ge=1, doc="L alternative skills in the reward's denominator")
+    fixed_std: float | None = knob(
+        None, gt=0.0, doc="std of every component (None: learned per component)"
+    )
 
     algo = "dads"
 

@@ -26,6 +26,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from trainer.agents.actor_critic import PolicyShape, SkillActor, TwinCritic, soft_update
+from trainer.common.config import (
+    MAX_BATCH,
+    MAX_BUFFER,
+    MAX_DYNAMICS_STEPS,
+    MAX_ENVS,
+    MAX_HIDDEN,
+    MAX_INT,
+    MAX_PRETRAIN_STEPS,
+    MAX_SKILL_DIM,
+    knob,
+)
 from trainer.envs import DEFAULT_ENV, EnvSpec, get_env_spec, make_batched_env
 from trainer.pretrain.replay import ReplayBuffer, Reservoir
 
@@ -39,41 +50,71 @@ ProgressFn = Callable[[int, int, dict[str, float]], bool]
 
 @dataclass
 class PretrainConfig:
-    """What every algorithm's config has: env, budget, seeding and the TD3 learner."""
+    """What every algorithm's config has: env, budget, seeding and the TD3 learner. Each field's
+    bounds and help: ``trainer.common.config.knob`` (checked on overrides: ``make_config``)."""
 
-    env: str = DEFAULT_ENV
-    skill_dim: int = 4
-    steps: int = 1_000_000  # env steps, summed over the parallel envs
-    seed: int = 0
-    n_envs: int = 32
-    batch_size: int = 512
-    buffer_size: int = 300_000
-    learning_starts: int = 8_192
-    hidden: int = 128  # 256 halves the updates per second on this CPU
-    disc_hidden: int = 64
-    lr: float = 3e-4
-    disc_lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.01
-    expl_std_start: float = 1.0
-    expl_std_end: float = 0.1
-    expl_decay_steps: int = 150_000  # skills separate only once the noise is low
-    target_noise: float = 0.2
-    target_noise_clip: float = 0.5
-    pair_mode: PairMode = "step"
+    env: str = knob(DEFAULT_ENV, doc="an env id (trainer.envs)")
+    skill_dim: int = knob(4, ge=1, le=MAX_SKILL_DIM, doc="dimensions of the skill z")
+    steps: int = knob(
+        1_000_000, ge=1, le=MAX_PRETRAIN_STEPS, doc="env steps, summed over the parallel envs"
+    )
+    seed: int = knob(0, doc="the run's seed")
+    n_envs: int = knob(32, ge=1, le=MAX_ENVS, doc="parallel envs")
+    batch_size: int = knob(512, ge=2, le=MAX_BATCH, doc="transitions per gradient update")
+    buffer_size: int = knob(300_000, ge=64, le=MAX_BUFFER, doc="transitions the replay keeps")
+    learning_starts: int = knob(
+        8_192, ge=1, le=MAX_BUFFER, doc="env steps collected before the first update"
+    )
+    # 256 halves the updates per second on this CPU
+    hidden: int = knob(128, ge=4, le=MAX_HIDDEN, doc="width of the actor and the critic")
+    disc_hidden: int = knob(64, ge=4, le=MAX_HIDDEN, doc="width of the discriminator")
+    lr: float = knob(3e-4, gt=0.0, le=1.0, doc="learning rate of the actor and the critic")
+    disc_lr: float = knob(3e-4, gt=0.0, le=1.0, doc="learning rate of the discriminator")
+    gamma: float = knob(0.99, ge=0.0, le=1.0, doc="discount")
+    tau: float = knob(0.01, gt=0.0, le=1.0, doc="target networks' soft-update rate")
+    expl_std_start: float = knob(1.0, ge=0.0, le=10.0, doc="exploration noise std at the start")
+    expl_std_end: float = knob(0.1, ge=0.0, le=10.0, doc="exploration noise std after the decay")
+    # skills separate only once the noise is low
+    expl_decay_steps: int = knob(
+        150_000, ge=1, le=MAX_INT, doc="env steps of the linear exploration-noise decay"
+    )
+    target_noise: float = knob(0.2, ge=0.0, le=10.0, doc="TD3 target-policy smoothing noise std")
+    target_noise_clip: float = knob(0.5, ge=0.0, le=10.0, doc="clip of the target-policy noise")
+    pair_mode: PairMode = knob(
+        "step", doc="discriminator pairs: (s_t, s_t+1), or (the state the skill started in, s_t+1)"
+    )
     # "fixed": every episode starts where the env's reset puts it (planar: the origin).
     # "uniform": episodes start uniformly over the workspace, so the discriminator is trained
     # on transitions from the whole state box -- the distribution EPIC's Pearson states come from.
-    start_states: StartStates = "fixed"
-    # Gradient updates per iteration of the n_envs envs: > 1 where env steps are dear (MuJoCo).
-    updates_per_iter: float = 1.0
-    threads: int = 1
-    log_every: int = 500  # updates
+    start_states: StartStates = knob(
+        "fixed",
+        doc="where pretraining episodes start: the env's reset, or "
+        "uniformly over the workspace (planar only)",
+    )
+    # > 1 where env steps are dear (MuJoCo).
+    updates_per_iter: float = knob(
+        1.0, gt=0.0, le=64.0, doc="gradient updates per iteration of the envs"
+    )
+    threads: int = knob(1, doc="torch threads")
+    # A job tightens the bound (service.jobs.params): a cancel is seen at progress points.
+    log_every: int = knob(
+        500, ge=1, doc="updates between progress points; also bounds how long a cancel takes"
+    )
     # Transitions kept for a dynamics model: a uniform sample of the whole run (full observation,
     # action, next observation, skill, episode-start flag), and gradient steps per member of the
     # model fitted on them at the end (0: no model).
-    model_transitions: int = 16_384
-    dynamics_steps: int = 2_000
+    model_transitions: int = knob(
+        16_384,
+        ge=0,
+        le=262_144,
+        doc="transitions kept for a dynamics model (a uniform sample of the run)",
+    )
+    dynamics_steps: int = knob(
+        2_000,
+        ge=0,
+        le=MAX_DYNAMICS_STEPS,
+        doc="gradient steps per member of the dynamics ensemble fitted at the end (CIC; 0: none)",
+    )
 
     algo = "base"
 

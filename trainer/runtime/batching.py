@@ -3,9 +3,9 @@
 A server answering many selections at once on one library does the same kind of work in each:
 embed 1,000 CEM candidates with the same discriminator, roll candidates out through the same
 dynamics model. One batch of B x 1,000 candidates costs far less than B batches of 1,000 (small
-tensor operations are dominated by per-call overhead). ``coalesce(key, run_batch, item)`` is how
-the science code offers such a call: without an active ``Hub`` (the CLI, the evaluation
-harness, tests) it is ``run_batch([item])[0]``; inside ``Hub.session()`` (the service, per
+tensor operations are dominated by per-call overhead). ``trainer.common.batch.coalesce(key,
+run_batch, item)`` is how the science code offers such a call: without an active ``Hub`` (the
+CLI, the evaluation harness, tests) it is ``run_batch([item])[0]``; inside ``Hub.session()`` (the service, per
 request thread) calls with the same key that arrive within a short window, or until the batch
 is full, run as one ``run_batch(items)``, leader/follower style: the first caller waits for the
 others, runs the batch, and hands every caller its own result. Nothing else changes: each
@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from trainer.common import cancel
+from trainer.common import batch, cancel
 
 log = logging.getLogger(__name__)
 
@@ -301,11 +301,10 @@ class Hub:
             cohort = self._admit() if self.cohorts else None
             if cohort is None:
                 self.active += 1
-        reset = _current.set(self)
         try:
-            yield self
+            with batch.installed(self):
+                yield self
         finally:
-            _current.reset(reset)
             with self.lock:
                 self.active -= 1
                 if cohort is not None:
@@ -377,6 +376,10 @@ class Hub:
                 ticket.arrived()
                 self._gate.notify_all()
 
+    def call(self, key: Hashable, run_batch: BatchFn, item: Any) -> Any:
+        """``trainer.common.batch.Batcher``: run ``item`` in this key's next batch."""
+        return self.coalescer(key).call(run_batch, item)
+
     def coalescer(self, key: Hashable) -> _Coalescer:
         with self.lock:
             found = self._coalescers.get(key)
@@ -403,17 +406,3 @@ class Hub:
 _ticket: contextvars.ContextVar[_Ticket | None] = contextvars.ContextVar(
     "skillmatch_batching_ticket", default=None
 )
-_current: contextvars.ContextVar[Hub | None] = contextvars.ContextVar(
-    "skillmatch_batching_hub", default=None
-)
-
-
-def coalesce(key: Hashable, run_batch: Callable[[Sequence[In]], Sequence[Out]], item: In) -> Out:
-    """``run_batch([item])[0]``, batched with concurrent calls of the same key where a hub is
-    active (see the module doc). ``key`` must identify everything ``run_batch`` closes over
-    that is not in the items (the network, the steps), so that only compatible calls join."""
-    hub = _current.get()
-    if hub is None:
-        return run_batch([item])[0]
-    result: Out = hub.coalescer(key).call(run_batch, item)
-    return result

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
+from trainer.common.batch import coalesce
 from trainer.envs import TaskReward
 from trainer.library.format import SkillLibrary
 from trainer.models.imagine import (
@@ -28,7 +29,6 @@ from trainer.models.imagine import (
     imagine_states,
     score_states,
 )
-from trainer.runtime.batching import coalesce
 from trainer.selection.methods import SHORTLIST_FRACTION
 
 LossFn = Callable[[torch.Tensor], torch.Tensor]

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from trainer.selection.search import SelectionResult
+    from trainer.selection.result import SelectionResult
 
 # What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
 # (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).

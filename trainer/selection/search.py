@@ -11,38 +11,24 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
 
 from trainer.common import cancel
+from trainer.common.losses import LossFn, score_alone
 from trainer.selection.methods import get_method
+from trainer.selection.result import SelectionResult
 
 logger = logging.getLogger(__name__)
 
-LossFn = Callable[[Tensor], Tensor]
 Bound = float | Sequence[float] | Tensor
 Seed = int | torch.Generator
 # rollout(skills_so_far, steps_per_segment) -> states (T, d) visited during the LAST segment.
 RolloutFn = Callable[[list[list[float]], list[int]], Tensor]
 # make_loss_for_segment(k, pearson_states or None for the base samples) -> loss_fn
 SegmentLossFactory = Callable[[int, Tensor | None], LossFn]
-
-
-@dataclass
-class SelectionResult:
-    skill: list[float]
-    loss: float
-    method: str
-    candidates_scored: int
-    env_samples: int = 0
-    elapsed_ms: float = 0.0
-    history: list[float] | None = None  # best loss of each iteration (step for gd)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def _bounds(skill_dim: int, low: Bound, high: Bound) -> tuple[Tensor, Tensor]:
@@ -99,6 +85,13 @@ def _result(
     )
 
 
+def _score_once(loss_fn: LossFn, z: Tensor, method: str, t0: float) -> SelectionResult:
+    """The searches that score one set of candidates: the best of them."""
+    best = _Best()
+    best.update(z, _score(loss_fn, z))
+    return _result(best, method, z.shape[0], t0, None)
+
+
 def select_random(
     loss_fn: LossFn,
     skill_dim: int,
@@ -111,9 +104,7 @@ def select_random(
     t0 = time.perf_counter()
     lo, hi = _bounds(skill_dim, low, high)
     z = lo + (hi - lo) * torch.rand(n_candidates, skill_dim, generator=_generator(seed))
-    best = _Best()
-    best.update(z, _score(loss_fn, z))
-    return _result(best, "random", n_candidates, t0, None)
+    return _score_once(loss_fn, z, "random", t0)
 
 
 def select_cem(
@@ -129,28 +120,76 @@ def select_cem(
     init_std: float = 0.25,
     min_std: float = 0.02,
 ) -> SelectionResult:
-    """Cross-entropy method with a diagonal Gaussian.
+    """Cross-entropy method with a diagonal Gaussian: ``select_cem_batch`` of one problem.
 
     ``init_mean``, ``init_std`` and ``min_std`` are fractions of the support width (0.5 and 0.25
     on [0, 1]^d as in the paper). Samples are clipped to the support; the std is floored at
     min_std * width so the search cannot collapse onto a clipped face.
     """
+    budget = (iterations, samples, elites, init_mean, init_std, min_std)
+    return select_cem_batch([(loss_fn, seed)], score_alone, skill_dim, low, high, *budget)[0]
+
+
+def select_cem_batch(
+    problems: Sequence[tuple[LossFn, Seed]],
+    score_many: Callable[[Sequence[tuple[LossFn, Tensor]]], list[Tensor]],
+    skill_dim: int,
+    low: Bound = 0.0,
+    high: Bound = 1.0,
+    iterations: int = 5,
+    samples: int = 1000,
+    elites: int = 100,
+    init_mean: float = 0.5,
+    init_std: float = 0.25,
+    min_std: float = 0.02,
+) -> list[SelectionResult]:
+    """The cross-entropy method for B problems at once (same budget and support), each with
+    its own loss and seed: each draws its own candidates from its own generator, as alone; the
+    scoring (one ``score_many`` pass per iteration) and the Gaussian updates run over all of them
+    together as (B, ...) tensors. ``select_cem`` is this at B = 1."""
     if not 0 < elites <= samples:
         raise ValueError(f"need 0 < elites <= samples, got {elites}, {samples}")
     t0 = time.perf_counter()
     lo, hi = _bounds(skill_dim, low, high)
-    width, gen = hi - lo, _generator(seed)
-    mean, std, floor = lo + init_mean * width, init_std * width, min_std * width
-    best, history = _Best(), []
-    for _ in range(iterations):
+    b = len(problems)
+    gens = [_generator(seed) for _, seed in problems]
+    width = hi - lo
+    mean = (lo + init_mean * width).expand(b, skill_dim).clone()
+    std = (init_std * width).expand(b, skill_dim).clone()
+    floor = min_std * width
+    best_loss = torch.full((b,), math.inf, dtype=torch.float64)
+    best_z = torch.zeros(b, skill_dim)
+    history: list[list[float]] = [[] for _ in range(b)]
+    for it in range(iterations):
         cancel.checkpoint()
-        z = mean + std * torch.randn(samples, skill_dim, generator=gen)
-        z = torch.clamp(z, min=lo, max=hi)
-        losses = _score(loss_fn, z)
-        history.append(best.update(z, losses))
-        elite = z[torch.topk(losses, elites, largest=False).indices]
-        mean, std = elite.mean(dim=0), torch.maximum(elite.std(dim=0, unbiased=False), floor)
-    return _result(best, "cem", iterations * samples, t0, history)
+        noise = torch.stack([torch.randn(samples, skill_dim, generator=g) for g in gens])
+        z = torch.clamp(mean[:, None] + std[:, None] * noise, min=lo, max=hi)  # (B, S, d)
+        with torch.no_grad():
+            scored = score_many([(loss, z[i]) for i, (loss, _) in enumerate(problems)])
+        losses = torch.stack([_check(v, samples) for v in scored])  # (B, S) float64
+        k = torch.argmin(losses, dim=1)
+        it_best = losses.gather(1, k[:, None]).squeeze(1)
+        better = it_best < best_loss if it else torch.ones(b, dtype=torch.bool)
+        best_loss = torch.where(better, it_best, best_loss)
+        best_z = torch.where(better[:, None], z[torch.arange(b), k], best_z)
+        for i, value in enumerate(it_best.tolist()):
+            history[i].append(value)
+        idx = torch.topk(losses, elites, dim=1, largest=False).indices
+        elite = z.gather(1, idx[..., None].expand(-1, -1, skill_dim))  # (B, elites, d)
+        mean = elite.mean(dim=1)
+        std = torch.maximum(elite.std(dim=1, unbiased=False), floor)
+    elapsed = 1e3 * (time.perf_counter() - t0)
+    return [
+        SelectionResult(
+            skill=[float(x) for x in best_z[i]],
+            loss=float(best_loss[i]),
+            method="cem",
+            candidates_scored=iterations * samples,
+            elapsed_ms=elapsed,
+            history=history[i],
+        )
+        for i in range(b)
+    ]
 
 
 def select_gd(
@@ -209,10 +248,7 @@ def select_grid(
     t0 = time.perf_counter()
     lo, hi = _bounds(skill_dim, low, high)
     frac = torch.linspace(0.0, 1.0, n_points).unsqueeze(1)
-    z = lo + frac * (hi - lo)
-    best = _Best()
-    best.update(z, _score(loss_fn, z))
-    return _result(best, "grid", n_points, t0, None)
+    return _score_once(loss_fn, lo + frac * (hi - lo), "grid", t0)
 
 
 def select(

@@ -3,28 +3,15 @@
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from trainer.spec.ast import (
-    Call,
-    Feature,
-    Node,
-    Number,
-    Unary,
-    Vector,
-    depth,
-    to_source,
-    uses_prev,
-    walk,
-)
+from trainer.spec.ast import Call, Feature, Node, Number, Unary, Vector
 from trainer.spec.errors import SpecError
-from trainer.spec.interpret import CompiledReward, build
-from trainer.spec.limits import MAX_DEPTH, MAX_NODES
+from trainer.spec.interpret import CompiledReward, compile_ast
 from trainer.spec.parser import parse_expression
-from trainer.spec.schema import FeatureSchema
+from trainer.spec.schema import FeatureSchema, SchemaLike
 from trainer.spec.task import (
     GoalSpec,
     GoalTask,
@@ -37,11 +24,9 @@ from trainer.spec.task import (
     parse_task,
     spec_hash,
 )
-from trainer.spec.typecheck import check_reward, did_you_mean, shorten
+from trainer.spec.typecheck import did_you_mean, shorten
 
 logger = logging.getLogger(__name__)
-
-SchemaLike = FeatureSchema | Mapping[str, int]
 
 
 def goal_to_ast(goal: GoalSpec) -> Node:
@@ -59,27 +44,6 @@ def goal_to_source(goal: GoalSpec) -> str:
     if goal.shape == "dense":
         return f"-dist({goal.feature}, {target})"
     return f"within({goal.feature}, {target}, {float(goal.tolerance)!r})"
-
-
-def compile_ast(
-    root: Node, schema: SchemaLike, *, source: str | None = None, spec_hash: str = ""
-) -> CompiledReward:
-    """Type-check and compile an AST (parsed, or built by hand) into a reward."""
-    schema = FeatureSchema.coerce(schema)
-    count = 0
-    for node in walk(root):  # iterative, and stops at the limit even for huge hand-built trees
-        count += 1
-        if count > MAX_NODES:
-            raise SpecError("limit", f"the expression has more than {MAX_NODES} nodes", root.span)
-        if isinstance(node, Number) and not math.isfinite(node.value):
-            raise SpecError("number", f"the number {node.value} is not finite", node.span)
-    if depth(root) > MAX_DEPTH:
-        raise SpecError("limit", f"the expression is nested more than {MAX_DEPTH} deep", root.span)
-    info = check_reward(root, schema)
-    fn, const = build(root, schema, info, source)
-    text = source if source is not None else to_source(root)
-    logger.debug("compiled %r (%d nodes) against %s", text, count, schema.to_dict())
-    return CompiledReward(text, root, schema, fn, const, uses_prev(root), spec_hash)
 
 
 def compile_expression(

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -33,12 +34,16 @@ from trainer.spec.ast import (
     Number,
     Unary,
     Vector,
+    depth,
     fold,
     to_source,
+    uses_prev,
+    walk,
 )
 from trainer.spec.errors import SpecError
-from trainer.spec.schema import FeatureSchema
-from trainer.spec.typecheck import TypeInfo, shorten
+from trainer.spec.limits import MAX_DEPTH, MAX_NODES
+from trainer.spec.schema import FeatureSchema, SchemaLike
+from trainer.spec.typecheck import TypeInfo, check_reward, shorten
 
 logger = logging.getLogger(__name__)
 
@@ -350,9 +355,28 @@ class CompiledReward:
 
 
 def _recompile(ast: Node, schema: dict[str, int], source: str, spec_hash: str) -> CompiledReward:
-    from trainer.spec.compiler import compile_ast  # local: compiler imports this module
-
     return compile_ast(ast, schema, source=source, spec_hash=spec_hash)
+
+
+def compile_ast(
+    root: Node, schema: SchemaLike, *, source: str | None = None, spec_hash: str = ""
+) -> CompiledReward:
+    """Type-check and compile an AST (parsed, or built by hand) into a reward."""
+    schema = FeatureSchema.coerce(schema)
+    count = 0
+    for node in walk(root):  # iterative, and stops at the limit even for huge hand-built trees
+        count += 1
+        if count > MAX_NODES:
+            raise SpecError("limit", f"the expression has more than {MAX_NODES} nodes", root.span)
+        if isinstance(node, Number) and not math.isfinite(node.value):
+            raise SpecError("number", f"the number {node.value} is not finite", node.span)
+    if depth(root) > MAX_DEPTH:
+        raise SpecError("limit", f"the expression is nested more than {MAX_DEPTH} deep", root.span)
+    info = check_reward(root, schema)
+    fn, const = build(root, schema, info, source)
+    text = source if source is not None else to_source(root)
+    logger.debug("compiled %r (%d nodes) against %s", text, count, schema.to_dict())
+    return CompiledReward(text, root, schema, fn, const, uses_prev(root), spec_hash)
 
 
 def _shares_storage(a: Tensor, b: Tensor) -> bool:

@@ -86,3 +86,7 @@ class FeatureSchema(Mapping[str, int]):
 
     def __repr__(self) -> str:
         return f"FeatureSchema({self._dims!r})"
+
+
+# What the compiler takes for a schema: a FeatureSchema, or its {name: width} mapping.
+SchemaLike = FeatureSchema | Mapping[str, int]

@@ -2,26 +2,81 @@
 
 A sync resource and its async twin describe their requests alike (module-level body builders,
 a :class:`Listing` for a paged GET); only sending them differs.
+
+A resource knows its client only by what it uses of it (:class:`SyncTransport`,
+:class:`AsyncTransport`): ``Client`` and ``AsyncClient`` are those, and they make their
+resources, so the resources never import the clients.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import httpx
 from pydantic import BaseModel
 
-from skillmatch_client._base import NOT_GIVEN, BaseClient, NotGiven, Timeout
+from skillmatch_client._base import NOT_GIVEN, NotGiven, Timeout
 from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
-
-if TYPE_CHECKING:
-    from skillmatch_client._client import AsyncClient, Client
 
 M = TypeVar("M", bound=BaseModel)
 #: The ``timeout=`` of a request: seconds, an ``httpx.Timeout``, None (none), or the client's.
 T = Timeout | NotGiven
+
+
+class ResponseReader(Protocol):
+    """How a client reads a response (``BaseClient``'s): one model, a page's items."""
+
+    def _parse(self, response: httpx.Response, model: type[M]) -> M: ...
+
+    def _page_body(
+        self, response: httpx.Response, model: type[M]
+    ) -> tuple[list[M], str | None]: ...
+
+    def _page_items(
+        self, response: httpx.Response, model: type[M], what: str
+    ) -> tuple[dict[str, Any], list[M]]: ...
+
+
+class SyncTransport(ResponseReader, Protocol):
+    """What a sync resource needs of its client (a ``Client``): the request loop, and how it
+    waits between polls."""
+
+    _sleep: Callable[[float], None]
+
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        content: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: T = NOT_GIVEN,
+        max_retries: int | None = None,
+    ) -> httpx.Response: ...
+
+
+class AsyncTransport(ResponseReader, Protocol):
+    """What an async resource needs of its client (an ``AsyncClient``): the request loop, and
+    how it waits between polls."""
+
+    _sleep: Callable[[float], Awaitable[None]]
+
+    async def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        params: Mapping[str, Any] | None = None,
+        json: Any = None,
+        content: Any = None,
+        headers: Mapping[str, str] | None = None,
+        timeout: T = NOT_GIVEN,
+        max_retries: int | None = None,
+    ) -> httpx.Response: ...
 
 
 @dataclass(frozen=True)
@@ -38,13 +93,13 @@ class Listing(Generic[M]):
     def next(self, cursor: str) -> Listing[M]:
         return replace(self, params={**self.params, self.cursor: cursor})
 
-    def read(self, client: BaseClient[Any], response: httpx.Response) -> tuple[list[M], str | None]:
+    def read(self, client: ResponseReader, response: httpx.Response) -> tuple[list[M], str | None]:
         """The page's items and the cursor of the next page (None on the last one)."""
         return client._page_body(response, self.model)
 
 
 class SyncResource:
-    def __init__(self, client: Client) -> None:
+    def __init__(self, client: SyncTransport) -> None:
         self._client = client
 
     def _call(
@@ -79,7 +134,7 @@ class SyncResource:
 
 
 class AsyncResource:
-    def __init__(self, client: AsyncClient) -> None:
+    def __init__(self, client: AsyncTransport) -> None:
         self._client = client
 
     async def _call(

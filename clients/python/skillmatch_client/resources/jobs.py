@@ -10,10 +10,16 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import httpx
 
-from skillmatch_client._base import IDEMPOTENCY_HEADER, NOT_GIVEN, BaseClient, path
+from skillmatch_client._base import IDEMPOTENCY_HEADER, NOT_GIVEN, path
 from skillmatch_client._exceptions import WaitTimeoutError
 from skillmatch_client._pagination import AsyncPaginator, SyncPage
-from skillmatch_client.resources._resource import AsyncResource, Listing, SyncResource, T
+from skillmatch_client.resources._resource import (
+    AsyncResource,
+    Listing,
+    ResponseReader,
+    SyncResource,
+    T,
+)
 from skillmatch_client.types import Job, JobEvent
 
 if TYPE_CHECKING:
@@ -57,7 +63,7 @@ class _Events(Listing[JobEvent]):
     cursor: str = "after"
 
     def read(
-        self, client: BaseClient[Any], response: httpx.Response
+        self, client: ResponseReader, response: httpx.Response
     ) -> tuple[list[JobEvent], str | None]:
         """The cursor is ``next_after`` while ``has_more``."""
         body, items = client._page_items(response, JobEvent, "an event page")
