@@ -7,7 +7,7 @@ from pathlib import Path
 
 from sqlalchemy import select
 
-from service import registry
+from service import registration
 from service.db.models import Alias, Library
 from service.errors import ServiceError
 from service.state import ServiceState
@@ -26,7 +26,7 @@ def extra_defaults() -> dict[str, tuple[str, Path]]:
     return {env: lib for env, lib in shipped_libraries().items() if env != DEFAULT_ENV}
 
 
-def register_default_library(state: ServiceState) -> registry.RegisteredVersion | None:
+def register_default_library(state: ServiceState) -> registration.RegisteredVersion | None:
     """Register the shipped libraries unless their content is already there (idempotent).
 
     The alias ``stable`` is created when a library has none (on first start it points at
@@ -58,10 +58,10 @@ def register_default_library(state: ServiceState) -> registry.RegisteredVersion 
 
 def _register(
     state: ServiceState, name: str, path: Path, description: str
-) -> registry.RegisteredVersion | None:
+) -> registration.RegisteredVersion | None:
     with state.sessions() as session:
         try:
-            reg = registry.register_version(
+            reg = registration.register_version(
                 session,
                 name,
                 path,
@@ -78,7 +78,7 @@ def _register(
             select(Alias.id).where(Alias.library_id == lib.id, Alias.name == DEFAULT_ALIAS)
         )
         if has_alias is None:
-            registry.set_alias(session, name, DEFAULT_ALIAS, reg.version)
+            registration.set_alias(session, name, DEFAULT_ALIAS, reg.version)
         if reg.created and not lib.description:
             lib.description = description
             session.commit()

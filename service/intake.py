@@ -27,7 +27,7 @@ from typing import Any
 
 import anyio
 
-from service import archive, registry
+from service import archive, registration, registry
 from service.artifacts import Staging, check_stored_library
 from service.config import Settings
 from service.errors import Invalid, ServiceError
@@ -106,7 +106,7 @@ async def upload_version(
     declared_length: int | None,
 ) -> VersionCreated:
     """Register the tar (or tar.gz) archive streamed as ``body`` as the next version of
-    ``name``: 201/200 as ``registry.register_version``, 413 past a cap, 422 for anything wrong."""
+    ``name``: 201/200 as ``registration.register_version``, 413 past a cap, 422 for anything wrong."""
     _check_meta(name, meta)
     limits = Limits.of(state.settings)
     if declared_length is not None and declared_length > limits.upload_bytes:
@@ -175,7 +175,7 @@ def _register_staged(
         )
     stored = state.store.commit(st, manifest, digest)
     with state.sessions() as session:
-        reg = registry.record_version(
+        reg = registration.record_version(
             session,
             name,
             stored,

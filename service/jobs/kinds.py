@@ -29,7 +29,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service import registry
+from service import registration
 from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
 from service.jobs.execution import Work
@@ -37,7 +37,7 @@ from service.jobs.executors import executor_for
 from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams, Resources
 from service.jobs.runner import JobContext, JobFailed
 from service.jobs.work import evaluate_work, finetune_work, fit_dynamics_work
-from service.registry import RegisteredVersion
+from service.registration import RegisteredVersion
 from trainer.library.format import LibraryError, read_manifest, verify_library
 
 log = logging.getLogger(__name__)
@@ -138,7 +138,7 @@ def register_fenced(
             session.commit()
             lib_name, row = found
             return RegisteredVersion(lib_name, row.version, row.digest, False, row.id)
-        return registry.register_version(
+        return registration.register_version(
             session, name, artifact, lineage, store=ctx.state.store, description=description
         )
 

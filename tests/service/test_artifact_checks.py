@@ -223,7 +223,7 @@ def test_select_on_an_unloadable_stored_version_is_a_409(
     client: httpx.Client, server: LiveServer, library_path: Path, tmp_path: Path
 ) -> None:
     """As an artifact registered before these checks existed: valid checksums, bad tensors."""
-    from service import registry
+    from service import registration
     from service.db.engine import make_sessionmaker
 
     policy = policy_bytes(library_path)
@@ -235,7 +235,7 @@ def test_select_on_an_unloadable_stored_version_is_a_409(
     )
     name = unique("legacy")
     with engine_for(server.database_url) as engine, make_sessionmaker(engine)() as session:
-        registry.record_version(session, name, stored)
+        registration.record_version(session, name, stored)
     task = {"library": name, "task": {"reward": "-dist(pos, [5, 5])"}, "method": "grid"}
     for _ in range(3):
         err = assert_error(client.post("/select", json=task), 409, "artifact_corrupted")
@@ -251,7 +251,7 @@ def test_a_failed_load_is_cached_until_the_files_change(library_path: Path, tmp_
     digest = sha((lib / "manifest.json").read_bytes())
     shutil.copytree(lib, st.path(digest))
     calls: list[Path] = []
-    real = library_loader.check_library
+    real = library_loader.check_servable
 
     def counting(path: Any) -> Any:
         calls.append(Path(path))
@@ -259,7 +259,7 @@ def test_a_failed_load_is_cached_until_the_files_change(library_path: Path, tmp_
 
     loader = LibraryLoader(st, 4)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(library_loader, "check_library", counting)
+        mp.setattr(library_loader, "check_servable", counting)
         for _ in range(3):
             with pytest.raises(ArtifactCorrupted, match="truncated"):
                 loader.get(digest)

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from service import object_store, registry
+from service import object_store, registration
 from service.artifacts import ArtifactStore
 from service.db.engine import make_engine, make_sessionmaker
 from service.db.models import LibraryVersion
@@ -27,7 +27,8 @@ from service.staging import STALE_TMP_S
 from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
 from tests.service.support import ROOT, library_variant, migrated
 from trainer.library.format import MANIFEST, read_manifest
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
 from trainer.spec import compile_task, parse_task
 
 
@@ -210,12 +211,12 @@ CHILD = (
 import sys
 from pathlib import Path
 
-from service import registry
+from service import registration
 from service.db.engine import make_engine, make_sessionmaker
 
 db_url, name, src = sys.argv[1:]
 with make_sessionmaker(make_engine(db_url))() as session:
-    registry.register_version(session, name, Path(src))  # the store of SKILLMATCH_* settings
+    registration.register_version(session, name, Path(src))  # the store of SKILLMATCH_* settings
 print("registered", flush=True)
 """
 )
@@ -275,8 +276,8 @@ def test_a_kill_mid_upload_leaves_no_version_and_the_retry_registers_once(
     engine = make_engine(db_url)
     try:
         with make_sessionmaker(engine)() as session:
-            reg = registry.register_version(session, "killed", src, store=retry)
-            again = registry.register_version(session, "killed", src, store=retry)
+            reg = registration.register_version(session, "killed", src, store=retry)
+            again = registration.register_version(session, "killed", src, store=retry)
     finally:
         engine.dispose()
     assert (reg.version, reg.created, again.version, again.created) == (1, True, 1, False)

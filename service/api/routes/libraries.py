@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path, Query, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
-from service import contexts, intake, registry
+from service import contexts, intake, registration, registry
 from service.api.deps import SessionDep, StateDep
 from service.api.routes import WRITE, errors, writes
 from service.errors import Invalid, ServiceError, find_non_finite
@@ -62,7 +62,7 @@ def get_library(session: SessionDep, name: Name) -> LibraryRead:
     responses=writes(),
 )
 def update_library(session: SessionDep, name: Name, body: LibraryUpdate) -> LibraryRead:
-    return registry.update_library(session, name, body.description)
+    return registration.update_library(session, name, body.description)
 
 
 @router.get(
@@ -223,7 +223,7 @@ def get_version(session: SessionDep, name: Name, version: VersionNo) -> VersionR
 def update_version(
     session: SessionDep, name: Name, version: VersionNo, body: VersionUpdate
 ) -> VersionRead:
-    return registry.update_version(
+    return registration.update_version(
         session,
         name,
         version,
@@ -280,7 +280,7 @@ def get_alias(session: SessionDep, name: Name, alias: AliasPath) -> AliasRead:
     responses=writes(),
 )
 def set_alias(session: SessionDep, name: Name, alias: AliasPath, body: AliasUpdate) -> AliasRead:
-    return registry.set_alias(session, name, alias, body.version)
+    return registration.set_alias(session, name, alias, body.version)
 
 
 @router.get(
