@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from service.jobs.params import Resources, SweepMember
+from service.jobs.params import Resources
+from service.jobs.pretrain_params import SweepMember
 from service.jobs.runner import JobContext
 from trainer.pretrain.loop import PretrainConfig
 

@@ -27,7 +27,7 @@ from service.jobs.kinds import (
     version_of_job,
     version_result,
 )
-from service.jobs.params import PretrainParams, SweepMember
+from service.jobs.pretrain_params import PretrainParams, SweepMember
 from service.jobs.runner import JobContext
 from trainer.library.format import read_manifest
 

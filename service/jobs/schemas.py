@@ -11,13 +11,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, cast
 from pydantic import BaseModel, Field, create_model
 
 from service.jobs.models import KEY_LEN
-from service.jobs.params import (
-    EvaluateParams,
-    FinetuneParams,
-    FitDynamicsParams,
-    PretrainParams,
-    RequestModel,
-)
+from service.jobs.params import EvaluateParams, FinetuneParams, FitDynamicsParams, RequestModel
+from service.jobs.pretrain_params import PretrainParams
 
 MAX_ATTEMPTS = 10
 

@@ -13,13 +13,8 @@ from service.contexts import checked_sampling
 from service.db.models import LibraryVersion
 from service.errors import Conflict, Invalid
 from service.jobs import queue
-from service.jobs.params import (
-    PIN,
-    EvaluateParams,
-    FinetuneParams,
-    FitDynamicsParams,
-    PretrainParams,
-)
+from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams
+from service.jobs.pretrain_params import PretrainParams
 from service.jobs.reads import job_read
 from service.jobs.schemas import JobCreate, JobRead
 from service.selection import compile_checked

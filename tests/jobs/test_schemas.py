@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import pytest
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
-from service.jobs.params import (
-    MAX_FINETUNE_STEPS,
-    MAX_PRETRAIN_STEPS,
-    EvalBudgetBody,
-    FinetuneHyperparameters,
+from service.jobs.params import EvalBudgetBody, FinetuneHyperparameters, FinetuneParams
+from service.jobs.pretrain_params import (
+    CIC_ONLY,
+    MAX_JOB_LOG_EVERY,
     PretrainHyperparameters,
+    PretrainParams,
 )
 from service.jobs.schemas import JobCreate
+from service.schemas import MAX_INT
+from trainer.common.config import MAX_FINETUNE_STEPS, MAX_PRETRAIN_STEPS, Bounds, knob_of
 from trainer.evaluation.finetune import FinetuneConfig
 from trainer.evaluation.harness import EvalBudget
 from trainer.pretrain.cic import CICConfig
+from trainer.pretrain.dads import DADSConfig
+from trainer.pretrain.loop import PretrainConfig
 
 
 @pytest.mark.parametrize(
@@ -32,6 +37,76 @@ def test_every_override_is_a_config_field(model: type, config: type, top_level: 
     fields = {f.name for f in dataclasses.fields(config)}
     assert set(model.model_fields) <= fields
     assert set(model.model_fields) | top_level == fields  # and nothing is left out
+
+
+# JSON schema keyword of each bound
+_SCHEMA_KEY = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum", "lt": "exclusiveMaximum"}
+# Where a job is stricter than the trainer (the trainer's bounds narrowed, never widened).
+_JOB_NARROWS = {"log_every": Bounds(le=MAX_JOB_LOG_EVERY), "seed": Bounds(ge=0, le=MAX_INT)}
+# Knobs a job does not offer: the worker sets threads; DADS's own knobs are not job params.
+_NOT_OFFERED = {"threads", "components", "n_prior", "fixed_std"}
+
+
+def _schema_bounds(prop: dict[str, Any]) -> dict[str, Any]:
+    """The bounds of a property's JSON schema (of its non-null branch where it is optional)."""
+    (branch,) = [b for b in prop.get("anyOf", [prop]) if b.get("type") != "null"]
+    return {k: branch[key] for k, key in _SCHEMA_KEY.items() if key in branch}
+
+
+@pytest.mark.parametrize(
+    ("params", "hyperparameters", "configs"),
+    [
+        (PretrainParams, "PretrainHyperparameters", (CICConfig, DADSConfig)),
+        (FinetuneParams, "FinetuneHyperparameters", (FinetuneConfig,)),
+    ],
+)
+def test_job_bounds_are_the_trainers(
+    params: type[BaseModel], hyperparameters: str, configs: tuple[type, ...]
+) -> None:
+    """Change detection: every knob of the trainer's configs that a job offers carries the
+    knob's own bounds in the job's JSON schema (so in the OpenAPI document), or narrower ones
+    where the job says so; none is re-declared with other bounds."""
+    schema = params.model_json_schema()
+    offered = {**schema["properties"], **schema["$defs"][hyperparameters]["properties"]}
+    for config in configs:
+        for f in dataclasses.fields(config):
+            if f.name in _NOT_OFFERED:
+                assert f.name not in offered
+                continue
+            declared = knob_of(config, f.name).bounds
+            want = declared.tightened(_JOB_NARROWS[f.name]) if f.name in _JOB_NARROWS else declared
+            assert _schema_bounds(offered[f.name]) == want.kwargs(), (config.__name__, f.name)
+            if f.name in schema["$defs"][hyperparameters]["properties"]:
+                assert offered[f.name].get("description") == knob_of(config, f.name).doc
+
+
+def test_cic_only_hyperparameters_are_the_cic_configs_own() -> None:
+    cic = {f.name for f in dataclasses.fields(CICConfig)}
+    dads = {f.name for f in dataclasses.fields(DADSConfig)}
+    base = {f.name for f in dataclasses.fields(PretrainConfig)}
+    assert set(CIC_ONLY) == cic - base == cic - dads
+
+
+def test_bad_hyperparameters_name_the_field() -> None:
+    ta: TypeAdapter = TypeAdapter(JobCreate)
+    bad = [
+        ("pretrain", {}, {"log_every": MAX_JOB_LOG_EVERY + 1}, "log_every", "less than or equal"),
+        ("pretrain", {}, {"temperature": 0.0}, "temperature", "greater than 0"),
+        ("pretrain", {}, {"pair_mode": "pairs"}, "pair_mode", "'step' or 'start'"),
+        (
+            "finetune",
+            {"library": "x", "task": {}},
+            {"policy_delay": 0},
+            "policy_delay",
+            "equal to 1",
+        ),
+    ]
+    for kind, params, hp, field, msg in bad:
+        with pytest.raises(ValidationError) as e:
+            ta.validate_python({"kind": kind, "params": {**params, "hyperparameters": hp}})
+        (err,) = e.value.errors()
+        assert err["loc"][-2:] == ("hyperparameters", field), err
+        assert msg in err["msg"], err
 
 
 def test_limits() -> None:

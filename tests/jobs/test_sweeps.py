@@ -16,7 +16,7 @@ from service.config import Settings
 from service.db.models import LibraryVersion
 from service.jobs import executors, queue
 from service.jobs.models import QUEUED, SUCCEEDED, JobEvent
-from service.jobs.params import MAX_SWEEP, PretrainParams
+from service.jobs.pretrain_params import MAX_SWEEP, PretrainParams
 from service.jobs.worker import Worker
 from service.state import ServiceState
 from tests.jobs.support import TINY_HP

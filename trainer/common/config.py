@@ -9,7 +9,9 @@ The bounds and the help live in the field's metadata (``dataclasses.field(metada
 optional, None: the config's default), the bounds as constraints and the help as description.
 That one model checks the overrides of ``trainer.pipelines.train_library.make_config`` (so the
 CLI's ``--set``, strictly: a number where a number goes) and is what a job's ``hyperparameters``
-are (``service.jobs.params``, and so the OpenAPI schema): the limits cannot drift apart.
+are (``service.jobs.params.config_overrides``, and so the OpenAPI schema; a job may only narrow
+a bound, ``tighten``): the limits cannot drift apart. ``within`` lends a field's bounds to a
+field declared elsewhere (a job's top-level ``steps``, with its own default).
 
 The limits below keep one run from asking for unbounded work. Bounds are checked on overrides,
 not when a config is built directly (a test may go below them). Imports nothing else from trainer.
@@ -36,6 +38,7 @@ MAX_BATCH = 4096
 MAX_BUFFER = 2_000_000
 
 T = TypeVar("T")
+M = TypeVar("M", bound=BaseModel)
 _KNOB = "knob"
 
 
@@ -89,9 +92,11 @@ def knob_of(cls: type, name: str) -> Knob:
     return got if isinstance(got, Knob) else Knob("", Bounds())
 
 
-def bounds(cls: type, name: str) -> dict[str, float]:
-    """Field ``name``'s bounds as pydantic ``Field`` keywords (for a field declared elsewhere)."""
-    return knob_of(cls, name).bounds.kwargs()
+def within(cls: type, name: str) -> Any:
+    """Field ``name``'s bounds as a constraint (a pydantic ``FieldInfo``), for a field declared
+    elsewhere with its own default: ``Annotated[int, within(FinetuneConfig, "steps")]``."""
+    b = knob_of(cls, name).bounds
+    return Field(ge=b.ge, gt=b.gt, le=b.le, lt=b.lt)
 
 
 class Overrides(BaseModel):
@@ -105,13 +110,15 @@ def overrides_model(
     *,
     name: str | None = None,
     exclude: Collection[str] = (),
-    base: type[BaseModel] = Overrides,
+    base: type[M] = Overrides,  # type: ignore[assignment]
     tighten: Mapping[str, Bounds] | None = None,
     doc: str | None = None,
-) -> type[BaseModel]:
+    module: str = __name__,
+) -> type[M]:
     """The pydantic model of the overrides of config ``cls``: every field but ``exclude``, of
     the field's type or None (None: the default), within its declared bounds (narrowed by
-    ``tighten``), described by its help."""
+    ``tighten``), described by its help. ``name`` and ``doc`` are the model's (its JSON schema
+    title and description); ``module`` the one that holds it as ``name`` (so it pickles)."""
     hints = typing.get_type_hints(cls)
     tighten = tighten or {}
     unknown = set(tighten) - {f.name for f in dataclasses.fields(cls)}
@@ -127,10 +134,9 @@ def overrides_model(
             hints[f.name] | None,
             Field(None, description=k.doc or None, **b.kwargs()),  # type: ignore[call-overload]
         )
-    model = create_model(name or f"{cls.__name__}Overrides", __base__=base, **fields)
-    if doc is not None:
-        model.__doc__ = doc
-    return model
+    return create_model(
+        name or f"{cls.__name__}Overrides", __base__=base, __doc__=doc, __module__=module, **fields
+    )
 
 
 @functools.cache

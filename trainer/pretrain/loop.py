@@ -96,7 +96,7 @@ class PretrainConfig:
         1.0, gt=0.0, le=64.0, doc="gradient updates per iteration of the envs"
     )
     threads: int = knob(1, doc="torch threads")
-    # A job tightens the bound (service.jobs.params): a cancel is seen at progress points.
+    # A job narrows the bound (service.jobs.pretrain_params): a cancel is seen at progress points.
     log_every: int = knob(
         500, ge=1, doc="updates between progress points; also bounds how long a cancel takes"
     )
