@@ -63,6 +63,18 @@ NOT_GIVEN = NotGiven()
 Timeout = float | httpx.Timeout | None
 
 
+class RequestOptions(TypedDict, total=False):
+    """The keywords of ``Client.request`` after the method and the path (``AsyncClient``'s
+    alike); what a resource hands its client's request loop."""
+
+    params: Mapping[str, Any] | None
+    json: Any
+    content: Any
+    headers: Mapping[str, str] | None
+    timeout: Timeout | NotGiven
+    max_retries: int | None
+
+
 class SendArgs(TypedDict):
     """What every attempt of one request sends (keywords of ``httpx.Client.build_request``)."""
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, replace
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar, Unpack
 
 import httpx
 from pydantic import BaseModel
 
-from skillmatch_client._base import NOT_GIVEN, NotGiven, Timeout
+from skillmatch_client._base import NOT_GIVEN, NotGiven, RequestOptions, Timeout
 from skillmatch_client._pagination import AsyncPage, AsyncPaginator, SyncPage
 
 M = TypeVar("M", bound=BaseModel)
@@ -46,16 +46,7 @@ class SyncTransport(ResponseReader, Protocol):
     _sleep: Callable[[float], None]
 
     def request(
-        self,
-        method: str,
-        path: str,
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        content: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: T = NOT_GIVEN,
-        max_retries: int | None = None,
+        self, method: str, path: str, **options: Unpack[RequestOptions]
     ) -> httpx.Response: ...
 
 
@@ -66,16 +57,7 @@ class AsyncTransport(ResponseReader, Protocol):
     _sleep: Callable[[float], Awaitable[None]]
 
     async def request(
-        self,
-        method: str,
-        path: str,
-        *,
-        params: Mapping[str, Any] | None = None,
-        json: Any = None,
-        content: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: T = NOT_GIVEN,
-        max_retries: int | None = None,
+        self, method: str, path: str, **options: Unpack[RequestOptions]
     ) -> httpx.Response: ...
 
 
@@ -102,28 +84,9 @@ class SyncResource:
     def __init__(self, client: SyncTransport) -> None:
         self._client = client
 
-    def _call(
-        self,
-        method: str,
-        path: str,
-        model: type[M],
-        *,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: T = NOT_GIVEN,
-        params: Mapping[str, Any] | None = None,
-        content: Any = None,
-    ) -> M:
-        response = self._client.request(
-            method,
-            path,
-            params=params,
-            json=json,
-            content=content,
-            headers=headers,
-            timeout=timeout,
-        )
-        return self._client._parse(response, model)
+    def _call(self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]) -> M:
+        """One request (``options`` as :meth:`Client.request`'s), its body read as ``model``."""
+        return self._client._parse(self._client.request(method, path, **options), model)
 
     def _page(self, listing: Listing[M]) -> SyncPage[M]:
         r = self._client.request(
@@ -138,26 +101,9 @@ class AsyncResource:
         self._client = client
 
     async def _call(
-        self,
-        method: str,
-        path: str,
-        model: type[M],
-        *,
-        json: Any = None,
-        headers: Mapping[str, str] | None = None,
-        timeout: T = NOT_GIVEN,
-        params: Mapping[str, Any] | None = None,
-        content: Any = None,
+        self, method: str, path: str, model: type[M], **options: Unpack[RequestOptions]
     ) -> M:
-        response = await self._client.request(
-            method,
-            path,
-            params=params,
-            json=json,
-            content=content,
-            headers=headers,
-            timeout=timeout,
-        )
+        response = await self._client.request(method, path, **options)
         return self._client._parse(response, model)
 
     def _page(self, listing: Listing[M]) -> AsyncPaginator[M]:
