@@ -139,7 +139,8 @@ def planar_goal_tasks(
     in-process serving benches select on."""
     from trainer.assets import default_library_path
     from trainer.library.format import load_library
-    from trainer.selection.matching import Matching, sampling_config
+    from trainer.library.sampling import sampling_config
+    from trainer.selection.matching import Matching
     from trainer.spec import compile_task
 
     lib = load_library(default_library_path("planar"))

@@ -34,8 +34,9 @@ HANDLES = {
 def rollout(library: Path, task_name: str, metric: str | None) -> dict:
     from trainer.agents.rollout import episode_returns, rollout_skills
     from trainer.library.format import load_library
+    from trainer.library.sampling import sampling_config
     from trainer.selection.default_metric import resolve_metric
-    from trainer.selection.matching import Matching, sampling_config, select_for_task
+    from trainer.selection.matching import Matching, select_for_task
     from trainer.spec import compile_task, parse_task
 
     lib = load_library(library)

@@ -28,7 +28,8 @@ def picked_path(layout: Layout, library: Path) -> list[np.ndarray]:
     """Block xy per push of each segment of the imagined metric's pick for the Hard task."""
     from trainer.evaluation.seq_tasks import TASKS, Runner, start_obs
     from trainer.library.format import load_library
-    from trainer.selection.matching import Matching, sampling_config, select_for_task
+    from trainer.library.sampling import sampling_config
+    from trainer.selection.matching import Matching, select_for_task
 
     lib = load_library(library)
     runner = Runner(TASKS[f"{layout.name}_hard"], lib)

@@ -46,8 +46,8 @@ from service.staging import (
     open_staging,
     remove_abandoned,
 )
-from trainer.library.check import check_library
 from trainer.library.format import MANIFEST, LibraryError, verify_library
+from trainer.selection.servable import check_servable
 
 log = logging.getLogger(__name__)
 
@@ -76,9 +76,9 @@ def identity(path: Path) -> Identity:
 
 def check_stored_library(path: Path) -> tuple[dict[str, Any], str]:
     """``ArtifactStore.put``'s ``check`` for library versions: the strict checks and one load
-    (``trainer.library.check``); ``Invalid`` (422, naming the file and field) when refused."""
+    (``trainer.selection.servable``); ``Invalid`` (422, naming the file and field) when refused."""
     try:
-        checked = check_library(path)
+        checked = check_servable(path)
     except LibraryError as e:
         detail = {"file": getattr(e, "file", None), "field": getattr(e, "field", None)}
         raise Invalid(e.reason, code="invalid_artifact", detail=detail) from None
@@ -188,8 +188,8 @@ class ArtifactStore:
         """Rename the verified staging dir ``st`` into place as ``digest``; when an intact copy
         is there already it is kept (and ``st`` removed); a corrupted one is moved aside. With a
         remote, the version is published before this returns."""
-        stored = self._commit_local(st, manifest, digest, before_rename=before_rename)
-        return self._publish(stored)
+        dest = self._commit_local(st, digest, before_rename)
+        return self._publish(StoredArtifact(digest, dest, manifest, _size(dest, manifest)))
 
     def _publish(self, stored: StoredArtifact) -> StoredArtifact:
         if self.remote is not None:
@@ -198,17 +198,13 @@ class ArtifactStore:
         return stored
 
     def _commit_local(
-        self,
-        st: Staging,
-        manifest: dict[str, Any],
-        digest: str,
-        *,
-        before_rename: Callable[[Path], None] | None = None,
-    ) -> StoredArtifact:
+        self, st: Staging, digest: str, before_rename: Callable[[Path], None] | None = None
+    ) -> Path:
+        """``commit`` in the local directory: the path of the version's intact copy."""
         dest = self._local(digest)
         if dest.exists():
             if self._intact(digest):
-                return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+                return dest
             aside = self.root / f".corrupt-{digest}-{uuid.uuid4().hex[:8]}"
             log.warning("artifact %s is corrupted; replacing it with a good copy", digest[:12])
             os.rename(dest, aside)
@@ -221,10 +217,10 @@ class ArtifactStore:
             # Someone else stored the same digest first (rename onto a non-empty dir fails).
             if not (dest.exists() and self._intact(digest)):
                 raise
-            return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+            return dest
         st.committed = True
         fsync_dir(self.root)
-        return StoredArtifact(digest, dest, manifest, _size(dest, manifest))
+        return dest
 
     def _intact(self, digest: str) -> bool:
         try:
@@ -269,7 +265,7 @@ class ArtifactStore:
             if problem is not None:
                 self.remote.mark_corrupted(digest, problem)
                 raise corrupted(digest, problem)
-            self._commit_local(st, manifest, digest)
+            self._commit_local(st, digest)
         log.info("fetched artifact %s from %s", digest[:12], self.remote.url)
 
     # --- reading -----------------------------------------------------------------------------

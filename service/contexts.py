@@ -14,8 +14,8 @@ from service.errors import Invalid
 from service.state import CachedMatching, ServiceState
 from trainer.epic import SamplingConfig
 from trainer.library.format import REPLAY, SkillLibrary
+from trainer.library.sampling import check_offsets_available, check_skill_reward, merge_sampling
 from trainer.runtime.context_store import load_or_build
-from trainer.selection.matching import check_offsets_available, check_skill_reward, merge_sampling
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from service.artifacts import ArtifactStore, Identity, corrupted, identity
 from service.cache import LRUCache
-from trainer.library.check import check_library
 from trainer.library.format import LibraryError, SkillLibrary
+from trainer.selection.servable import check_servable
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,7 @@ class _Entry:
 
 
 class LibraryLoader:
-    """Loads stored libraries, checked (``trainer.library.check``) and cached by digest; a
+    """Loads stored libraries, checked (``trainer.selection.servable``) and cached by digest; a
     version that fails is cached too, so every later call is a 409 at once."""
 
     def __init__(
@@ -54,7 +54,7 @@ class LibraryLoader:
 
         def load() -> _Entry:
             try:
-                checked = check_library(path)
+                checked = check_servable(path)
             except LibraryError as e:
                 log.warning("library version %s cannot be loaded: %s", digest[:12], e.reason)
                 return _Entry(ident, error=e.reason)

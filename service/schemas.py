@@ -8,13 +8,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from trainer.envs import SCENES
-from trainer.selection.methods import (
-    DEFAULT_METHOD,
-    METHOD_NAMES,
-    METRICS,
-    SEQUENCE_VARIANTS,
-    budget_params,
-)
+from trainer.selection.methods import DEFAULT_METHOD, METHOD_NAMES, SEQUENCE_VARIANTS, budget_params
+from trainer.selection.metrics import METRICS
 
 T = TypeVar("T")
 

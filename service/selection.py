@@ -30,8 +30,10 @@ from trainer.library.format import SkillLibrary
 from trainer.runtime.cost import CostEstimate, estimate_selection
 from trainer.selection.default_metric import MetricChoice, resolve_metric
 from trainer.selection.imagined_metric import MissingModelData
-from trainer.selection.matching import TaskSelection, segment_loss_fn, select_for_task
-from trainer.selection.methods import EPIC_IMAGINED, IMAGINED, BudgetError, get_method
+from trainer.selection.matching import segment_loss_fn, select_for_task
+from trainer.selection.methods import BudgetError, get_method
+from trainer.selection.metrics import METRIC_REGISTRY
+from trainer.selection.result import TaskSelection
 from trainer.spec import CompiledTask, SpecError, compile_task
 from trainer.spec.ast import node_count
 from trainer.spec.compiler import CompiledSegment
@@ -359,8 +361,10 @@ def _render_landscape(
         )
     res = row.result
     skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
-    # The shortlist metric is +inf off EPIC's shortlist: its picture is the imagined return.
-    metric = IMAGINED if row.metric == EPIC_IMAGINED else row.metric
+    # What the metric's picture shows (the shortlist metric is +inf off EPIC's shortlist: its
+    # picture is the imagined return).
+    entry = METRIC_REGISTRY.get(row.metric)
+    metric = entry.pictured if entry is not None else row.metric
     sampling = SamplingConfig.from_dict(row.sampling)
     check_cost(
         state,

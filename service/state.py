@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,36 +17,56 @@ from service.db.engine import make_engine, make_sessionmaker
 from service.library_loader import LibraryLoader
 from service.metrics import Metrics
 from service.object_store import remote_store
+from trainer.common.losses import LossFn
+from trainer.epic import MatchingContext, SamplingConfig
+from trainer.library.format import SkillLibrary
 from trainer.runtime.batching import Hub
-from trainer.selection.matching import Matching
-from trainer.selection.methods import DEFAULT_METRIC, MODEL_METRICS
+from trainer.selection.matching import Matching, metric_loss
+from trainer.selection.metrics import DEFAULT_METRIC, needs_model
 
 TASK_CACHE_SIZE = 256
 CONTEXTS_DIR = "contexts"
 LANDSCAPE_CACHE_SIZE = 64
 
+LossKey = tuple[str, str, int | None]  # (metric, the reward's spec hash, steps or None)
 
-@dataclass
-class CachedMatching(Matching):
-    """A matching context that also memoises per-reward loss functions.
+
+class CachedMatching:
+    """A matching context that also memoises its per-reward loss functions: a wrapper around
+    a ``Matching`` (``trainer.selection.matching.MatchingView``), which the core never calls
+    back into.
 
     Canonicalising a task reward costs N(2M+1) reward evaluations (tens of ms); the loss it
     yields depends only on (context, reward, metric, steps), so repeated tasks reuse it. Keyed
-    by the compiled reward's spec hash (steps matter to the imagined metric only).
+    by the compiled reward's spec hash (steps matter to the model metrics only).
     """
 
-    losses: LRUCache[tuple[str, str, int | None], Any] = field(
-        default_factory=lambda: LRUCache(TASK_CACHE_SIZE)
-    )
+    def __init__(self, inner: Matching, losses: LRUCache[LossKey, LossFn] | None = None) -> None:
+        self.inner = inner
+        self.losses: LRUCache[LossKey, LossFn] = losses or LRUCache(TASK_CACHE_SIZE)
 
     @classmethod
     def wrap(cls, m: Matching, metrics: Metrics | None = None) -> CachedMatching:
         hooks: dict[str, Any] = {}
         if metrics is not None:
             hooks = {"on_hit": lambda: metrics.hit("task"), "on_miss": lambda: metrics.miss("task")}
-        return cls(
-            m.library, m.sampling, m.context, m.build_ms, losses=LRUCache(TASK_CACHE_SIZE, **hooks)
-        )
+        return cls(m, LRUCache(TASK_CACHE_SIZE, **hooks))
+
+    @property
+    def library(self) -> SkillLibrary:
+        return self.inner.library
+
+    @property
+    def sampling(self) -> SamplingConfig:
+        return self.inner.sampling
+
+    @property
+    def context(self) -> MatchingContext:
+        return self.inner.context
+
+    @property
+    def build_ms(self) -> float:
+        return self.inner.build_ms
 
     def loss_fn(
         self,
@@ -54,18 +74,18 @@ class CachedMatching(Matching):
         metric: str = DEFAULT_METRIC,
         steps: int | None = None,
         start: torch.Tensor | None = None,
-    ) -> Any:
+    ) -> LossFn:
         key = getattr(reward, "spec_hash", None)
         if not isinstance(key, str) or start is not None:  # a chained start: not reused
-            return Matching.loss_fn(self, reward, metric, steps, start)
+            return metric_loss(self, reward, metric, steps, start)
         fn, _ = self.losses.get_or_create(
-            self.loss_key(metric, key, steps), lambda: Matching.loss_fn(self, reward, metric, steps)
+            self.loss_key(metric, key, steps), lambda: metric_loss(self, reward, metric, steps)
         )
         return fn
 
     @staticmethod
-    def loss_key(metric: str, spec_hash: str, steps: int | None) -> tuple[str, str, int | None]:
-        return (metric, spec_hash, steps if metric in MODEL_METRICS else None)
+    def loss_key(metric: str, spec_hash: str, steps: int | None) -> LossKey:
+        return (metric, spec_hash, steps if needs_model(metric) else None)
 
 
 @dataclass

@@ -150,8 +150,9 @@ def context_cache_dir() -> Path | None:
 
 def cmd_select(args: argparse.Namespace) -> int:
     from trainer.library.format import load_library
+    from trainer.library.sampling import sampling_config
     from trainer.selection.default_metric import resolve_metric
-    from trainer.selection.matching import sampling_config, select_for_task
+    from trainer.selection.matching import select_for_task
     from trainer.selection.methods import get_method
 
     lib = load_library(args.library)

@@ -3,8 +3,9 @@
     python -m bench.science.planar_waypoints runs/u-s0 runs/u-s1 runs/u-s2 [--sampling JSON]
 
 Each task visits 2-3 of the dev goals (``trainer.evaluation.goals.PLANAR_DEV_WAYPOINT_TASKS``),
-100 steps per segment, dense reward -dist(pos, g) of the current segment. The selected skill sequence is rolled out from the origin; its return is
-compared with the mean return of 500 random skill sequences. One JSON line per library.
+100 steps per segment, dense reward -dist(pos, g) of the current segment. The selected skill
+sequence is rolled out from the origin; its return is compared with the mean return of 500
+random skill sequences. One JSON line per library.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import torch
 from trainer.agents.rollout import episode_returns, rollout_sequence
 from trainer.evaluation.goals import PLANAR_DEV_WAYPOINT_TASKS
 from trainer.library.format import SkillLibrary, load_library
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
 from trainer.spec import CompiledTask, compile_task, parse_task
 
 SEGMENT_STEPS = 100

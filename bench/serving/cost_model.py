@@ -23,8 +23,9 @@ import torch
 from trainer.assets import default_library_path
 from trainer.epic import SamplingConfig
 from trainer.library.format import SkillLibrary, load_library
+from trainer.library.sampling import merge_sampling
 from trainer.runtime.cost import estimate_selection
-from trainer.selection.matching import Matching, merge_sampling, select_for_task
+from trainer.selection.matching import Matching, select_for_task
 from trainer.selection.methods import get_method
 from trainer.spec import compile_task
 from trainer.spec.ast import node_count

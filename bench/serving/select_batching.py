@@ -25,7 +25,8 @@ import torch
 
 from bench import support
 from trainer.runtime.batching import Hub
-from trainer.selection.matching import Matching, TaskSelection, select_for_task
+from trainer.selection.matching import Matching, select_for_task
+from trainer.selection.result import TaskSelection
 
 
 def run(

@@ -24,7 +24,8 @@ from trainer.evaluation.long_horizon import SEQUENCE_METHODS
 from trainer.evaluation.seq_tasks import task_env_factory
 from trainer.library.format import manifest_has_model
 from trainer.pipelines.fit_model import CannotFitModel, check_fittable
-from trainer.selection.methods import DEFAULT_METHOD, MODEL_METRICS
+from trainer.selection.methods import DEFAULT_METHOD
+from trainer.selection.metrics import needs_model
 from trainer.spec import CompiledTask
 
 ANONYMOUS = "anonymous"
@@ -134,12 +135,12 @@ def prepare_params(session: Session, body: JobCreate) -> dict[str, Any]:
             _check_skill(p.skill, row)
         else:
             params["method"] = p.method or DEFAULT_METHOD
-            _check_model([p.metric] if p.metric in MODEL_METRICS else [], row, p.library)
+            _check_model([p.metric] if p.metric and needs_model(p.metric) else [], row, p.library)
     else:
         checked_sampling(
             row.manifest, p.sampling.model_dump(exclude_none=True) if p.sampling else {}
         )
-        _check_model([m for m in p.methods if m in MODEL_METRICS], row, p.library)
+        _check_model([m for m in p.methods if needs_model(m)], row, p.library)
     return params
 
 

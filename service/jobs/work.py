@@ -21,9 +21,10 @@ from trainer.evaluation.harness import EvalBudget, evaluate_task
 from trainer.evaluation.long_horizon import evaluate_sequence_task
 from trainer.evaluation.seq_tasks import SeqTask, task_env_factory
 from trainer.library.format import SkillLibrary, load_library
+from trainer.library.sampling import sampling_config
 from trainer.pipelines.fit_model import CannotFitModel, fit_library_model
 from trainer.selection.default_metric import resolve_metric
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.selection.matching import Matching, select_for_task
 from trainer.selection.methods import DEFAULT_METHOD, get_method
 from trainer.spec import CompiledTask, compile_task
 

@@ -16,7 +16,8 @@ from service.state import ServiceState
 from service.ui import charts, queries, workspace
 from service.ui.queries import Lineage
 from trainer.envs import get_env_spec
-from trainer.selection.methods import METHOD_NAMES, METRICS
+from trainer.selection.methods import METHOD_NAMES
+from trainer.selection.metrics import METRICS
 from trainer.spec.targets import literal_targets
 
 SKILL_PREVIEW = 6

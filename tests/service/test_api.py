@@ -515,7 +515,7 @@ def test_imagined_metric_needs_a_model_and_chains_waypoints(
 ) -> None:
     from trainer.library.format import read_manifest
     from trainer.selection.default_metric import resolve_metric
-    from trainer.selection.methods import MODEL_METRICS
+    from trainer.selection.metrics import MODEL_METRICS
 
     path, old_path = imagined_paths
     old_name, name = unique("format1"), unique("imagined")

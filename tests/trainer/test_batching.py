@@ -240,7 +240,8 @@ def test_concurrent_imagined_selections_batch_and_pick_what_they_pick_alone(
     library_path: Path,
 ) -> None:
     from trainer.library.format import load_library
-    from trainer.selection.matching import Matching, sampling_config, select_for_task
+    from trainer.library.sampling import sampling_config
+    from trainer.selection.matching import Matching, select_for_task
     from trainer.spec import compile_task
 
     lib = load_library(library_path)
@@ -297,7 +298,8 @@ def test_dads_scoring_batches_across_tasks_with_the_alone_numbers() -> None:
 @HANG_GUARD
 def test_cic_scoring_batches_across_tasks(library_path: Path) -> None:
     from trainer.library.format import load_library
-    from trainer.selection.matching import Matching, sampling_config
+    from trainer.library.sampling import sampling_config
+    from trainer.selection.matching import Matching
     from trainer.spec import compile_task
 
     lib = load_library(library_path)
@@ -356,7 +358,8 @@ def test_batched_cem_searches_each_problem_as_alone() -> None:
 @HANG_GUARD
 def test_concurrent_epic_selections_search_as_one(library_path: Path) -> None:
     from trainer.library.format import load_library
-    from trainer.selection.matching import Matching, sampling_config, select_for_task
+    from trainer.library.sampling import sampling_config
+    from trainer.selection.matching import Matching, select_for_task
     from trainer.spec import compile_task
 
     lib = load_library(library_path)

@@ -11,8 +11,9 @@ import torch
 
 from trainer.epic import SamplingConfig
 from trainer.library.format import SkillLibrary, load_library
+from trainer.library.sampling import merge_sampling
 from trainer.runtime.context_store import context_path, load_context, load_or_build, save_context
-from trainer.selection.matching import Matching, merge_sampling
+from trainer.selection.matching import Matching
 from trainer.spec import compile_task
 
 GOAL = {"goal": {"feature": "pos", "target": [30.0, -20.0]}}

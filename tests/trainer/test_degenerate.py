@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import trainer.selection.matching as matching_module
+import trainer.selection.imagined_metric as imagined_module
 from trainer.epic import (
     CICMatchingContext,
     DegenerateReward,
@@ -23,7 +23,9 @@ from trainer.epic import (
 )
 from trainer.epic.degenerate import check_canonical, check_pairs, check_values
 from trainer.library.format import SkillLibrary, load_library
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
+from trainer.selection.result import TaskSelection
 from trainer.spec import compile_task
 
 from .test_epic import HIGH, LOW, make_disc, r_goal, small_cfg
@@ -147,7 +149,7 @@ def planar_matching(planar_library: SkillLibrary) -> Matching:
     return Matching.build(planar_library, cfg)
 
 
-def _select(m: Matching, task: dict, **kw: object) -> matching_module.TaskSelection:
+def _select(m: Matching, task: dict, **kw: object) -> TaskSelection:
     compiled = compile_task(task, m.library.env.matching_schema)
     return select_for_task(m, compiled, "random", n_candidates=64, **kw)  # type: ignore[arg-type]
 
@@ -216,23 +218,23 @@ def test_a_reward_not_finite_on_imagined_states_never_gives_a_nan_pick(
     """Imagined returns that are NaN for some candidates rank them worst; NaN for all is a
     DegenerateReward, not a pick."""
 
-    def partly_nan(library: object, reward: object, steps: int, start: object = None):  # noqa: ANN202
+    def partly_nan(library: object, reward: object, steps: int, start: object = None, **kw: object):  # noqa: ANN202
         def loss(z: torch.Tensor) -> torch.Tensor:
             out = z.sum(dim=-1).double()
             return torch.where(z[:, 0] > 0.5, torch.full_like(out, math.nan), out)
 
         return loss
 
-    monkeypatch.setattr(matching_module, "imagined_loss", partly_nan)
+    monkeypatch.setattr(imagined_module, "imagined_loss", partly_nan)
     sel = _select(
         planar_matching, {"goal": {"feature": "pos", "target": [50, 50]}}, metric="imagined"
     )
     assert math.isfinite(sel.segments[0].loss) and sel.segments[0].skill[0] <= 0.5
 
-    def all_nan(library: object, reward: object, steps: int, start: object = None):  # noqa: ANN202
+    def all_nan(library: object, reward: object, steps: int, start: object = None, **kw: object):  # noqa: ANN202
         return lambda z: torch.full((z.shape[0],), math.nan, dtype=torch.float64)
 
-    monkeypatch.setattr(matching_module, "imagined_loss", all_nan)
+    monkeypatch.setattr(imagined_module, "imagined_loss", all_nan)
     with pytest.raises(DegenerateReward) as info:
         _select(
             planar_matching, {"goal": {"feature": "pos", "target": [50, 50]}}, metric="imagined"

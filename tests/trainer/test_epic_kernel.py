@@ -13,7 +13,7 @@ from tests.trainer.epic_reference import epic_distance_reference
 from tests.trainer.test_epic import HIGH, LOW, make_disc, r_goal, shaped, small_cfg
 from trainer.epic import CICMatchingContext, SamplingConfig, make_samples
 from trainer.epic.kernel import CICKernelContext, vmf
-from trainer.selection.matching import check_skill_reward
+from trainer.library.sampling import check_skill_reward
 
 
 def vmf_reference(disc, z: torch.Tensor, tau: float):  # noqa: ANN001, ANN201

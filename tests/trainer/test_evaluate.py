@@ -14,7 +14,8 @@ from trainer.epic import CICMatchingContext
 from trainer.epic.kernel import CICKernelContext
 from trainer.evaluation.harness import EvalBudget, evaluate_task, spearman
 from trainer.library.format import SkillLibrary
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
 from trainer.spec import compile_task, parse_task
 
 from .conftest import run_cli

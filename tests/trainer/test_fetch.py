@@ -27,8 +27,9 @@ from trainer.envs import (
 from trainer.envs.fetch import BLOCK_START, PUSH_X, push_direction
 from trainer.evaluation.harness import evaluate_task
 from trainer.library.format import load_library
+from trainer.library.sampling import sampling_config
 from trainer.pipelines.train_library import make_config, recommended_matching
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.selection.matching import Matching, select_for_task
 from trainer.spec import compile_task, parse_task
 
 from .conftest import TINY_EVAL

@@ -9,8 +9,9 @@ import torch
 
 from trainer.evaluation.harness import evaluate_task
 from trainer.library.format import SkillLibrary, load_library
+from trainer.library.sampling import sampling_config
 from trainer.selection.imagined_metric import MissingModelData, imagination
-from trainer.selection.matching import Matching, sampling_config, segment_loss_fn, select_for_task
+from trainer.selection.matching import Matching, segment_loss_fn, select_for_task
 from trainer.spec import compile_task
 
 from .conftest import TINY_EVAL

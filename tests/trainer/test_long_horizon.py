@@ -15,7 +15,8 @@ from trainer.assets import default_library_path
 from trainer.evaluation.long_horizon import evaluate_sequence_task
 from trainer.evaluation.seq_tasks import TASKS, Runner
 from trainer.library.format import load_library
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
 from trainer.spec import compile_task
 
 

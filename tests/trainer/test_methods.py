@@ -11,14 +11,8 @@ import torch
 
 from trainer.epic import ABLATION_METRICS
 from trainer.evaluation.harness import ALL_METHODS, DEFAULT_METHODS, IRM
-from trainer.selection.methods import (
-    METHOD_NAMES,
-    METHODS,
-    METRICS,
-    BudgetError,
-    budget_params,
-    get_method,
-)
+from trainer.selection.methods import METHOD_NAMES, METHODS, BudgetError, budget_params, get_method
+from trainer.selection.metrics import METRICS
 from trainer.selection.search import select
 
 
@@ -61,7 +55,7 @@ def test_budget_checks_name_the_fields() -> None:
     with pytest.raises(BudgetError, match=r">= 1 and <= 100000"):
         METHODS["random"].check_budget({"n_candidates": 0})
     assert METHODS["gd"].check_budget({"lr": 1}) == {"lr": 1}
-    with pytest.raises(ValueError, match="valid: cem, random, gd, grid"):
+    with pytest.raises(ValueError, match=f"valid: {', '.join(METHOD_NAMES)}"):
         get_method("annealing")
 
 
@@ -69,7 +63,7 @@ def test_everything_else_derives_from_the_registry() -> None:
     from service.jobs.schemas import EvaluateParams, FinetuneParams
     from service.schemas import Budget, SelectRequest
 
-    assert METRICS[1:5] == ABLATION_METRICS
+    assert set(ABLATION_METRICS) < set(METRICS)
     assert set(IRM) == {m.eval_name for m in METHODS.values()} <= set(ALL_METHODS)
     assert {m.eval_name for m in METHODS.values() if m.in_default_eval} <= set(DEFAULT_METHODS)
     req = SelectRequest.model_json_schema()["properties"]

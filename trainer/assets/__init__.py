@@ -1,4 +1,7 @@
-"""Files shipped inside the package: the default skill libraries (``EnvSpec.shipped_library``)."""
+"""Files shipped inside the package: the default skill libraries (``EnvSpec.shipped_library``).
+
+May import: trainer.envs.
+"""
 
 from __future__ import annotations
 

@@ -8,5 +8,7 @@
 - ``losses``: the loss protocol between the matching math and the searches (``LossFn``, the
   ``Scorer`` a matcher offers for many tasks' candidates at once).
 
-May import nothing else from trainer/. Nothing here knows about skills, envs or requests.
+Nothing here knows about skills, envs or requests.
+
+May import: nothing else from trainer.
 """

@@ -2,6 +2,8 @@
 
 Adding an env: its module (an ``EnvSpec`` with its batched factory, defaults and budgets) plus
 its spec in the tuple that builds ``ENV_SPECS`` below. Nothing else switches on an env's name.
+
+May import: trainer.common.
 """
 
 from __future__ import annotations

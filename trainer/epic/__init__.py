@@ -7,6 +7,8 @@ DADS skill dynamics; ``context`` is the interface the three matching contexts sh
 Pure math: imports only ``trainer.common`` (its cancellation and batchable-call seams, which do
 nothing unless the runtime installed them) and ``trainer.agents`` (the networks it embeds
 skills with). Never the searches, the metric registry, the runtime or the service.
+
+May import: trainer.common, trainer.agents.
 """
 
 from trainer.epic.cic import AblationMatcher, CICLike, CICMatchingContext, TaskMatcher

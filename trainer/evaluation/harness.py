@@ -27,9 +27,11 @@ import torch
 
 from trainer.agents.rollout import episode_returns, rollout_skills
 from trainer.library.format import SkillLibrary
+from trainer.library.sampling import sampling_config
 from trainer.selection.default_metric import resolve_metric
-from trainer.selection.matching import Matching, sampling_config, select_for_task
-from trainer.selection.methods import EPIC, IMAGINED, METHODS, METRICS, get_method
+from trainer.selection.matching import Matching, select_for_task
+from trainer.selection.methods import METHODS, get_method
+from trainer.selection.metrics import EPIC, IMAGINED, METRICS
 from trainer.selection.search import select_cem
 
 if TYPE_CHECKING:

@@ -35,7 +35,8 @@ import torch
 from trainer.evaluation.hrl import ManagerConfig, train_manager
 from trainer.evaluation.seq_tasks import Runner, SeqTask, start_obs
 from trainer.library.format import SkillLibrary
-from trainer.selection.matching import Matching, sampling_config, select_for_task
+from trainer.library.sampling import sampling_config
+from trainer.selection.matching import Matching, select_for_task
 
 ENV_SEQ_BUDGET = 10  # skills rolled out per task by Env Seq, split over the segments
 

@@ -49,10 +49,8 @@ from trainer.library.format import (
     build_library,
     sha256_file,
 )
+from trainer.library.sampling import sampling_config
 from trainer.models.dynamics import DynamicsEnsemble, EnsembleShape
-from trainer.selection.default_metric import resolve_metric
-from trainer.selection.matching import sampling_config
-from trainer.selection.methods import METRICS
 
 # Far above every trained library (hidden 64-256, skill_dim 2-16); a network at the cap is
 # ~4 MB a layer, so one version can never make /select allocate gigabytes.
@@ -230,11 +228,6 @@ def _check_against_env(m: Manifest, env: EnvSpec, disc: CICNet | DADSNet) -> Non
     if dyn is not None:
         _same("networks.dynamics.obs_dim", dyn.obs_dim, env.obs_dim, f"env {env.name!r}")
         _same("networks.dynamics.action_dim", dyn.action_dim, env.action_dim, f"env {env.name!r}")
-    sel = m.selection
-    if sel is not None and sel.recommended_metric not in (None, *METRICS):
-        raise ArtifactInvalid(
-            MANIFEST, f"unknown metric {sel.recommended_metric!r}", "selection.recommended_metric"
-        )
 
 
 # --- tensors against the manifest ------------------------------------------------------------
@@ -330,12 +323,9 @@ def check_library(path: str | os.PathLike[str]) -> CheckedLibrary:
 
 
 def _check_selection_defaults(library: SkillLibrary) -> None:
-    """What every /select reads from the manifest besides the networks, read once here."""
+    """The sampling every /select starts from, read once here (the recommended metric needs
+    the metric registry: ``trainer.selection.servable``)."""
     try:
         sampling_config(library)
     except (TypeError, ValueError) as e:
         raise ArtifactInvalid(MANIFEST, f"is not a valid sampling ({e})", "matching") from None
-    try:
-        resolve_metric(library.manifest)
-    except (TypeError, ValueError) as e:
-        raise ArtifactInvalid(MANIFEST, f"cannot be read ({e})", "selection") from None

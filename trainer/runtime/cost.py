@@ -21,7 +21,8 @@ import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.library.format import SkillLibrary
-from trainer.selection.methods import EPIC_IMAGINED, MODEL_METRICS, SHORTLIST_FRACTION, get_method
+from trainer.selection.methods import get_method
+from trainer.selection.metrics import get_metric
 
 # Unit costs in seconds (measured; see the module doc).
 EVAL_NODE_S = 3e-9  # one reward evaluation, per AST node of its expression (at least 4)
@@ -103,7 +104,7 @@ def estimate_selection(
 ) -> CostEstimate:
     """The estimated cost of one selection. ``segments`` holds each segment's (expression
     nodes, steps or None); ``budget`` is the method's full budget (defaults merged)."""
-    spec = get_method(method)
+    spec, scored = get_method(method), get_metric(metric)
     k, batches = spec.evaluations(budget), spec.loss_calls(budget)
     factor = GD_FACTOR if spec.gradient else 1.0
     parts: dict[str, float] = {}
@@ -118,14 +119,21 @@ def estimate_selection(
         # Every metric canonicalises the task once per segment (EPIC scores it, or reports the
         # pick's EPIC loss).
         add("canonicalisation", canonicalisation_s(n_pearson, n_canonical, nodes))
-        if metric in MODEL_METRICS:
+        if scored.needs_model:
+            # The metric's own cost terms: the candidates EPIC shortlists from, those imagined
+            # (and the pick's own imagined view).
             n = steps or horizon
-            imagined = k * SHORTLIST_FRACTION if metric == EPIC_IMAGINED else k
-            if metric == EPIC_IMAGINED:
-                add("epic candidates", epic_candidates_s(lib, n_pearson, n_canonical, k))
-            add("imagined rollouts", imagined_s(lib, imagined + 1, n, batches))
+            if scored.epic_share:
+                add(
+                    "epic candidates",
+                    epic_candidates_s(lib, n_pearson, n_canonical, k * scored.epic_share),
+                )
+            add("imagined rollouts", imagined_s(lib, k * scored.imagined_share + 1, n, batches))
             continue
-        add("epic candidates", epic_candidates_s(lib, n_pearson, n_canonical, k * factor))
+        add(
+            "epic candidates",
+            epic_candidates_s(lib, n_pearson, n_canonical, k * factor * scored.epic_share),
+        )
         if spec.gradient:
             add("gradient steps", batches * GD_STEP_S)
         if variant == "rollout" and i > 0:

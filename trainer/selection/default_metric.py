@@ -17,7 +17,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from trainer.selection.methods import EPIC, IMAGINED
+from trainer.selection.metrics import EPIC, IMAGINED
 
 # Above this model error the imagined return is not trusted and the default falls back to EPIC.
 # The shipped models are far below it (planar 0.01, docs/benchmarks.md); a model that misses a

@@ -16,6 +16,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -29,7 +30,10 @@ from trainer.models.imagine import (
     imagine_states,
     score_states,
 )
-from trainer.selection.methods import SHORTLIST_FRACTION
+from trainer.selection.metrics import EPIC, SHORTLIST_FRACTION
+
+if TYPE_CHECKING:
+    from trainer.selection.view import MatchingView
 
 LossFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -164,3 +168,28 @@ def shortlist_loss(epic: LossFn, imagined: LossFn, fraction: float = SHORTLIST_F
         return out
 
     return loss
+
+
+def imagined_metric_loss(
+    matching: MatchingView,
+    reward: TaskReward,
+    steps: int,
+    start: torch.Tensor | None,
+    *,
+    worst_member: bool = False,
+) -> LossFn:
+    """The registry's ``imagined`` (and, ``worst_member``, ``imagined_min``) loss."""
+    return imagined_loss(matching.library, reward, steps, start, worst_member=worst_member)
+
+
+def shortlist_metric_loss(
+    matching: MatchingView,
+    reward: TaskReward,
+    steps: int,
+    start: torch.Tensor | None,
+    *,
+    fraction: float = SHORTLIST_FRACTION,
+) -> LossFn:
+    """The registry's ``epic+imagined`` loss; its EPIC part is the view's own (cached) loss."""
+    imagined = imagined_loss(matching.library, reward, steps, start)
+    return shortlist_loss(matching.loss_fn(reward, EPIC), imagined, fraction)

@@ -10,8 +10,8 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -19,7 +19,6 @@ import torch
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.agents.rollout import rollout_sequence
 from trainer.epic import (
-    MAX_KERNEL_PAIRS,
     CICKernelContext,
     CICMatchingContext,
     DADSMatchingContext,
@@ -27,30 +26,22 @@ from trainer.epic import (
     SamplingConfig,
     make_samples,
 )
-from trainer.epic.degenerate import DegenerateReward, check_loss, check_pairs, checked_matcher
+from trainer.epic.degenerate import DegenerateReward, check_loss, check_pairs
 from trainer.library.format import SkillLibrary
+from trainer.library.sampling import check_skill_reward, transition_offsets
 from trainer.selection.batched_search import search
-from trainer.selection.imagined_metric import imagination, imagined_loss, shortlist_loss
-from trainer.selection.methods import (
-    ABLATION_METRICS,
-    DEFAULT_METHOD,
-    DEFAULT_METRIC,
-    EPIC,
-    IMAGINED,
-    IMAGINED_MIN,
-    METRICS,
-    MODEL_METRICS,
-    SEQUENCE_VARIANTS,
-    get_method,
-)
+from trainer.selection.imagined_metric import imagination
+from trainer.selection.methods import DEFAULT_METHOD, SEQUENCE_VARIANTS, get_method
+from trainer.selection.metrics import DEFAULT_METRIC, EPIC, get_metric, needs_model
+from trainer.selection.result import SelectionResult, TaskSelection
 from trainer.selection.search import (
     LossFn,
-    SelectionResult,
     latter_half,
     select,
     select_sequence,
     select_sequence_rollout,
 )
+from trainer.selection.view import MatchingView
 from trainer.spec.targets import segment_locations, target_warnings
 
 if TYPE_CHECKING:
@@ -59,59 +50,20 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-def merge_sampling(recommended: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """Overrides on top of a library's recommendation. The recommended offsets belong to its
-    "local" kind: an override to another kind that says nothing of offsets drops them."""
-    merged = {**recommended, **overrides}
-    if "offsets" not in overrides and merged.get("kind", "workspace") != "local":
-        merged.pop("offsets", None)
-    return merged
-
-
-def sampling_config(
-    library: SkillLibrary, overrides: Mapping[str, Any] | None = None, seed: int | None = None
-) -> SamplingConfig:
-    """The library's recommended sampling, with request overrides and an explicit seed on top."""
-    merged = merge_sampling(library.matching, overrides or {})
-    if seed is not None:
-        merged["seed"] = seed
-    return SamplingConfig.from_dict(merged)
-
-
-def check_offsets_available(sampling: SamplingConfig, has_transitions: bool) -> None:
-    """Transition offsets draw on a library's stored pretraining transitions: refuse them
-    (ValueError) for a library that has none."""
-    if sampling.offsets == "transitions" and not has_transitions:
-        raise ValueError(
-            "offsets 'transitions' needs a library version that stores pretraining "
-            "transitions (replay.safetensors); this one does not: use offsets 'cube'"
-        )
-
-
-def check_skill_reward(sampling: SamplingConfig, is_cic: bool) -> None:
-    """The vmf reward transforms CIC's cosine (a DADS library has none) and scores every
-    candidate on all N x M canonical pairs, which are capped (ValueError)."""
-    if sampling.skill_reward == "logit":
-        return
-    if not is_cic:
-        raise ValueError(
-            f"skill_reward {sampling.skill_reward!r} applies to CIC libraries only; "
-            "DADS libraries take 'logit' (their own log-ratio reward)"
-        )
-    if sampling.n_pearson * sampling.n_canonical > MAX_KERNEL_PAIRS:
-        raise ValueError(
-            f"skill_reward 'vmf' scores every candidate on all canonical pairs: n_pearson x "
-            f"n_canonical = {sampling.n_pearson} x {sampling.n_canonical} exceeds "
-            f"{MAX_KERNEL_PAIRS}; use fewer canonical samples (16 score like 1024 on planar)"
-        )
-
-
-def transition_offsets(library: SkillLibrary, sampling: SamplingConfig) -> torch.Tensor | None:
-    """Displacements s' - s of the library's stored transitions, where the sampling draws on them."""
-    check_offsets_available(sampling, bool(library.replay))
-    if sampling.offsets != "transitions":
-        return None
-    return library.replay["s_next"] - library.replay["s"]
+def metric_loss(
+    view: MatchingView,
+    reward: Any,
+    metric: str = DEFAULT_METRIC,
+    steps: int | None = None,
+    start: torch.Tensor | None = None,
+) -> LossFn:
+    """The loss of candidate skills for ``reward`` under ``metric``: its registry entry
+    (``trainer.selection.metrics``) builds it on ``view``, so a metric built on another (as
+    epic+imagined on EPIC) asks the view, and a wrapper's cache serves both. ``steps`` (default:
+    the env's horizon) and ``start`` (default: the env's reset states) are the imagined
+    rollout's, which the EPIC metrics ignore."""
+    entry = get_metric(metric)  # ValueError names the valid ones
+    return entry.loss(view, reward, steps or view.library.env.horizon, start)
 
 
 @dataclass
@@ -164,79 +116,14 @@ class Matching:
         steps: int | None = None,
         start: torch.Tensor | None = None,
     ) -> LossFn:
-        """The loss of candidate skills for ``reward``; ``steps`` (default: the env's horizon)
-        and ``start`` (default: the env's reset states) are the imagined rollout's, which the
-        other metrics ignore. EPIC refuses a reward whose canonicalisation is not finite or
-        constant on the samples (DegenerateReward): no candidate could be ranked by it."""
-        if metric == EPIC:
-            return checked_matcher(self.context, reward).loss
-        if metric in ABLATION_METRICS:
-            return self.context.ablation(reward, metric).loss  # type: ignore[arg-type]
-        if metric in MODEL_METRICS:
-            n = steps or self.library.env.horizon
-            if metric == IMAGINED_MIN:
-                return imagined_loss(self.library, reward, n, start, worst_member=True)
-            imagined = imagined_loss(self.library, reward, n, start)
-            if metric == IMAGINED:
-                return imagined
-            return shortlist_loss(self.loss_fn(reward, EPIC), imagined)
-        raise ValueError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
+        """``metric_loss`` on this matching. EPIC refuses a reward whose canonicalisation is not
+        finite or constant on the samples (DegenerateReward): no candidate could be ranked by it."""
+        return metric_loss(self, reward, metric, steps, start)
 
 
-@dataclass
-class TaskSelection:
-    method: str
-    metric: str
-    segments: list[SelectionResult]
-    steps: list[int | None]
-    is_sequence: bool
-    elapsed_ms: float
-    variant: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-    # Both views of each segment's pick, whatever the metric: its EPIC loss and its imagined
-    # return (None where the library has no model).
-    views: list[dict[str, float | None]] = field(default_factory=list)
-    # Things about the task the answer should carry (e.g. a target outside the workspace).
-    warnings: list[str] = field(default_factory=list)
-
-    @property
-    def env_samples(self) -> int:
-        return sum(r.env_samples for r in self.segments)
-
-    @property
-    def candidates_scored(self) -> int:
-        return sum(r.candidates_scored for r in self.segments)
-
-    def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "method": self.method,
-            "metric": self.metric,
-            "candidates_scored": self.candidates_scored,
-            "env_samples": self.env_samples,
-            "elapsed_ms": round(self.elapsed_ms, 3),
-        }
-        views = self.views or [{"epic_loss": r.loss} for r in self.segments]
-        if self.is_sequence:
-            out["skills"] = [
-                {"skill": r.skill, "loss": r.loss, "steps": n, **v}
-                for r, n, v in zip(self.segments, self.steps, views, strict=True)
-            ]
-            out["loss"] = sum(r.loss for r in self.segments) / len(self.segments)
-            epic = [x for v in views if (x := v.get("epic_loss")) is not None]
-            out["epic_loss"] = sum(epic) / len(epic) if len(epic) == len(views) else None
-            imagined = [x for v in views if (x := v.get("imagined_return")) is not None]
-            out["imagined_return"] = sum(imagined) if len(imagined) == len(views) else None
-            out["variant"] = self.variant
-        else:
-            out["skill"] = self.segments[0].skill
-            out["loss"] = self.segments[0].loss
-            out.update(views[0])
-        out["warnings"] = list(self.warnings)
-        out.update(self.extra)
-        return out
-
-
-def _loss_on(matching: Matching, reward: Any, metric: str, pearson: torch.Tensor | None) -> LossFn:
+def _loss_on(
+    matching: MatchingView, reward: Any, metric: str, pearson: torch.Tensor | None
+) -> LossFn:
     """The loss of ``reward`` on the context's own samples, or on these Pearson states."""
     if pearson is None:
         return matching.loss_fn(reward, metric)
@@ -254,7 +141,7 @@ def _last_segment_states(
 
 
 def segment_loss_fn(
-    matching: Matching,
+    matching: MatchingView,
     task: CompiledTask,
     segment: int,
     skills: list[list[float]],
@@ -267,7 +154,7 @@ def segment_loss_fn(
     matches on the latter half of segment k - 1's states. ``start``: the task's start
     observations for the model metrics (None: the env's reset states)."""
     reward = task.segments[segment].reward
-    if metric in MODEL_METRICS:
+    if needs_model(metric):
         at = _imagined_start(matching.library, task, skills[:segment], start)
         return matching.loss_fn(reward, metric, _steps(task, segment, matching), at)
     if variant != "rollout" or segment == 0:
@@ -277,7 +164,7 @@ def segment_loss_fn(
     return _loss_on(matching, reward, metric, latter_half(states))
 
 
-def _steps(task: CompiledTask, k: int, matching: Matching) -> int:
+def _steps(task: CompiledTask, k: int, matching: MatchingView) -> int:
     return int(task.segments[k].steps or matching.library.env.horizon)
 
 
@@ -304,7 +191,7 @@ def _located(where: str, make: Callable[[], LossFn]) -> LossFn:
         raise (e if e.location else e.at(where)) from None
 
 
-def check_task(matching: Matching, task: CompiledTask) -> list[str]:
+def check_task(matching: MatchingView, task: CompiledTask) -> list[str]:
     """Refuse (DegenerateReward) a task with a reward that is not finite, or constant, on the
     context's sampled states; return its warnings (targets outside their feature's range)."""
     for seg, where in zip(task.segments, segment_locations(task), strict=True):
@@ -318,7 +205,7 @@ def check_task(matching: Matching, task: CompiledTask) -> list[str]:
 
 
 def select_for_task(
-    matching: Matching,
+    matching: MatchingView,
     task: CompiledTask,
     method: str = DEFAULT_METHOD,
     seed: int = 0,
@@ -347,12 +234,12 @@ def select_for_task(
     rewards = [seg.reward for seg in task.segments]
     steps = [seg.steps for seg in task.segments]
     where = segment_locations(task)
-    if not task.is_sequence and (start is None or metric not in MODEL_METRICS):
+    if not task.is_sequence and (start is None or not needs_model(metric)):
         loss = _located(where[0], lambda: matching.loss_fn(rewards[0], metric, steps[0]))
         # CEM on EPIC joins concurrent requests' searches on this context (one pass each
         # iteration) where the service batches; alone it is ``select`` itself.
         results = [search(method, loss, d, low, high, seed, **budget)]
-    elif metric in MODEL_METRICS:
+    elif needs_model(metric):
         # Either variant chains the segments through the model: segment k starts where the
         # imagined rollout of the skills picked for 0..k-1 ends. No env samples.
         results = []
@@ -413,7 +300,7 @@ def select_for_task(
 
 
 def _views(
-    matching: Matching,
+    matching: MatchingView,
     task: CompiledTask,
     k: int,
     results: list[SelectionResult],
@@ -427,7 +314,7 @@ def _views(
     skills = [r.skill for r in results]
     z = torch.tensor([skills[k]], dtype=torch.float32)
     # A model-based selection draws no env samples, so its EPIC view matches offline.
-    epic_variant = "offline" if metric in MODEL_METRICS else variant
+    epic_variant = "offline" if needs_model(metric) else variant
     epic: float | None = results[k].loss
     if metric != EPIC:
         try:

@@ -2,10 +2,11 @@
 
 Each entry says which search function runs it, which budget parameters it takes (with their
 bounds; the defaults are the function's own keyword defaults), which matching metrics it can
-score and whether it draws environment samples. The CLI, the evaluation harness, the service's
-request schemas, its budget checks and the job schemas all derive from ``METHODS``. To add a
-method: write its search function (``loss_fn, skill_dim, low, high, seed, **budget`` ->
-``SelectionResult``, like those in ``trainer.selection.search``) and add one ``SelectionMethod`` here.
+score (their registry: ``trainer.selection.metrics``) and whether it draws environment
+samples. The CLI, the evaluation harness, the service's request schemas, its budget checks and
+the job schemas all derive from ``METHODS``. To add a method: write its search function
+(``loss_fn, skill_dim, low, high, seed, **budget`` -> ``SelectionResult``, like those in
+``trainer.selection.search``) and add one ``SelectionMethod`` here.
 
 This module imports no torch: the search functions are named by dotted path and imported on
 first use, so argument parsers can offer the method names without loading the science stack.
@@ -19,25 +20,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from trainer.selection.metrics import DIFFERENTIABLE_METRICS, METRICS, needs_model
+
 if TYPE_CHECKING:
     from trainer.selection.result import SelectionResult
 
-# What a candidate skill is scored by: the paper's EPIC distance, or one of its ablations
-# (direct L1/L2 on the Pearson pairs, with or without a fitted scale; trainer.epic).
-EPIC = "epic"
-ABLATION_METRICS: tuple[str, ...] = ("l1", "l2", "l1_scale", "l2_scale")
-# The return the skill earns inside the library's learned dynamics model (trainer.models.imagine).
-IMAGINED = "imagined"
-# EPIC's best candidates of each batch (SHORTLIST_FRACTION of it), re-ranked by imagined return.
-EPIC_IMAGINED = "epic+imagined"
-SHORTLIST_FRACTION = 0.125
-# The imagined return in the ensemble's least favourable member: a skill whose return only some
-# members imagine (the model's error, not the skill) ranks low.
-IMAGINED_MIN = "imagined_min"
-# The metrics that need the library's model (a 409 where it has none).
-MODEL_METRICS: tuple[str, ...] = (IMAGINED, EPIC_IMAGINED, IMAGINED_MIN)
-METRICS: tuple[str, ...] = (EPIC, *ABLATION_METRICS, *MODEL_METRICS)
-DEFAULT_METRIC = EPIC
 SEQUENCE_VARIANTS: tuple[str, ...] = ("offline", "rollout")
 
 
@@ -99,7 +86,7 @@ class SelectionMethod:
     # Budget keywords the evaluation harness sets from its EvalBudget: (keyword, EvalBudget field).
     eval_budget: tuple[tuple[str, str], ...] = ()
     # The default budget under a model metric, where every candidate costs an imagined rollout
-    # of the whole horizon (MODEL_METRICS); a request's own budget overrides it.
+    # of the whole horizon (a metric that needs a model); a request's own budget overrides it.
     model_budget: Mapping[str, Any] = field(default_factory=dict)
     # What one search computes, for the cost model (trainer.runtime.cost), from its full budget: loss
     # evaluations (candidates) and the sequential loss calls they come in.
@@ -109,7 +96,7 @@ class SelectionMethod:
 
     def defaults_for(self, metric: str) -> dict[str, Any]:
         """The budget used when a request gives none, under ``metric``."""
-        return {**self.defaults(), **(self.model_budget if metric in MODEL_METRICS else {})}
+        return {**self.defaults(), **(self.model_budget if needs_model(metric) else {})}
 
     @property
     def eval_name(self) -> str:
@@ -216,7 +203,7 @@ _REGISTERED: tuple[SelectionMethod, ...] = (
             BudgetParam("restarts", int, ge=1, le=64),
         ),
         "projected Adam on z through the differentiable loss",
-        metrics=(EPIC, *ABLATION_METRICS),  # imagined returns are not differentiated
+        metrics=DIFFERENTIABLE_METRICS,  # imagined returns are not differentiated
         cross_check=_gd_evals,
         eval_budget=(("steps", "gd_steps"),),
         evaluations=lambda b: (int(b["steps"]) + 1) * int(b["restarts"]),

@@ -6,7 +6,10 @@
 >>> r(torch.zeros(4, 2), torch.tensor([[50.0, -30.0]] * 4)).tolist()
 [-0.0, -0.0, -0.0, -0.0]
 
-See docs/spec.md for the grammar, the functions, the limits and examples.
+See docs/spec.md for the grammar, the functions, the limits and examples. Knows no env: a
+task names features, and whoever compiles it passes their dimensions.
+
+May import: trainer.common.
 """
 
 from trainer.spec.ast import Node, to_source

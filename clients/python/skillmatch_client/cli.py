@@ -34,8 +34,6 @@ log = logging.getLogger("skillmatch_client.cli")
 
 # The server's /select enums, as plain strings (the SDK never imports the server; a test checks
 # these against its OpenAPI document).
-METHODS = ("cem", "random", "gd", "grid")
-METRICS = ("epic", "l1", "l2", "l1_scale", "l2_scale", "imagined", "epic+imagined", "imagined_min")
 VARIANTS = ("offline", "rollout")
 
 
@@ -80,7 +78,11 @@ def _add_select_remote_args(p: argparse.ArgumentParser, *, standalone: bool) -> 
         url_help="run on this server instead of locally (default $SKILLMATCH_URL)",
         timeout_help="request timeout, seconds",
     )
-    g.add_argument("--metric", default=None, choices=METRICS)
+    # Methods and metrics are the server's registries: it refuses an unknown one with a 422
+    # that lists its own, so a new one needs no SDK release.
+    g.add_argument(
+        "--metric", default=None, help="a metric of the server's (default: the library's)"
+    )
     g.add_argument("--budget", default=None, help="JSON search budget of the method")
     if not standalone:
         g.add_argument(
@@ -113,7 +115,7 @@ def _add_select(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "--library", required=True, help="registry reference: name (latest), name@3 or name:alias"
     )
     p.add_argument("--task", required=True, help="task JSON, or @file.json")
-    p.add_argument("--method", default="cem", choices=METHODS)
+    p.add_argument("--method", default="cem", help="a selection method of the server's")
     p.add_argument("--variant", default=None, choices=VARIANTS)
     p.add_argument(
         "--scene", default=None, help="an obstacle layout of the library's env (barrier, tunnel)"
