@@ -60,6 +60,17 @@ class Reporter(Protocol):
 Work = Callable[[Path, dict[str, Any], Reporter, Path], dict[str, Any]]
 
 
+@dataclass(frozen=True)
+class WorkCall:
+    """One ``Work`` of a job with what it is given: the job's library (a directory on this
+    host), its payload, and where its artifact, if it writes one, is to be afterwards."""
+
+    work: Work
+    library: Path
+    payload: dict[str, Any]
+    out: Path
+
+
 class Executor(Protocol):
     name: str
 
@@ -70,16 +81,10 @@ class Executor(Protocol):
         ...
 
     def call(
-        self,
-        ctx: JobContext,
-        work: Work,
-        library: Path,
-        payload: dict[str, Any],
-        resources: Resources,
-        out: Path,
+        self, ctx: JobContext, call: WorkCall, resources: Resources
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Run ``work`` on the job's library; its summary and where it ran. Its artifact, if
-        it wrote one, is at ``out`` on this host afterwards."""
+        """Run ``call.work`` on the job's library; its summary and where it ran. Its artifact,
+        if it wrote one, is at ``call.out`` on this host afterwards."""
         ...
 
 

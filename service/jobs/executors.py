@@ -13,11 +13,10 @@ from __future__ import annotations
 import os
 import socket
 import time
-from pathlib import Path
 from typing import Any
 
 from service.config import Settings
-from service.jobs.execution import Executor, OnDone, Progress, Run, RunDone, Work
+from service.jobs.execution import Executor, OnDone, Progress, Run, RunDone, WorkCall
 from service.jobs.params import Resources
 from service.jobs.runner import JobContext
 from trainer.pipelines.train_library import train_library
@@ -51,15 +50,9 @@ class InProcessExecutor:
             on_done(RunDone(run, artifact, this_node(self.name), time.perf_counter() - t0))
 
     def call(
-        self,
-        ctx: JobContext,
-        work: Work,
-        library: Path,
-        payload: dict[str, Any],
-        resources: Resources,
-        out: Path,
+        self, ctx: JobContext, call: WorkCall, resources: Resources
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        return work(library, payload, ctx, out), this_node(self.name)
+        return call.work(call.library, call.payload, ctx, call.out), this_node(self.name)
 
 
 def executor_for(settings: Settings) -> Executor:

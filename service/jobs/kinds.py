@@ -32,7 +32,7 @@ from sqlalchemy.orm import Session
 from service import registration
 from service.contexts import warm_context
 from service.db.models import Library, LibraryVersion
-from service.jobs.execution import Work
+from service.jobs.execution import Work, WorkCall
 from service.jobs.executors import executor_for
 from service.jobs.params import PIN, EvaluateParams, FinetuneParams, FitDynamicsParams, Resources
 from service.jobs.runner import JobContext, JobFailed
@@ -185,9 +185,8 @@ def _run_work(
     library = ctx.state.store.path(ctx.params[PIN]["digest"])
     ctx.state.store.verify(ctx.params[PIN]["digest"])  # gone or corrupted: artifact_corrupted
     try:
-        return executor_for(ctx.state.settings).call(
-            ctx, work, library, _payload(ctx), resources, out
-        )
+        call = WorkCall(work, library, _payload(ctx), out)
+        return executor_for(ctx.state.settings).call(ctx, call, resources)
     except InterruptedError:
         ctx.check_stop()
         raise

@@ -25,7 +25,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from service.errors import ServiceError
-from service.jobs.execution import OnDone, Progress, Run, RunDone, Work
+from service.jobs.execution import OnDone, Progress, Run, RunDone, Work, WorkCall
 from service.jobs.params import Resources
 from service.jobs.runner import JobContext, JobFailed
 from trainer.library.format import MANIFEST, read_manifest
@@ -131,7 +131,7 @@ def _node() -> dict[str, Any]:
         "node_id": ray.get_runtime_context().get_node_id(),
         "host": socket.gethostname(),
         "pid": os.getpid(),
-        "started_unix": round(time.time(), 3),  # where a sweep's time goes (bench/ray_sweep.py)
+        "started_unix": round(time.time(), 3),  # where a sweep's time goes: bench.science.ray_sweep
     }
 
 
@@ -234,13 +234,7 @@ class RayExecutor:
             raise RunLost(f"{len(lost)} of {len(runs)} runs were lost on the cluster: {names}")
 
     def call(
-        self,
-        ctx: JobContext,
-        work: Work,
-        library: Path,
-        payload: dict[str, Any],
-        resources: Resources,
-        out: Path,
+        self, ctx: JobContext, call: WorkCall, resources: Resources
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         ray = self._connect()
         from ray.exceptions import RayError, RayTaskError
@@ -255,7 +249,13 @@ class RayExecutor:
                 max_retries=0,
                 name=f"{ctx.claimed.kind}-{ctx.job_id[:8]}",
             )
-            .remote(work, read_files(library), payload, max(1, int(resources.num_cpus)), progress_q)
+            .remote(
+                call.work,
+                read_files(call.library),
+                call.payload,
+                max(1, int(resources.num_cpus)),
+                progress_q,
+            )
         )
         done = False
         try:
@@ -281,7 +281,7 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
             progress_q.shutdown(force=True)
         if result["files"]:
-            write_files(out, result["files"])
+            write_files(call.out, result["files"])
         return result["value"], result["node"]
 
     @staticmethod
