@@ -36,18 +36,21 @@ HOSTILE: list[Any] = [
 ]  # fmt: skip
 
 
-def _paths(value: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+def json_paths(value: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """The path (keys and indices) of every value inside the JSON document ``value``."""
     out = [prefix] if prefix else []
     if isinstance(value, dict):
         for k, v in value.items():
-            out += _paths(v, (*prefix, k))
+            out += json_paths(v, (*prefix, k))
     elif isinstance(value, list):
         for i, v in enumerate(value):
-            out += _paths(v, (*prefix, i))
+            out += json_paths(v, (*prefix, i))
     return out
 
 
-def _replace(doc: Any, path: tuple[Any, ...], value: Any, delete: bool) -> None:
+def replace_at(doc: Any, path: tuple[Any, ...], value: Any, delete: bool) -> None:
+    """Set the value at ``path`` in ``doc`` to ``value`` (in place); with ``delete``, remove
+    its key instead when it is in an object."""
     node = doc
     for key in path[:-1]:
         node = node[key]
@@ -63,8 +66,8 @@ def mutate(rng: random.Random, base: Path, out: Path) -> str:
     manifest = json.loads((base / "manifest.json").read_text())
     kind = rng.choice(["value", "value", "delete", "manifest bytes", "tensor header"])
     if kind in ("value", "delete"):
-        path = rng.choice(_paths(manifest))
-        _replace(manifest, path, rng.choice(HOSTILE), kind == "delete")
+        path = rng.choice(json_paths(manifest))
+        replace_at(manifest, path, rng.choice(HOSTILE), kind == "delete")
         (out / "manifest.json").write_text(json.dumps(manifest))
         return f"{kind} {'.'.join(map(str, path))}"
     if kind == "manifest bytes":

@@ -15,6 +15,7 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from bench.robustness.fuzz_artifacts import json_paths, replace_at
 from trainer.assets import default_library_path
 from trainer.library.check import check_library
 from trainer.library.format import LibraryError
@@ -34,18 +35,7 @@ JSON_VALUES = st.recursive(
 )
 
 
-def _paths(value: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
-    out = [prefix] if prefix else []
-    if isinstance(value, dict):
-        for k, v in value.items():
-            out += _paths(v, (*prefix, k))
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            out += _paths(v, (*prefix, i))
-    return out
-
-
-PATHS = _paths(MANIFEST)
+PATHS = json_paths(MANIFEST)
 
 
 def _check(files: dict[str, bytes]) -> None:
@@ -66,13 +56,7 @@ def test_a_mutated_manifest_is_accepted_or_refused(
     path: tuple[Any, ...], value: Any, delete: bool
 ) -> None:
     doc = json.loads(json.dumps(MANIFEST))
-    node = doc
-    for key in path[:-1]:
-        node = node[key]
-    if delete and isinstance(node, dict):
-        node.pop(path[-1])
-    else:
-        node[path[-1]] = value
+    replace_at(doc, path, value, delete)
     _check({"manifest.json": json.dumps(doc).encode()})
 
 
