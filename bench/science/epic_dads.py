@@ -29,7 +29,7 @@ from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.epic import SamplingConfig, canonicalize, make_samples, pearson_distance
 from trainer.epic.dads import DADSMatchingContext
 
-log = logging.getLogger("bench.epic_dads")
+log = logging.getLogger("bench.science.epic_dads")
 
 
 def main() -> None:

@@ -3,12 +3,13 @@
     python -m bench.science.imagined_eval trainer/assets/libraries/planar-cic
 
 A dynamics ensemble (trainer.models.dynamics) is fitted on the library's stored pretraining
-transitions, with actions recovered as pi(s, z) (the stored replay keeps no actions yet), and CEM
-searches z on the imagined return (trainer.models.imagine) from the env's reset state: zero env samples.
-Its pick is scored with the evaluation harness's normalisation (100 = best of the 2000-skill
-sweep, 0 = mean random skill) beside IRM CEM, Env Rollout and Relabel from the same harness run.
-Only envs whose observation is the discriminator's input qualify (planar): the replay of the
-others keeps too little of the observation. One JSON line per goal, then a summary line.
+transitions, with actions recovered as pi(s, z) (the stored replay keeps no actions yet), and
+CEM searches z on the imagined return (trainer.models.imagine) from the env's reset state: zero
+env samples. Its pick is scored with the evaluation harness's normalisation (100 = best of the
+2000-skill sweep, 0 = mean random skill) beside IRM CEM, Env Rollout and Relabel from the same
+harness run. Only envs whose observation is the discriminator's input qualify (planar): the
+replay of the others keeps too little of the observation. One JSON line per goal, then a
+summary line.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""A short fuzz of the artifact validator (the long run is bench/fuzz_artifacts.py): a real
-library with one manifest value replaced or removed, or one safetensors header mangled (its
-checksum made to match), is accepted or refused with a LibraryError, never anything else."""
+"""A short fuzz of the artifact validator (the long run is bench/robustness/fuzz_artifacts.py):
+a real library with one manifest value replaced or removed, or one safetensors header mangled
+(its checksum made to match), is accepted or refused with a LibraryError, never anything else."""
 
 from __future__ import annotations
 

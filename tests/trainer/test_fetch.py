@@ -2,7 +2,7 @@
 
 Budgets are tiny (seconds): these prove the plumbing (env -> pretraining -> artifact -> EPIC
 selection -> zero-shot evaluation) on real MuJoCo, not the quality of the skills; the full runs
-are benchmarks (bench/fetch_eval.py, docs/benchmarks.md).
+are benchmarks (bench/science/fetch_eval.py, docs/benchmarks.md).
 """
 
 from __future__ import annotations

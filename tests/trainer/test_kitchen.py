@@ -1,6 +1,6 @@
 """Franka Kitchen adapter: gymnasium's checker, features against MuJoCo's raw state through the
 batched path, end-effector control, real object interaction, the paper's tasks as specs, and a
-tiny CIC library that selects and evaluates (the full runs are bench/kitchen_eval.py)."""
+tiny CIC library that selects and evaluates (the full runs are bench/science/kitchen_eval.py)."""
 
 from __future__ import annotations
 

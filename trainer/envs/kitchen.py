@@ -15,8 +15,8 @@ observation are ours:
   are not used: a skill's outcome depends on the skill only.
 - **Step**: ``SUBSTEPS`` MuJoCo steps of 2 ms (80 ms, FrankaKitchen's own step). An episode is
   ``KITCHEN_HORIZON`` steps (8 s of simulated time): long enough for a scripted hand to do each
-  of the four tasks (bench/kitchen_reach.py); the paper's 1,000-step episodes are out of reach of
-  this machine's budget (docs/benchmarks.md).
+  of the four tasks (bench/science/kitchen_reach.py); the paper's 1,000-step episodes are out of
+  reach of this machine's budget (docs/benchmarks.md).
 - **Observation**: the features below, read straight from MuJoCo's state.
 - **Start**: FrankaKitchen's. Pretraining with ``start_states="uniform"`` asks for a start at a
   random point of the hand's box: the arm is placed there by inverse kinematics without
@@ -195,7 +195,7 @@ class FrankaKitchenEnv(MujocoStateMixin, gym.Env[np.ndarray, np.ndarray]):
         self,
         task: TaskReward | None = None,
         horizon: int = KITCHEN_HORIZON,
-        substeps: int = SUBSTEPS,  # another step length, for bench/kitchen_reach.py only
+        substeps: int = SUBSTEPS,  # another step length, for bench/science/kitchen_reach.py only
     ) -> None:
         import mujoco  # here: a process without MuJoCo envs (a planar server) never loads it
 

@@ -1,20 +1,22 @@
-"""The goal sets of the zero-shot evaluation protocol: per env family, a dev set and a held-out
-evaluation set, disjoint.
+"""The held-out protocol of zero-shot evaluation: its goal sets, per env family a dev set and a
+held-out evaluation set, disjoint.
 
-- **Dev** sets are the only goals design choices may be made on (pair mode, sampling, the
-  metric a library recommends, the Kitchen metric variants): tune on these.
-- **Held-out evaluation** sets are the acceptance tables' goals. They were fixed before any
-  library of their family was trained and are never used to choose anything: no design, no
-  hyperparameter, no "best method" is picked after looking at them.
+- **Dev** sets are for developing: the only goals design choices may be made on (pair mode,
+  sampling, the metric a library recommends, the Kitchen metric variants). Tune on these.
+- **Held-out evaluation** sets give the reported figures (the acceptance tables of
+  docs/benchmarks.md). They were fixed before any library of their family was trained and are
+  never tuned on: no design, no hyperparameter, no "best method" is picked after looking at
+  them.
 
 The values are the ones the benches (``bench.science.*``) have always evaluated on, copied,
-never regenerated: a change here changes every reported figure. A goal is a point of one
-feature of the env's observation (planar ``pos``, Fetch Reach ``grip``, Fetch Push
-``block_xy``); Kitchen's are task specs over its object features. tests/trainer/test_goals.py
-keeps every goal inside its env's declared feature box and the two sets of a family apart.
+never regenerated: a change here changes every reported figure, and tests/trainer/test_goals.py
+pins each set's hash to the values the benches held before they moved here (a9cc708). A goal is
+a point of one feature of the env's observation (planar ``pos``, Fetch Reach ``grip``, Fetch
+Push ``block_xy``); Kitchen's are task specs over its object features. The same test keeps
+every goal inside its env's declared feature box and the two sets of a family apart.
 
-The long-horizon Fetch tasks (``trainer.evaluation.long_horizon.TASKS``, the paper's Table 3)
-are evaluation tasks defined with their scenes; they have no dev set.
+The long-horizon Fetch tasks (``trainer.evaluation.seq_tasks.TASKS``, the paper's Table 3) are
+evaluation tasks defined with their scenes; they have no dev set.
 """
 
 from __future__ import annotations

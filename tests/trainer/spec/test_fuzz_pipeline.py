@@ -1,7 +1,7 @@
 """Fuzz of the whole spec pipeline as selection runs it: task JSON -> parser -> type checker ->
 compiler -> evaluation on a batch of states -> the reward check. Only typed errors come out
 (a SpecError with its code and position, or a DegenerateReward saying which states), or
-finite rewards; never another exception. Short here; bench/fuzz_spec.py runs it long."""
+finite rewards; never another exception. Short here; bench/robustness/fuzz_spec.py runs it long."""
 
 from __future__ import annotations
 

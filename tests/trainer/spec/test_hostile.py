@@ -1,6 +1,6 @@
 """Hostile inputs: every one is a SpecError (never another exception, a hang or a crash).
-How fast they are rejected is bench/fuzz_spec.py's business; here a time bound only guards
-against a hang."""
+How fast they are rejected is bench/robustness/fuzz_spec.py's business; here a time bound only
+guards against a hang."""
 
 from __future__ import annotations
 
