@@ -11,6 +11,7 @@ import torch
 from trainer.pipelines.train_library import make_config
 from trainer.pretrain.cic import CICConfig, pretrain_cic
 from trainer.pretrain.dads import DADSConfig, pretrain_dads
+from trainer.pretrain.loop import RewardInputs
 
 from .conftest import TINY, run_cli
 
@@ -88,15 +89,15 @@ def test_contrastive_logit_pays_nothing_for_what_every_skill_does() -> None:
     obj = CICObjective(CICConfig(logit_reward="contrastive", apt_weight=0.0), PLANAR)
     s, s_next = torch.randn(16, 2) * 50, torch.randn(16, 2) * 50
     same = torch.rand(1, 4).expand(16, 4)  # one skill for the whole batch: nothing to tell apart
-    r, _ = obj.rl_reward(s, s_next, same, gen)
+    r, _ = obj.rl_reward(RewardInputs(s, s_next, same), gen)
     torch.testing.assert_close(r, torch.zeros(16), atol=1e-5, rtol=0)
     # with distinct skills it is log q(z|s,s') - log p(z) <= log B, and the positive logit differs
     z = torch.rand(16, 4)
-    r, _ = obj.rl_reward(s, s_next, z, gen)
+    r, _ = obj.rl_reward(RewardInputs(s, s_next, z), gen)
     assert bool((r <= math.log(16) + 1e-6).all())
     pos = CICObjective(CICConfig(apt_weight=0.0), PLANAR)
     pos.module.load_state_dict(obj.module.state_dict())
-    assert not torch.allclose(pos.rl_reward(s, s_next, z, gen)[0], r)
+    assert not torch.allclose(pos.rl_reward(RewardInputs(s, s_next, z), gen)[0], r)
 
 
 def test_uniform_start_states_cover_the_workspace() -> None:
@@ -254,13 +255,15 @@ def test_grouped_exploration_needs_the_full_observation() -> None:
     obj = CICObjective(CICConfig(skill_dim=2), FRANKA_KITCHEN)
     s = torch.zeros(32, FRANKA_KITCHEN.disc_dim)
     with pytest.raises(ValueError, match="full next observation"):
-        obj.rl_reward(s, s, torch.rand(32, 2), torch.Generator())
+        obj.rl_reward(RewardInputs(s, s, torch.rand(32, 2)), torch.Generator())
     obs = torch.zeros(32, FRANKA_KITCHEN.obs_dim)
-    r, terms = obj.rl_reward(s, s, torch.rand(32, 2), torch.Generator(), obs_next=obs)
+    r, terms = obj.rl_reward(RewardInputs(s, s, torch.rand(32, 2), obs_next=obs), torch.Generator())
     assert r.shape == (32,) and "reward_apt" in terms
     # apt_over="disc" puts the entropy back on the discriminator's input: no observation needed
     flat = CICObjective(CICConfig(skill_dim=2, apt_over="disc"), FRANKA_KITCHEN)
     assert flat.grouped_apt is None
-    assert flat.rl_reward(s, s, torch.rand(32, 2), torch.Generator())[0].shape == (32,)
+    assert flat.rl_reward(RewardInputs(s, s, torch.rand(32, 2)), torch.Generator())[0].shape == (
+        32,
+    )
     with pytest.raises(ValueError, match="apt_over"):
         CICConfig(apt_over="hands")

@@ -42,6 +42,14 @@ class CancelToken:
     def remaining_s(self) -> float | None:
         return None if self.deadline is None else self.deadline - time.monotonic()
 
+    def tripped(self) -> bool:
+        """Whether ``check`` would raise (cancelled, or past its deadline)."""
+        try:
+            self.check()
+        except Cancelled:
+            return True
+        return False
+
     def check(self) -> None:
         if self._cancelled.is_set():
             raise Cancelled(self._reason, time.monotonic() - self.started)
@@ -65,6 +73,14 @@ class AllOf(CancelToken):
     def __init__(self, tokens: list[CancelToken]) -> None:
         super().__init__()
         self.tokens = tokens
+
+    def tripped(self) -> bool:
+        """Whether ``check`` would raise (cancelled, or past its deadline)."""
+        try:
+            self.check()
+        except Cancelled:
+            return True
+        return False
 
     def check(self) -> None:
         first: Cancelled | None = None

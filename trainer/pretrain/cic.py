@@ -31,6 +31,7 @@ from trainer.pretrain.loop import (
     PretrainConfig,
     PretrainResult,
     ProgressFn,
+    RewardInputs,
     run_pretraining,
     skill_support,
 )
@@ -164,13 +165,9 @@ class CICObjective:
 
     @torch.no_grad()
     def rl_reward(
-        self,
-        s: torch.Tensor,
-        s_next: torch.Tensor,
-        z: torch.Tensor,
-        gen: torch.Generator,
-        obs_next: torch.Tensor | None = None,
+        self, batch: RewardInputs, gen: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, float]]:
+        s, s_next, z, obs_next = batch.s, batch.s_next, batch.z, batch.obs_next
         if not self.cfg.apt_weight:
             r_apt = torch.zeros(s.shape[0])
         elif self.grouped_apt is not None:

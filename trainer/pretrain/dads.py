@@ -17,7 +17,13 @@ import torch
 from trainer.agents.dads_dynamics import DynamicsShape, SkillDynamics
 from trainer.common.config import knob
 from trainer.envs import EnvSpec
-from trainer.pretrain.loop import PretrainConfig, PretrainResult, ProgressFn, run_pretraining
+from trainer.pretrain.loop import (
+    PretrainConfig,
+    PretrainResult,
+    ProgressFn,
+    RewardInputs,
+    run_pretraining,
+)
 
 
 @dataclass
@@ -51,14 +57,10 @@ class DADSObjective:
         return {f"dyn_{k}": float(v) for k, v in metrics.items()}
 
     def rl_reward(
-        self,
-        s: torch.Tensor,
-        s_next: torch.Tensor,
-        z: torch.Tensor,
-        gen: torch.Generator,
-        obs_next: torch.Tensor | None = None,  # DADS has no exploration term
+        self, batch: RewardInputs, gen: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        r = self.module.rl_reward(s, s_next, z, gen, self.cfg.n_prior)
+        # DADS has no exploration term: obs_next is unused
+        r = self.module.rl_reward(batch.s, batch.s_next, batch.z, gen, self.cfg.n_prior)
         return r, {"reward_dads": float(r.mean())}
 
 

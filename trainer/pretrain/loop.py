@@ -146,16 +146,22 @@ class SkillObjective(Protocol):
         ...
 
     def rl_reward(
-        self,
-        s: torch.Tensor,
-        s_next: torch.Tensor,
-        z: torch.Tensor,
-        gen: torch.Generator,
-        obs_next: torch.Tensor | None = None,
+        self, batch: RewardInputs, gen: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Intrinsic RL reward per transition, and the reward terms to log; ``obs_next`` is the
-        full next observation (for an exploration term over features the discriminator lacks)."""
+        """Intrinsic RL reward per transition, and the reward terms to log."""
         ...
+
+
+@dataclass(frozen=True)
+class RewardInputs:
+    """What an intrinsic reward is computed from: transitions in discriminator space, their
+    skills, and the full next observations (for an exploration term over features the
+    discriminator lacks; None where the caller has none)."""
+
+    s: torch.Tensor
+    s_next: torch.Tensor
+    z: torch.Tensor
+    obs_next: torch.Tensor | None = None
 
 
 @dataclass
@@ -271,7 +277,7 @@ def run_pretraining(
 
                 with torch.no_grad():
                     reward, reward_terms = objective.rl_reward(
-                        pair_s, pair_next, b_z, gen, obs_next=b_next
+                        RewardInputs(pair_s, pair_next, b_z, obs_next=b_next), gen
                     )
                     noise = (torch.randn(b_act.shape, generator=gen) * cfg.target_noise).clamp(
                         -cfg.target_noise_clip, cfg.target_noise_clip

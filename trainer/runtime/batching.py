@@ -20,6 +20,7 @@ trips (deadline, client gone) stops waiting at once.
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import logging
 import threading
@@ -28,14 +29,12 @@ from collections import deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any
 
 from trainer.common import batch, cancel
 
 log = logging.getLogger(__name__)
 
-In = TypeVar("In")
-Out = TypeVar("Out")
 BatchFn = Callable[[Sequence[Any]], Sequence[Any]]
 
 WAIT_POLL_S = 0.05  # how often a waiting caller looks at its own cancel token
@@ -164,7 +163,7 @@ class _Coalescer:
                 if left <= 0:
                     break
                 batch.wake.wait(min(left, WAIT_POLL_S))
-            if own is not None and _tripped(own):
+            if own is not None and own.tripped():
                 self._abdicate(batch)
                 own.check()  # raises
         self._close(batch)
@@ -207,33 +206,19 @@ class _Coalescer:
             batch.done.set()
 
 
-def _tripped(token: cancel.CancelToken) -> bool:
-    try:
-        token.check()
-    except cancel.Cancelled:
-        return True
-    return False
-
-
 def _under(
     token: cancel.CancelToken | None, run_batch: BatchFn, items: Sequence[Any]
 ) -> Sequence[Any]:
     """``run_batch(items)`` in a context of its own, under ``token`` (None: none)."""
 
     def run() -> Sequence[Any]:
-        if token is None:
-            return _run_batch(run_batch, items)
-        with cancel.cancellable(token):
-            return _run_batch(run_batch, items)
+        with cancel.cancellable(token) if token is not None else contextlib.nullcontext():
+            outputs = run_batch(items)
+        if len(outputs) != len(items):
+            raise RuntimeError(f"a batch of {len(items)} gave {len(outputs)} results")
+        return outputs
 
     return contextvars.Context().run(run)
-
-
-def _run_batch(run_batch: BatchFn, items: Sequence[Any]) -> Sequence[Any]:
-    outputs = run_batch(items)
-    if len(outputs) != len(items):
-        raise RuntimeError(f"a batch of {len(items)} gave {len(outputs)} results")
-    return outputs
 
 
 class Hub:

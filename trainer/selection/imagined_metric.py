@@ -33,7 +33,7 @@ from trainer.models.imagine import (
 from trainer.selection.metrics import EPIC, SHORTLIST_FRACTION
 
 if TYPE_CHECKING:
-    from trainer.selection.view import MatchingView
+    from trainer.selection.view import LossRequest
 
 LossFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -170,26 +170,13 @@ def shortlist_loss(epic: LossFn, imagined: LossFn, fraction: float = SHORTLIST_F
     return loss
 
 
-def imagined_metric_loss(
-    matching: MatchingView,
-    reward: TaskReward,
-    steps: int,
-    start: torch.Tensor | None,
-    *,
-    worst_member: bool = False,
-) -> LossFn:
+def imagined_metric_loss(req: LossRequest, *, worst_member: bool = False) -> LossFn:
     """The registry's ``imagined`` (and, ``worst_member``, ``imagined_min``) loss."""
-    return imagined_loss(matching.library, reward, steps, start, worst_member=worst_member)
+    lib = req.matching.library
+    return imagined_loss(lib, req.reward, req.steps, req.start, worst_member=worst_member)
 
 
-def shortlist_metric_loss(
-    matching: MatchingView,
-    reward: TaskReward,
-    steps: int,
-    start: torch.Tensor | None,
-    *,
-    fraction: float = SHORTLIST_FRACTION,
-) -> LossFn:
+def shortlist_metric_loss(req: LossRequest, *, fraction: float = SHORTLIST_FRACTION) -> LossFn:
     """The registry's ``epic+imagined`` loss; its EPIC part is the view's own (cached) loss."""
-    imagined = imagined_loss(matching.library, reward, steps, start)
-    return shortlist_loss(matching.loss_fn(reward, EPIC), imagined, fraction)
+    imagined = imagined_loss(req.matching.library, req.reward, req.steps, req.start)
+    return shortlist_loss(req.matching.loss_fn(req.reward, EPIC), imagined, fraction)

@@ -6,9 +6,8 @@ where there is none, the model budget, and the rollout's steps matter), whether 
 descent can descend it, what one search with it computes (for the cost model,
 ``trainer.runtime.cost``) and what its loss-landscape picture shows. The methods' metric lists,
 the request schemas, the library checks, the loss cache keys and the CLI derive from
-``METRICS``. To add a metric: write its loss factory (``matching, reward, steps, start,
-**options -> LossFn``, like those in ``trainer.selection.epic_metric``) and add one
-``SelectionMetric`` here.
+``METRICS``. To add a metric: write its loss factory (``LossRequest, **options -> LossFn``,
+like those in ``trainer.selection.epic_metric``) and add one ``SelectionMetric`` here.
 
 Like the method registry, this imports no torch: factories are named by dotted path and
 imported on first use.
@@ -35,7 +34,7 @@ IMAGINED_MIN = "imagined_min"
 SHORTLIST_FRACTION = 0.125
 DEFAULT_METRIC = EPIC
 
-LossFactory = Callable[..., "LossFn"]
+LossFactory = Callable[..., "LossFn"]  # (LossRequest, **options) -> LossFn
 
 
 @dataclass(frozen=True)
@@ -63,7 +62,9 @@ class SelectionMetric:
         self, matching: MatchingView, reward: Any, steps: int, start: torch.Tensor | None
     ) -> LossFn:
         """Its loss of candidate skills for ``reward`` on ``matching``'s context."""
-        return self.factory(matching, reward, steps, start, **self.options)
+        from trainer.selection.view import LossRequest  # lazy: the registry imports no torch
+
+        return self.factory(LossRequest(matching, reward, steps, start), **self.options)
 
     @property
     def pictured(self) -> str:

@@ -6,7 +6,7 @@ import re
 from collections.abc import Iterable, Iterator, Mapping
 
 from trainer.spec.limits import MAX_NAME_LENGTH
-from trainer.spec.parser import KEYWORDS, NONFINITE_NAMES, PYTHON_WORDS
+from trainer.spec.prescan import KEYWORDS, NONFINITE_NAMES, PYTHON_WORDS
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
