@@ -10,34 +10,16 @@ import httpx
 import pytest
 
 from tests.jobs.support import all_events, wait_terminal
-from tests.service.support import (
-    Databases,
-    LiveServer,
-    assert_error,
-    fresh_live_server,
-    library_tar,
-    upload,
-)
+from tests.service.support import LiveServer, assert_error, library_tar, server_fixture, upload
 from trainer.library.format import DYNAMICS
 
 LIB = "planar-default"  # the tiny CIC library (format 2, with transitions and a model)
 STEPS = 40  # per ensemble member: about a second
 
 
-@pytest.fixture(scope="module")
-def server(
-    databases: Databases, tiny_library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    with fresh_live_server(
-        "fit-dynamics",
-        backend="sqlite",
-        databases=databases,
-        library_path=tiny_library_path,
-        tmp_path_factory=tmp_path_factory,
-        SKILLMATCH_WORKER="true",
-        SKILLMATCH_LEASE_SECONDS="3",
-    ) as s:
-        yield s
+server = server_fixture(
+    "fit-dynamics", "tiny_library_path", SKILLMATCH_WORKER="true", SKILLMATCH_LEASE_SECONDS="3"
+)
 
 
 @pytest.fixture(scope="module")

@@ -196,6 +196,22 @@ def fresh_live_server(
         yield s
 
 
+def server_fixture(tag: str, library: str = "library_path", **env: str) -> Any:
+    """A module-scoped fixture (assign it to the fixture's name): ``fresh_live_server`` on a
+    fresh SQLite database with the settings ``env``, its default library the one of the
+    fixture named ``library``."""
+
+    @pytest.fixture(scope="module")
+    def server(request: pytest.FixtureRequest) -> Iterator[LiveServer]:
+        databases = request.getfixturevalue("databases")
+        library_path = request.getfixturevalue(library)
+        factory = request.getfixturevalue("tmp_path_factory")
+        with fresh_live_server(tag, "sqlite", databases, library_path, factory, **env) as s:
+            yield s
+
+    return server
+
+
 def assert_error(r: httpx.Response, status: int, code: str | None = None) -> Any:
     """``r`` is an error ``status`` (with ``code``) in the one JSON error shape: its "error"."""
     assert r.status_code == status, r.text

@@ -4,30 +4,25 @@ on one library share their model rollouts, and each still gets its own answer or
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
-from tests.service.support import Databases, LiveServer, fresh_live_server
+from tests.service.support import Databases, LiveServer, fresh_live_server, server_fixture
 
 GOALS = [[60.0, 20.0], [-80.0, 40.0], [10.0, -90.0], [-30.0, -30.0], [90.0, 90.0], [0.0, 50.0]]
 BUDGET = {"iterations": 2, "samples": 12, "elites": 3}
 
 
-@pytest.fixture(scope="module")
-def batching_server(
-    databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    # A long window: a batch closes once every running selection has joined it, so the
-    # concurrent requests below batch whatever the machine's load (none waits 5 s alone).
-    with fresh_live_server(
-        "batching", "sqlite", databases, library_path, tmp_path_factory,
-        SKILLMATCH_SELECT_BATCHING="true", SKILLMATCH_SELECT_BATCH_WINDOW_MS="5000",
-        SKILLMATCH_SELECT_BATCH_PARALLEL="1",
-    ) as s:  # fmt: skip
-        yield s
+# A long window: a batch closes once every running selection has joined it, so the
+# concurrent requests below batch whatever the machine's load (none waits 5 s alone).
+batching_server = server_fixture(
+    "batching",
+    SKILLMATCH_SELECT_BATCHING="true",
+    SKILLMATCH_SELECT_BATCH_WINDOW_MS="5000",
+    SKILLMATCH_SELECT_BATCH_PARALLEL="1",
+)
 
 
 def batch_histogram(server: LiveServer) -> tuple[float, float]:

@@ -4,33 +4,19 @@ after a registration, stored beside the artifacts, and loaded (not rebuilt) afte
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-
-from tests.service.support import (
-    Databases,
-    LiveServer,
-    fresh_live_server,
-    library_tar,
-    library_variant,
-    upload,
-)
+from tests.service.support import LiveServer, library_tar, library_variant, server_fixture, upload
 
 HANG_GUARD_S = 120.0
 GOAL = {"goal": {"feature": "pos", "target": [10.0, 20.0]}}
 
 
-@pytest.fixture(scope="module")
-def warm(
-    databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    with fresh_live_server(
-        "contexts", "sqlite", databases, library_path, tmp_path_factory,
-        SKILLMATCH_WARM_CONTEXTS="true", SKILLMATCH_CONTEXT_DIR="",  # the default place
-    ) as s:  # fmt: skip
-        yield s
+warm = server_fixture(
+    "contexts",
+    SKILLMATCH_WARM_CONTEXTS="true",
+    SKILLMATCH_CONTEXT_DIR="",  # the default place
+)
 
 
 def _stored(server: LiveServer, digest: str) -> Path:

@@ -9,7 +9,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +20,8 @@ from tests.service.support import (
     Databases,
     LiveServer,
     assert_error,
-    fresh_live_server,
     migrated,
+    server_fixture,
 )
 
 GOAL = {"goal": {"feature": "pos", "target": [10.0, 20.0]}}
@@ -36,22 +35,13 @@ HOG: dict[str, Any] = {
 HANG_GUARD_S = 90.0  # generous: the hog alone would run for minutes
 
 
-@pytest.fixture(scope="module")
-def limited(
-    databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    with fresh_live_server(
-        "limits",
-        "sqlite",
-        databases,
-        library_path,
-        tmp_path_factory,
-        SKILLMATCH_SELECT_CONCURRENCY="1",
-        SKILLMATCH_SELECT_QUEUE="0",
-        SKILLMATCH_SELECT_TIMEOUT_S="600",
-        SKILLMATCH_SELECT_MAX_COST_S="1000",
-    ) as s:
-        yield s
+limited = server_fixture(
+    "limits",
+    SKILLMATCH_SELECT_CONCURRENCY="1",
+    SKILLMATCH_SELECT_QUEUE="0",
+    SKILLMATCH_SELECT_TIMEOUT_S="600",
+    SKILLMATCH_SELECT_MAX_COST_S="1000",
+)
 
 
 def _gauge(c: httpx.Client, name: str) -> float:
@@ -118,21 +108,12 @@ def test_a_full_queue_answers_429_with_retry_after(limited: LiveServer) -> None:
         _wait_running(c, 0)
 
 
-@pytest.fixture(scope="module")
-def short_deadline(
-    databases: Databases, library_path: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    with fresh_live_server(
-        "deadline",
-        "sqlite",
-        databases,
-        library_path,
-        tmp_path_factory,
-        SKILLMATCH_SELECT_CONCURRENCY="1",
-        SKILLMATCH_SELECT_TIMEOUT_S="3",
-        SKILLMATCH_SELECT_MAX_COST_S="1000",
-    ) as s:
-        yield s
+short_deadline = server_fixture(
+    "deadline",
+    SKILLMATCH_SELECT_CONCURRENCY="1",
+    SKILLMATCH_SELECT_TIMEOUT_S="3",
+    SKILLMATCH_SELECT_MAX_COST_S="1000",
+)
 
 
 def test_the_deadline_stops_the_work_and_answers_504(short_deadline: LiveServer) -> None:
