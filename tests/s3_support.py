@@ -4,11 +4,12 @@ on a free loopback port (``tests/conftest.py``'s ``s3`` fixture starts one per s
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,29 @@ def upload_then_stall(self, key, path):
 
 ObjectStore._upload = upload_then_stall
 """
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def kill_after_first_upload(script: str, *args: str, env: Mapping[str, str]) -> None:
+    """Run ``script`` (with ``args``) in a child Python whose first upload stalls
+    (``STALL_AFTER_FIRST_UPLOAD``), from the repository root, with ``env`` over this
+    process's environment and one thread; SIGKILL it once that first object is uploaded."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", STALL_AFTER_FIRST_UPLOAD + script, *args],
+        cwd=ROOT,
+        env={**os.environ, "OMP_NUM_THREADS": "1", **env},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        assert child.stdout is not None
+        line = child.stdout.readline()  # blocks until the first object is uploaded (or exit)
+        assert line == b"uploaded one\n", line + child.stdout.read()
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.kill()
+        child.wait(timeout=30)
+
 
 BUCKET = "skillmatch-test"
 REGION = "us-east-1"

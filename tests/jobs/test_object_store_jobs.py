@@ -5,10 +5,6 @@ worker on another host (its own empty cache), registers exactly one, published a
 from __future__ import annotations
 
 import datetime as dt
-import os
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -23,14 +19,10 @@ from service.state import ServiceState
 from tests.jobs.test_queue import add, row
 from tests.jobs.test_sweeps import _lineages
 from tests.jobs.test_workers import FLEET_HP
-from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
+from tests.s3_support import S3Server, kill_after_first_upload
 from tests.service.support import migrated
 
-ROOT = Path(__file__).resolve().parents[2]
-
-WORKER = (
-    STALL_AFTER_FIRST_UPLOAD
-    + """
+WORKER = """
 from service.config import Settings
 from service.jobs.worker import Worker
 from service.state import ServiceState
@@ -38,7 +30,6 @@ from service.state import ServiceState
 state = ServiceState.create(Settings(register_default=False, warm_contexts=False))
 Worker(state, "doomed").run_once()
 """
-)
 
 
 @pytest.mark.slow
@@ -55,27 +46,11 @@ def test_a_worker_killed_mid_upload_leaves_no_version_and_the_retry_registers_on
         params = {"steps": 256, "library": "s3lib", "env": "planar", "skill_dim": 4}
         job_id = add(state, params={**params, "seed": 0, "hyperparameters": FLEET_HP})
         env = {
-            **os.environ,
             "SKILLMATCH_DATABASE_URL": db_url,
             "SKILLMATCH_DATA_DIR": str(tmp_path / "host1"),
             "SKILLMATCH_ARTIFACT_URL": url,
-            "OMP_NUM_THREADS": "1",
         }
-        child = subprocess.Popen(
-            [sys.executable, "-c", WORKER],
-            cwd=ROOT,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            assert child.stdout is not None
-            line = child.stdout.readline()  # trained, registering: one object uploaded
-            assert line == b"uploaded one\n", line + child.stdout.read()
-            os.kill(child.pid, signal.SIGKILL)
-        finally:
-            child.kill()
-            child.wait(timeout=30)
+        kill_after_first_upload(WORKER, env=env)  # trained, registering: one object uploaded
         assert _lineages(state, job_id) == []  # no version is visible
         assert [k for k in s3.keys(url) if not k.startswith(".tmp/")] == []
         # The lease runs out; a worker on another host takes the job over.

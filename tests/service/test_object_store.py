@@ -6,10 +6,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -24,8 +20,8 @@ from service.errors import ArtifactCorrupted
 from service.library_loader import LibraryLoader
 from service.object_store import ArtifactStoreUnavailable, ObjectStore, remote_store
 from service.staging import STALE_TMP_S
-from tests.s3_support import STALL_AFTER_FIRST_UPLOAD, S3Server
-from tests.service.support import ROOT, library_variant, migrated
+from tests.s3_support import S3Server, kill_after_first_upload
+from tests.service.support import library_variant, migrated
 from trainer.library.format import MANIFEST, read_manifest
 from trainer.library.sampling import sampling_config
 from trainer.selection.matching import Matching, select_for_task
@@ -205,9 +201,7 @@ def test_an_unreachable_store_is_a_503(library_path: Path, tmp_path: Path) -> No
 
 # --- a writer killed mid-upload --------------------------------------------------------------
 
-CHILD = (
-    STALL_AFTER_FIRST_UPLOAD
-    + """
+CHILD = """
 import sys
 from pathlib import Path
 
@@ -219,7 +213,6 @@ with make_sessionmaker(make_engine(db_url))() as session:
     registration.register_version(session, name, Path(src))  # the store of SKILLMATCH_* settings
 print("registered", flush=True)
 """
-)
 
 
 def versions(db_url: str, digest: str) -> int:
@@ -243,27 +236,8 @@ def test_a_kill_mid_upload_leaves_no_version_and_the_retry_registers_once(
     db_url = migrated(f"sqlite:///{tmp_path / 'skillmatch.db'}")
     src = library_variant(library_path, tmp_path / "src", note="killed")
     digest = read_manifest(src)[1]
-    env = {
-        **os.environ,
-        "SKILLMATCH_DATA_DIR": str(tmp_path / "host1"),
-        "SKILLMATCH_ARTIFACT_URL": url,
-        "OMP_NUM_THREADS": "1",
-    }
-    child = subprocess.Popen(
-        [sys.executable, "-c", CHILD, db_url, "killed", str(src)],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        assert child.stdout is not None
-        line = child.stdout.readline()  # blocks until the first object is uploaded (or exit)
-        assert line == b"uploaded one\n", line + child.stdout.read()
-        os.kill(child.pid, signal.SIGKILL)
-    finally:
-        child.kill()
-        child.wait(timeout=30)
+    env = {"SKILLMATCH_DATA_DIR": str(tmp_path / "host1"), "SKILLMATCH_ARTIFACT_URL": url}
+    kill_after_first_upload(CHILD, db_url, "killed", str(src), env=env)
     # One object under a temporary key, nothing under the digest, no row in the registry.
     assert len(s3.keys(url, ".tmp/")) == 1
     assert s3.keys(url, f"{digest}/") == []
