@@ -8,11 +8,14 @@ import tempfile
 from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from tests.s3_support import S3Server, moto_server
+
+if TYPE_CHECKING:
+    from tests.service.support import Databases
 
 PG_ENV = "SKILLMATCH_TEST_PG_URL"
 # The local CLI keeps matching contexts under ~/.cache by default: not the tests' to fill.
@@ -51,6 +54,17 @@ def library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def pg_url() -> str | None:
     """Admin URL of the PostgreSQL server (CI: scripts/ensure_postgres.sh), or None."""
     return os.environ.get(PG_ENV) or None
+
+
+@pytest.fixture(scope="session")
+def databases(tmp_path_factory: pytest.TempPathFactory, pg_url: str | None) -> Iterator[Databases]:
+    """Throw-away databases (``tests.service.support.Databases``) for the session, each test
+    module making its own; all dropped at the end."""
+    from tests.service.support import Databases
+
+    dbs = Databases(tmp_path_factory.mktemp("dbs"), pg_url)
+    yield dbs
+    dbs.drop_all()
 
 
 def built_once(

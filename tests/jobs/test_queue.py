@@ -5,14 +5,11 @@ from __future__ import annotations
 
 import datetime as dt
 import threading
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
 from sqlalchemy import func, select, update
 
-from service.config import Settings
 from service.db.models import LibraryVersion
 from service.jobs import kinds, pretrain_job, queue, reads, reaper
 from service.jobs.models import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, Job, JobEvent
@@ -22,21 +19,8 @@ from service.jobs.schemas import JobError
 from service.jobs.worker import Worker
 from service.state import ServiceState
 from tests.jobs.support import TINY_HP
-from tests.service.support import Databases, backend_params, migrated
 
-LEASE = 2.0
-
-
-@pytest.fixture(params=backend_params())
-def state(
-    request: pytest.FixtureRequest, databases: Databases, tmp_path: Path
-) -> Iterator[ServiceState]:
-    url = migrated(databases.new(str(request.param), "queue"))
-    st = ServiceState.create(
-        Settings(database_url=url, data_dir=tmp_path, lease_seconds=LEASE, register_default=False)
-    )
-    yield st
-    st.close()
+LEASE = 2.0  # the state fixture's (tests/jobs/conftest.py)
 
 
 def add(

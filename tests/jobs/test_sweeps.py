@@ -4,15 +4,12 @@ the params' limits."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
 from pydantic import ValidationError
 from sqlalchemy import select
 
-from service.config import Settings
 from service.db.models import LibraryVersion
 from service.jobs import executors, queue
 from service.jobs.models import QUEUED, SUCCEEDED, JobEvent
@@ -21,8 +18,8 @@ from service.jobs.worker import Worker
 from service.state import ServiceState
 from tests.jobs.support import TINY_HP
 from tests.jobs.test_queue import add, row
-from tests.service.support import Databases, backend_params, migrated
 
+LEASE = 5.0  # the state fixture's (tests/jobs/conftest.py)
 SWEEP = {
     "steps": 1024,
     "library": "sweep",
@@ -32,18 +29,6 @@ SWEEP = {
     "grid": {"temperature": [0.5, 1.0]},
     "hyperparameters": TINY_HP,
 }
-
-
-@pytest.fixture(params=backend_params())
-def state(
-    request: pytest.FixtureRequest, databases: Databases, tmp_path: Path
-) -> Iterator[ServiceState]:
-    url = migrated(databases.new(str(request.param), "sweeps"))
-    st = ServiceState.create(
-        Settings(database_url=url, data_dir=tmp_path, lease_seconds=5.0, register_default=False)
-    )
-    yield st
-    st.close()
 
 
 def _lineages(state: ServiceState, job_id: str) -> list[dict[str, Any]]:

@@ -16,13 +16,6 @@ from tests.service.support import (
 )
 
 
-@pytest.fixture(scope="session")
-def databases(tmp_path_factory: pytest.TempPathFactory, pg_url: str | None) -> Iterator[Databases]:
-    dbs = Databases(tmp_path_factory.mktemp("dbs"), pg_url)
-    yield dbs
-    dbs.drop_all()
-
-
 @pytest.fixture(scope="module", params=backend_params())
 def backend(request: pytest.FixtureRequest) -> str:
     return str(request.param)

@@ -53,13 +53,6 @@ def add_libraries(state: ServiceState, n: int, manifest: dict) -> None:
         session.commit()
 
 
-@pytest.fixture(scope="module")
-def databases(tmp_path_factory: pytest.TempPathFactory, pg_url: str | None) -> Iterator[Databases]:
-    dbs = Databases(tmp_path_factory.mktemp("ui-dbs"), pg_url)
-    yield dbs
-    dbs.drop_all()
-
-
 @pytest.fixture(scope="module", params=backend_params())
 def client(
     request: pytest.FixtureRequest,
