@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,6 +70,33 @@ def value_spans(text: str) -> dict[str, tuple[int, int]]:
                 j += 1
         raise _Stop
 
+    def items(i: int, close: str, item: Callable[[int, int], int]) -> int:
+        """An object's or array's items after its opening bracket, through ``close``:
+        ``item(i, k)`` reads the k-th from ``i`` and returns where it ends."""
+        i = skip(i)
+        if text[i : i + 1] == close:
+            return i + 1
+        k = 0
+        while True:
+            i = skip(item(skip(i), k))
+            k += 1
+            if text[i : i + 1] == ",":
+                i += 1
+            elif text[i : i + 1] == close:
+                return i + 1
+            else:
+                raise _Stop
+
+    def member(i: int, parts: list[str | int]) -> int:  # i at the key's opening quote
+        if text[i : i + 1] != '"':
+            raise _Stop
+        end = string_end(i)
+        key = json.loads(text[i:end])
+        i = skip(end)
+        if text[i : i + 1] != ":":
+            raise _Stop
+        return value(i + 1, [*parts, key])
+
     def value(i: int, parts: list[str | int]) -> int:
         i = skip(i)
         start = i
@@ -76,43 +104,9 @@ def value_spans(text: str) -> dict[str, tuple[int, int]]:
             raise _Stop
         c = text[i]
         if c == "{":
-            i = skip(i + 1)
-            if text[i : i + 1] == "}":
-                i += 1
-            else:
-                while True:
-                    i = skip(i)
-                    if text[i : i + 1] != '"':
-                        raise _Stop
-                    end = string_end(i)
-                    key = json.loads(text[i:end])
-                    i = skip(end)
-                    if text[i : i + 1] != ":":
-                        raise _Stop
-                    i = skip(value(i + 1, [*parts, key]))
-                    if text[i : i + 1] == ",":
-                        i += 1
-                        continue
-                    if text[i : i + 1] == "}":
-                        i += 1
-                        break
-                    raise _Stop
+            i = items(i + 1, "}", lambda j, _: member(j, parts))
         elif c == "[":
-            i = skip(i + 1)
-            if text[i : i + 1] == "]":
-                i += 1
-            else:
-                k = 0
-                while True:
-                    i = skip(value(i, [*parts, k]))
-                    k += 1
-                    if text[i : i + 1] == ",":
-                        i += 1
-                        continue
-                    if text[i : i + 1] == "]":
-                        i += 1
-                        break
-                    raise _Stop
+            i = items(i + 1, "]", lambda j, k: value(j, [*parts, k]))
         elif c == '"':
             i = string_end(i)
         else:
