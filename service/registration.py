@@ -33,7 +33,7 @@ from service.registry import (
     read_library,
     version_read,
 )
-from service.schemas import AliasRead, LibraryRead, VersionRead
+from service.schemas import AliasRead, LibraryRead, VersionRead, VersionUpdate
 
 log = logging.getLogger(__name__)
 
@@ -45,30 +45,22 @@ def update_library(session: Session, name: str, description: str) -> LibraryRead
     return read_library(session, name)
 
 
-def update_version(
-    session: Session,
-    name: str,
-    version: int,
-    *,
-    tags: list[str] | None = None,
-    add_tags: list[str] | None = None,
-    remove_tags: list[str] | None = None,
-    description: str | None = None,
-) -> VersionRead:
-    """Tags and description are the only mutable parts of a version."""
+def update_version(session: Session, name: str, version: int, change: VersionUpdate) -> VersionRead:
+    """Apply ``change`` (tags replaced, added or removed; the description): tags and
+    description are the only mutable parts of a version."""
     lib = get_library(session, name)
     row = get_version(session, lib, version)
-    new_tags = list(row.tags) if tags is None else list(dict.fromkeys(tags))
-    for t in add_tags or []:
+    new_tags = list(row.tags) if change.tags is None else list(dict.fromkeys(change.tags))
+    for t in change.add_tags:
         if t not in new_tags:
             new_tags.append(t)
-    drop = set(remove_tags or [])
+    drop = set(change.remove_tags)
     new_tags = [t for t in new_tags if t not in drop]
     if len(new_tags) > MAX_TAGS:
         raise Invalid(f"a version may have at most {MAX_TAGS} tags", code="too_many_tags")
     row.tags = new_tags
-    if description is not None:
-        row.description = description
+    if change.description is not None:
+        row.description = change.description
     session.commit()
     return version_read(session, lib, row)
 
@@ -172,16 +164,7 @@ def record_version(
     result: RegisteredVersion | None = None
     for attempt in range(5):
         try:
-            result = _insert_version(
-                session,
-                name,
-                stored.digest,
-                stored.manifest,
-                stored.size_bytes,
-                lineage,
-                tags or [],
-                description,
-            )
+            result = _insert_version(session, name, stored, lineage, tags or [], description)
             break
         except IntegrityError:
             session.rollback()  # a concurrent registration won a race; look again
@@ -198,13 +181,12 @@ def record_version(
 def _insert_version(
     session: Session,
     name: str,
-    digest: str,
-    manifest: dict[str, Any],
-    size: int,
+    stored: StoredArtifact,
     lineage: dict[str, Any] | None,
     tags: list[str],
     description: str,
 ) -> RegisteredVersion:
+    digest, manifest = stored.digest, stored.manifest
     lib = session.scalar(select(Library).where(Library.name == name))
     if lib is None:
         lib = Library(name=name, description="")
@@ -234,7 +216,7 @@ def _insert_version(
         env=str(manifest.get("env", "")),
         algo=str(manifest.get("algo", "")),
         skill_dim=int(manifest.get("skill_dim", 0)),
-        size_bytes=size,
+        size_bytes=stored.size_bytes,
         manifest=json_safe(manifest),
         lineage=json_safe(lineage) if lineage is not None else None,
         tags=list(dict.fromkeys(tags))[:MAX_TAGS],

@@ -223,15 +223,7 @@ def get_version(session: SessionDep, name: Name, version: VersionNo) -> VersionR
 def update_version(
     session: SessionDep, name: Name, version: VersionNo, body: VersionUpdate
 ) -> VersionRead:
-    return registration.update_version(
-        session,
-        name,
-        version,
-        tags=body.tags,
-        add_tags=body.add_tags,
-        remove_tags=body.remove_tags,
-        description=body.description,
-    )
+    return registration.update_version(session, name, version, body)
 
 
 @router.get(
