@@ -74,14 +74,6 @@ class AllOf(CancelToken):
         super().__init__()
         self.tokens = tokens
 
-    def tripped(self) -> bool:
-        """Whether ``check`` would raise (cancelled, or past its deadline)."""
-        try:
-            self.check()
-        except Cancelled:
-            return True
-        return False
-
     def check(self) -> None:
         first: Cancelled | None = None
         for token in self.tokens:
