@@ -25,8 +25,7 @@ from trainer.selection.metrics import EPIC, IMAGINED
 MAX_MODEL_ERROR = 0.3
 
 # The recommended metric per (env, algo), measured on each family's dev goals only
-# (docs/benchmarks.md, "Zero-shot selection by imagined return"). Anything not listed
-# recommends the paper's EPIC.
+# (docs/decisions.md, D38). Anything not listed recommends the paper's EPIC.
 RECOMMENDED: Mapping[tuple[str, str], str] = {
     ("planar", "cic"): IMAGINED,
     ("fetch_reach", "cic"): IMAGINED,
