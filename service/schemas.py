@@ -322,6 +322,11 @@ class SelectionRead(BaseModel):
         "a goal target outside the range of its feature in the env (no state reaches it).",
     )
     landscape_url: str
+    error: str | None = Field(
+        default=None,
+        description="Why this stored selection's result cannot be shown (null: it can); its "
+        "result fields are then empty.",
+    )
 
 
 # --- health --------------------------------------------------------------------------------

@@ -12,17 +12,15 @@ from contextlib import nullcontext
 from typing import Any
 
 import torch
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service import plots, registry
 from service.contexts import checked_sampling, matching_for
-from service.db.base import to_read
 from service.db.models import LibraryVersion, Selection
-from service.errors import Conflict, Invalid, NotFound
+from service.errors import Conflict, Invalid
 from service.jsonsafe import json_safe
-from service.pagination import Keyset, aware_datetime, paginate
-from service.schemas import Budget, LibraryRef, Page, SegmentSkill, SelectionRead, SelectRequest
+from service.schemas import Budget, SelectionRead, SelectRequest
+from service.selection_reads import UNREADABLE, finite_skill, get_row, selection_read
 from service.state import ServiceState
 from trainer.envs import scene_segment_steps, scene_start
 from trainer.epic import DegenerateReward, SamplingConfig
@@ -216,6 +214,17 @@ def _run_selection(state: ServiceState, req: SelectRequest, session: Session) ->
     return selection_read(row, name, version)
 
 
+def check_recordable(result: TaskSelection) -> None:
+    """Only a library that passed its checks yet gives non-finite skills fails this: that
+    request's error (409), never a row that every later read would have to survive."""
+    if not all(finite_skill(r.skill) for r in result.segments):
+        raise Conflict(
+            "the selection gave a skill that is not finite: this library version cannot serve "
+            "this task (nothing was stored)",
+            code="nonfinite_result",
+        )
+
+
 def _record(
     session: Session,
     version: LibraryVersion,
@@ -228,6 +237,7 @@ def _record(
     timings_s: dict[str, float],
     choice: MetricChoice,
 ) -> Selection:
+    check_recordable(result)
     out = json_safe({**result.to_dict(), **choice.to_dict()})
     t_store = time.perf_counter()
     timings = {k: round(v * 1e3, 3) for k, v in timings_s.items()}
@@ -257,75 +267,6 @@ def _record(
     return row
 
 
-def selection_read(row: Selection, library_name: str, version: LibraryVersion) -> SelectionRead:
-    res = row.result
-    skills = None
-    if "skills" in res:
-        skills = [
-            SegmentSkill(
-                skill=s["skill"],
-                epic_loss=s.get("epic_loss"),
-                imagined_return=s.get("imagined_return"),
-                imagined_std=s.get("imagined_std"),
-                loss=s.get("loss"),
-                steps=s.get("steps"),
-            )
-            for s in res["skills"]
-        ]
-    ref = f"{library_name}@{version.version}"
-    return to_read(
-        SelectionRead,
-        row,
-        library=LibraryRef(
-            name=library_name, version=version.version, digest=version.digest, ref=ref
-        ),
-        skill=res.get("skill"),
-        skills=skills,
-        imagined_return=res.get("imagined_return"),
-        imagined_std=res.get("imagined_std"),
-        metric_source=res.get("metric_source", "request"),
-        metric_note=res.get("metric_note", ""),
-        loss=res.get("loss"),
-        candidates_scored=int(res.get("candidates_scored", 0)),
-        env_samples=int(res.get("env_samples", 0)),
-        timings_ms=res.get("timings_ms", {}),
-        cache=res.get("cache", {}),
-        warnings=[str(w) for w in res.get("warnings", [])],
-        scene=res.get("scene"),
-        landscape_url=f"/selections/{row.id}/landscape.png",
-    )
-
-
-def _get_row(session: Session, selection_id: str) -> Selection:
-    row = session.get(Selection, selection_id) if len(selection_id) <= 32 else None
-    if row is None:
-        raise NotFound(f"selection {selection_id!r} does not exist", code="selection_not_found")
-    return row
-
-
-def read_selection(session: Session, selection_id: str) -> SelectionRead:
-    row = _get_row(session, selection_id)
-    return selection_read(row, row.version.library.name, row.version)
-
-
-# Newest first; a cursor holds [created_at (ISO 8601), id] of a page's last selection.
-SELECTIONS_NEWEST_FIRST = Keyset(
-    (Selection.created_at, Selection.id),
-    descending=True,
-    kind=list,
-    dump=lambda key: [key[0].isoformat(), key[1]],
-    load=lambda value: (aware_datetime(value[0]), str(value[1])),
-)
-
-
-def list_selections(session: Session, limit: int, cursor: str | None) -> Page[SelectionRead]:
-    """Selections, newest first."""
-    rows, nxt = paginate(session, select(Selection), SELECTIONS_NEWEST_FIRST, cursor, limit)
-    return Page(
-        items=[selection_read(r, r.version.library.name, r.version) for r in rows], next_cursor=nxt
-    )
-
-
 # --- landscape -----------------------------------------------------------------------------
 
 
@@ -333,7 +274,7 @@ def landscape_png(state: ServiceState, selection_id: str, segment: int, resoluti
     """EPIC loss over a 2-D slice of skill space through z* (dims 0 and 1 swept over the
     support, the others fixed at z*), as a PNG. For waypoint tasks, segment ``segment``."""
     with state.sessions() as session:
-        row = _get_row(session, selection_id)
+        row = get_row(session, selection_id)
         version = row.version
         name = version.library.name
     png, _ = state.landscapes.get_or_create(
@@ -360,7 +301,12 @@ def _render_landscape(
             code="invalid_segment",
         )
     res = row.result
-    skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
+    try:
+        skills = [s["skill"] for s in res["skills"]] if "skills" in res else [res["skill"]]
+    except (KeyError, TypeError):
+        skills = [None]
+    if not all(finite_skill(z) for z in skills):
+        raise Conflict(UNREADABLE, code="selection_unreadable")
     # What the metric's picture shows (the shortlist metric is +inf off EPIC's shortlist: its
     # picture is the imagined return).
     entry = METRIC_REGISTRY.get(row.metric)

@@ -18,7 +18,7 @@ from service.db.models import AliasEvent, Library, LibraryVersion, Selection
 from service.jobs.models import Job, JobEvent
 from service.pagination import paginate
 from service.schemas import LibraryRead
-from service.selection import SELECTIONS_NEWEST_FIRST
+from service.selection_reads import SELECTIONS_NEWEST_FIRST
 
 MAX_CURVE_POINTS = 4000
 MAX_PARENTS = 8

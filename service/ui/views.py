@@ -10,8 +10,9 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from service import registry, selection
+from service import registry, selection, selection_reads
 from service.db.models import LibraryVersion
+from service.errors import Conflict
 from service.state import ServiceState
 from service.ui import charts, queries, workspace
 from service.ui.queries import Lineage
@@ -210,7 +211,7 @@ def training_figure(state: ServiceState, row: LibraryVersion) -> bytes:
 
 
 def selection_context(session: Session, selection_id: str) -> dict[str, Any]:
-    read = selection.read_selection(session, selection_id)
+    read = selection_reads.read_selection(session, selection_id)
     segments = len(read.skills) if read.skills else 1
     return {
         "s": read,
@@ -223,7 +224,9 @@ def selection_context(session: Session, selection_id: str) -> dict[str, Any]:
 
 def path_figure(state: ServiceState, selection_id: str) -> bytes:
     with state.sessions() as session:
-        read = selection.read_selection(session, selection_id)
+        read = selection_reads.read_selection(session, selection_id)
+    if read.error is not None:
+        raise Conflict(read.error, code="selection_unreadable")
     library = state.libraries.get(read.library.digest)
     compiled = selection.compile_checked(read.task, library.env.matching_schema)
     skills = [s.skill for s in read.skills] if read.skills else [read.skill or []]

@@ -122,9 +122,20 @@ class Networks(_Strict):
     dynamics: EnsembleNet | None = None
 
 
+# Skills live in a unit-scale box ([0, 1]^d as trained); a bound beyond this makes every
+# search's candidates overflow (a width of 2e308 is inf) rather than a skill.
+MAX_SUPPORT_ABS = 1e6
+Bound = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, ge=-MAX_SUPPORT_ABS, le=MAX_SUPPORT_ABS)
+]
+# No trained network has a weight (or a normaliser, or a stored transition) this large; a
+# tensor beyond it, or not finite, would make every loss meaningless.
+MAX_TENSOR_ABS = 1e6
+
+
 class Support(_Strict):
-    low: list[Finite] = Field(max_length=MAX_SKILL_DIM)
-    high: list[Finite] = Field(max_length=MAX_SKILL_DIM)
+    low: list[Bound] = Field(max_length=MAX_SKILL_DIM)
+    high: list[Bound] = Field(max_length=MAX_SKILL_DIM)
 
 
 class SelectionEntry(BaseModel):
@@ -318,8 +329,34 @@ def check_library(path: str | os.PathLike[str]) -> CheckedLibrary:
         library = build_library(root, manifest, digest)
     except LibraryError as e:
         raise ArtifactInvalid(None, e.reason) from None
+    check_values(library)
     _check_selection_defaults(library)
     return CheckedLibrary(library, manifest, digest)
+
+
+def check_values(library: SkillLibrary) -> None:
+    """Every tensor the library loaded finite and within ``MAX_TENSOR_ABS`` (``ArtifactInvalid``
+    naming the file and tensor): weights, normalisers, stored transitions and reset states."""
+    tensors: dict[str, dict[str, torch.Tensor]] = {
+        POLICY: library.actor.state_dict(),
+        DISCRIMINATOR: library.discriminator.state_dict(),
+        REPLAY: library.replay,
+        TRANSITIONS: library.transitions,
+    }
+    if library.dynamics is not None:
+        tensors[DYNAMICS] = library.dynamics.state_dict()
+    for file, named in tensors.items():
+        for name, t in named.items():
+            if not t.is_floating_point() or t.numel() == 0:
+                continue
+            if not bool(torch.isfinite(t).all()):
+                raise ArtifactInvalid(file, "holds values that are not finite (NaN or inf)", name)
+            if float(t.abs().max()) > MAX_TENSOR_ABS:
+                raise ArtifactInvalid(
+                    file,
+                    f"holds values beyond +-{MAX_TENSOR_ABS:g}, which no trained network has",
+                    name,
+                )
 
 
 def _check_selection_defaults(library: SkillLibrary) -> None:

@@ -156,6 +156,9 @@ class Selection(Model):
         "outside its feature's range in the env",
     )
     landscape_url: str | None = None
+    error: str | None = Field(
+        default=None, description="why a stored selection's result cannot be shown (null: it can)"
+    )
 
     @property
     def is_sequenced(self) -> bool:

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 
-from service import selection
+from service import selection, selection_reads
 from service.admission import run_admitted
 from service.api.deps import SessionDep, StateDep, select_auth
 from service.api.routes import errors, non_json
@@ -43,14 +43,14 @@ def list_selections(
     limit: Annotated[int, Query(ge=1, le=MAX_LIMIT)] = DEFAULT_LIMIT,
     cursor: Annotated[str | None, Query(max_length=512)] = None,
 ) -> Page[SelectionRead]:
-    return selection.list_selections(session, limit, cursor)
+    return selection_reads.list_selections(session, limit, cursor)
 
 
 @router.get(
     "/selections/{selection_id}", response_model=SelectionRead, summary="One stored selection"
 )
 def get_selection(session: SessionDep, selection_id: SelectionId) -> SelectionRead:
-    return selection.read_selection(session, selection_id)
+    return selection_reads.read_selection(session, selection_id)
 
 
 @router.get(
