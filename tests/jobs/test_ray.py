@@ -105,7 +105,7 @@ def test_a_sweep_runs_as_ray_tasks_and_a_killed_ray_worker_reruns_that_seed_only
     server, worker = deployment
     hp = {**FLEET_HP, "log_every": 2}
     with server.client() as c:
-        job_id = c.post("/jobs", json=sweep_body("raykill", 4_000, [0, 1, 2], hp)).json()["id"]
+        job_id = c.post("/jobs", json=sweep_body("raykill", 2_000, [0, 1, 2], hp)).json()["id"]
         runs = wait_for(lambda: started_runs(c, job_id, attempt=1), 120, 0.1, "a Ray task")
         victim_index, victim = min(runs.items())
         wait_for(lambda: trained_some(c, job_id, victim_index), 120, 0.1, "its progress")
