@@ -33,6 +33,40 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
+# The longest test files first: pytest-xdist (--dist loadfile) hands files to its workers in
+# collection order, so with these at the front the run ends on short files instead of one
+# worker finishing a long one alone while the other idles (longest-first scheduling). From
+# --durations on a quiet machine (2026-12-25); a stale list costs balance, never correctness.
+LONGEST_FIRST = (
+    "tests/jobs/test_workers.py",
+    "tests/service/test_api.py",
+    "tests/service/test_schemathesis.py",
+    "tests/jobs/test_ray.py",
+    "tests/integration/test_crash.py",
+    "tests/service/test_request_limits.py",
+    "tests/trainer/test_pretrain.py",
+    "tests/trainer/test_fetch.py",
+    "tests/jobs/test_api.py",
+    "tests/clients/test_readme.py",
+    "tests/service/test_scenes.py",
+    "tests/trainer/test_evaluate.py",
+    "tests/trainer/test_long_horizon.py",
+    "tests/service/test_migrations.py",
+    "tests/jobs/test_sweeps.py",
+    "tests/service/test_contexts.py",
+    "tests/service/test_kitchen_service.py",
+    "tests/clients/test_install.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    missing = [p for p in LONGEST_FIRST if not (config.rootpath / p).is_file()]
+    if missing:  # a renamed file: keep the list true
+        raise pytest.UsageError(f"tests/conftest.py LONGEST_FIRST names no file: {missing}")
+    rank = {path: i for i, path in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.partition("::")[0], len(rank)))  # stable
+
+
 @pytest.fixture(scope="session")
 def library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real skill library: the shipped default when it exists, else one trained once
