@@ -29,13 +29,15 @@ lint: install
 
 # Two pytest-xdist workers, each taking whole test files (module-scoped servers start once):
 # much of the suite waits on servers and subprocesses, so two workers about halve its time on
-# two cores. PYTEST_WORKERS=0 runs it in one process.
+# two cores. PYTEST_WORKERS=0 runs it in one process. --no-loadscope-reorder keeps the
+# collection order (tests/conftest.py puts the longest files first); xdist's default order,
+# by number of tests, left the few long ones (kill -9 workers, Ray, crash) for the end.
 PYTEST_WORKERS ?= 2
 
 test: install lint
 	bash scripts/ensure_chromium.sh
 	SKILLMATCH_TEST_PG_URL=$${SKILLMATCH_TEST_PG_URL:-$$(bash scripts/ensure_postgres.sh)} \
-	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 -n $(PYTEST_WORKERS) --dist loadfile \
+	  $(BIN)/pytest -q -p no:cacheprovider --timeout=600 -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder \
 	  $(PYTEST_ARGS)
 
 clean:

@@ -43,6 +43,10 @@ class CachedMatching:
 
     def __init__(self, inner: Matching, losses: LRUCache[LossKey, LossFn] | None = None) -> None:
         self.inner = inner
+        # What the protocol reads: the inner matching's, fixed for its life.
+        self.library: SkillLibrary = inner.library
+        self.sampling: SamplingConfig = inner.sampling
+        self.context: MatchingContext = inner.context
         self.losses: LRUCache[LossKey, LossFn] = losses or LRUCache(TASK_CACHE_SIZE)
 
     @classmethod
@@ -51,22 +55,6 @@ class CachedMatching:
         if metrics is not None:
             hooks = {"on_hit": lambda: metrics.hit("task"), "on_miss": lambda: metrics.miss("task")}
         return cls(m, LRUCache(TASK_CACHE_SIZE, **hooks))
-
-    @property
-    def library(self) -> SkillLibrary:
-        return self.inner.library
-
-    @property
-    def sampling(self) -> SamplingConfig:
-        return self.inner.sampling
-
-    @property
-    def context(self) -> MatchingContext:
-        return self.inner.context
-
-    @property
-    def build_ms(self) -> float:
-        return self.inner.build_ms
 
     def loss_fn(
         self,

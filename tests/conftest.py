@@ -33,9 +33,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
-# The longest test files first: pytest-xdist (--dist loadfile) hands files to its workers in
-# collection order, so with these at the front the run ends on short files instead of one
-# worker finishing a long one alone while the other idles (longest-first scheduling). From
+# The longest test files first: pytest-xdist (--dist loadfile --no-loadscope-reorder, the
+# Makefile's) hands files to its workers in collection order, so with these at the front the
+# run ends on short files instead of one worker finishing a long one alone while the other
+# idles (longest-first scheduling). From
 # --durations on a quiet machine (2026-12-25); a stale list costs balance, never correctness.
 LONGEST_FIRST = (
     "tests/jobs/test_workers.py",
