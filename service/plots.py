@@ -6,7 +6,7 @@ import io
 
 import torch
 
-from trainer.selection.search import LossFn
+from trainer.common.losses import LossFn
 
 
 def landscape_png(

@@ -154,7 +154,7 @@ def _run_selection(state: ServiceState, req: SelectRequest, session: Session) ->
         sampling,
         method=req.method,
         metric=choice.metric,
-        budget={**get_method(req.method).defaults_for(choice.metric), **budget},
+        budget=get_method(req.method).full_budget(choice.metric, budget),
         variant=req.variant if compiled.is_sequence else None,
     )
     matching, cache["context"] = matching_for(state, version.digest, library, sampling)

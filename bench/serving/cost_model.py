@@ -68,7 +68,7 @@ def run_case(lib: SkillLibrary, base: Matching, case: tuple[Any, ...]) -> dict[s
             merge_sampling(lib.manifest.get("matching", {}), {"seed": 12345})
         )
     task = compile_task(_task(lib, waypoints), lib.env.matching_schema)
-    full = {**get_method(method).defaults_for(metric), **budget}
+    full = get_method(method).full_budget(metric, budget)
     est = estimate_selection(
         lib,
         method=method,

@@ -26,8 +26,9 @@ from typing import Any
 import torch
 
 from bench import support
-from trainer.selection.batched_search import scorer_of, select_cem_batch
+from trainer.common.losses import scorer_of
 from trainer.selection.imagined_metric import imagination
+from trainer.selection.search import select_cem_batch
 
 
 def cpu_ms(fn: Callable[[], Any], repeats: int) -> float:

@@ -328,8 +328,7 @@ def test_cic_scoring_batches_across_tasks(library_path: Path) -> None:
 
 
 def test_batched_cem_searches_each_problem_as_alone() -> None:
-    from trainer.selection.batched_search import select_cem_batch
-    from trainer.selection.search import select_cem
+    from trainer.selection.search import select_cem, select_cem_batch
 
     targets = [
         torch.tensor([0.2, 0.7, 0.5]),

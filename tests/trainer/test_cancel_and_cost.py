@@ -63,7 +63,7 @@ def test_a_token_is_per_thread_of_work() -> None:
 
 def _estimate(lib: SkillLibrary, **kw: Any) -> float:
     method, metric = kw.pop("method", "cem"), kw.pop("metric", "epic")
-    budget = {**get_method(method).defaults_for(metric), **kw.pop("budget", {})}
+    budget = get_method(method).full_budget(metric, kw.pop("budget", {}))
     args: dict[str, Any] = {
         "segments": [(6, None)],
         "variant": None,

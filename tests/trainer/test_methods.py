@@ -101,6 +101,7 @@ def test_model_metrics_default_to_the_model_budget() -> None:
     assert cem.defaults_for("epic") == cem.defaults()
     small = cem.defaults_for("imagined")
     assert small == cem.defaults_for("epic+imagined") == {**cem.defaults(), **cem.model_budget}
+    assert cem.full_budget("imagined", {"samples": 80}) == {**small, "samples": 80}
     assert small["samples"] * small["iterations"] < cem.defaults()["samples"]
     cem.check_budget(dict(cem.model_budget))  # within the request bounds
     assert "no env samples" in METHODS["random"].describe()

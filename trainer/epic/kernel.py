@@ -104,7 +104,7 @@ class CICKernelContext(CanonicalisingContext[KernelTaskMatcher]):
     @classmethod
     def build(cls, disc: CICLike, samples: EpicSamples, tau: float) -> CICKernelContext:
         """Caches 2 N M + N pair embeddings; callers keep N M within MAX_KERNEL_PAIRS and tau in
-        the range SamplingConfig allows (trainer.selection.matching.check_skill_reward)."""
+        the range SamplingConfig allows (trainer.library.sampling.check_skill_reward)."""
         t0 = time.perf_counter()
         samples = samples.to(param_dtype(disc))
         with torch.no_grad():

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -22,6 +22,7 @@ import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.common.batch import coalesce
+from trainer.common.losses import LossFn
 from trainer.envs import TaskReward
 from trainer.library.format import SkillLibrary
 from trainer.models.imagine import (
@@ -34,8 +35,6 @@ from trainer.selection.metrics import EPIC, SHORTLIST_FRACTION
 
 if TYPE_CHECKING:
     from trainer.selection.view import LossRequest
-
-LossFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 class MissingModelData(ValueError):

@@ -18,6 +18,7 @@ import torch
 
 from trainer.agents.dads_dynamics import SkillDynamics
 from trainer.agents.rollout import rollout_sequence
+from trainer.common.losses import LossFn
 from trainer.epic import (
     CICKernelContext,
     CICMatchingContext,
@@ -34,13 +35,7 @@ from trainer.selection.imagined_metric import imagination
 from trainer.selection.methods import DEFAULT_METHOD, SEQUENCE_VARIANTS, get_method
 from trainer.selection.metrics import DEFAULT_METRIC, EPIC, get_metric, needs_model
 from trainer.selection.result import SelectionResult, TaskSelection
-from trainer.selection.search import (
-    LossFn,
-    latter_half,
-    select,
-    select_sequence,
-    select_sequence_rollout,
-)
+from trainer.selection.search import latter_half, select, select_sequence, select_sequence_rollout
 from trainer.selection.view import MatchingView
 from trainer.spec.targets import segment_locations, target_warnings
 
@@ -225,7 +220,7 @@ def select_for_task(
     candidate with a finite loss) raises DegenerateReward, located in the task."""
     spec = get_method(method)
     spec.check_metric(metric)  # ValueError names the valid ones
-    budget = {**spec.defaults_for(metric), **budget}  # the model budget under model metrics
+    budget = spec.full_budget(metric, budget)  # the model budget under model metrics
     t0 = time.perf_counter()
     warnings = check_task(matching, task)
     lib = matching.library

@@ -98,6 +98,10 @@ class SelectionMethod:
         """The budget used when a request gives none, under ``metric``."""
         return {**self.defaults(), **(self.model_budget if needs_model(metric) else {})}
 
+    def full_budget(self, metric: str, given: Mapping[str, Any]) -> dict[str, Any]:
+        """``given`` on top of the defaults under ``metric``: what a search runs with."""
+        return {**self.defaults_for(metric), **given}
+
     @property
     def eval_name(self) -> str:
         """Its name in the evaluation harness's table (``irm_cem``)."""
